@@ -1,0 +1,57 @@
+//! One MPC step of each controller from the thesis' x0 grid (sine/0.2 and
+//! shifted-sine/3), plus the static table build and look-up.
+//!
+//! Each iteration is one controller call at the next state of the 11-point
+//! grid, so a median is the per-step time averaged over the grid.
+//! Run: `cargo bench --bench controllers`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+
+use mpclab::controller::{ControllerKind, StaticTable};
+use mpclab::problem::{Plant, Problem};
+
+fn mpc_step(c: &mut Criterion) {
+    for (plant, sigma) in [(Plant::Sine, 0.2), (Plant::ShiftedSine, 3.0)] {
+        let problem = Problem::thesis(plant, sigma).expect("thesis problem");
+        let grid = plant.x0_grid();
+        let mut group = c.benchmark_group(format!("step/{plant}/{sigma}"));
+        group.warm_up_time(Duration::from_millis(500));
+        group.measurement_time(Duration::from_secs(3));
+        for kind in ControllerKind::ALL {
+            let mut ctrl = kind.build(&problem);
+            let mut i = 0;
+            group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
+                b.iter(|| {
+                    i = (i + 1) % grid.len();
+                    black_box(ctrl.decide(black_box(grid[i])))
+                })
+            });
+        }
+        group.finish();
+    }
+}
+
+fn static_table(c: &mut Criterion) {
+    let problem = Problem::thesis(Plant::Sine, 0.2).expect("thesis problem");
+    let mut group = c.benchmark_group("static");
+    group.sample_size(20);
+    group.bench_function("build/sine/0.2", |b| {
+        b.iter(|| black_box(StaticTable::build(black_box(&problem))))
+    });
+    let table = StaticTable::build(&problem);
+    let grid = Plant::Sine.x0_grid();
+    let mut i = 0;
+    group.bench_function("lookup/sine/0.2", |b| {
+        b.iter(|| {
+            i = (i + 1) % grid.len();
+            black_box(table.control(black_box(grid[i])))
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, mpc_step, static_table);
+criterion_main!(benches);

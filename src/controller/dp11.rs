@@ -1,0 +1,120 @@
+//! `dp11`: dynamic programming on the adaptive grid without splines
+//! (Section 4.5.1). Same `G_k^ext` (11 states per stage) and the same seven
+//! candidate controls per state as `spline`, but `J_{k+1}` is known only at
+//! the 11 grid points, and its expectation is the sum of those values weighted
+//! with the Gaussian mass of each point's cell (cells bounded by midpoints,
+//! the outer cells to +-inf), centred at the successor mean. Minimum over the
+//! candidates, no interpolation.
+
+use super::grid::{AdaptiveGrid, EXT_POINTS, INIT_POINTS};
+use super::init::Init;
+use super::{better, Controller, Decision, Fallbacks};
+use crate::math::gauss;
+use crate::problem::Problem;
+
+/// The `dp11` controller and its workspace.
+#[derive(Clone, Debug)]
+pub struct Dp11 {
+    init: Init,
+    grid: AdaptiveGrid,
+    plan: Vec<f64>,
+    /// `J_k` at `G_k^ext`, per stage.
+    values: Vec<[f64; EXT_POINTS]>,
+    fallbacks: u64,
+}
+
+impl Dp11 {
+    /// The controller for `problem`.
+    pub fn new(problem: &Problem) -> Dp11 {
+        let n = problem.horizon;
+        Dp11 {
+            init: Init::new(problem),
+            grid: AdaptiveGrid::new(n),
+            plan: vec![0.0; n],
+            values: vec![[0.0; EXT_POINTS]; n + 1],
+            fallbacks: 0,
+        }
+    }
+
+    fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
+        let problem = *self.init.problem();
+        let (n, cost, plant, sigma) = (problem.horizon, problem.cost, problem.plant, problem.sigma);
+        for (v, &x) in self.values[n].iter_mut().zip(self.grid.ext(n)) {
+            *v = cost.terminal(x);
+        }
+        let mut masses = [0.0; EXT_POINTS];
+        let mut e = [0.0; INIT_POINTS];
+        for k in (0..n).rev() {
+            let next_init = *self.grid.init(k + 1);
+            let next_ext = self.grid.ext(k + 1);
+            for (ej, &xj) in e.iter_mut().zip(&next_init) {
+                gauss::cell_masses(next_ext, xj, sigma, &mut masses);
+                *ej = masses
+                    .iter()
+                    .zip(&self.values[k + 1])
+                    .map(|(m, v)| m * v)
+                    .sum();
+            }
+            let states: &[f64] = if k == 0 {
+                std::slice::from_ref(&x0)
+            } else {
+                self.grid.ext(k)
+            };
+            for (i, &xi) in states.iter().enumerate() {
+                let drift = plant.f0(xi);
+                let (mut best_v, mut best_u) = (f64::INFINITY, f64::NAN);
+                for j in 0..INIT_POINTS {
+                    let u = next_init[j] - drift;
+                    let v = cost.stage(xi, u) + e[j];
+                    if better(v, u, best_v, best_u) {
+                        (best_v, best_u) = (v, u);
+                    }
+                }
+                if !best_v.is_finite() {
+                    return None;
+                }
+                if k == 0 {
+                    return Some((best_u, best_v));
+                }
+                self.values[k][i] = best_v;
+            }
+        }
+        None
+    }
+}
+
+impl Controller for Dp11 {
+    fn name(&self) -> &'static str {
+        "dp11"
+    }
+
+    fn problem(&self) -> &Problem {
+        self.init.problem()
+    }
+
+    fn decide(&mut self, x: f64) -> Decision {
+        let problem = *self.init.problem();
+        self.plan.copy_from_slice(self.init.solve(x));
+        self.grid.build(&problem, x, &self.plan);
+        match self.dynamic_programming(x) {
+            Some((u, v)) => Decision { u, value: Some(v) },
+            None => {
+                self.fallbacks += 1;
+                Decision {
+                    u: self.plan[0],
+                    value: self.init.value(),
+                }
+            }
+        }
+    }
+
+    fn plan(&self) -> Option<&[f64]> {
+        Some(&self.plan)
+    }
+
+    fn fallbacks(&self) -> Fallbacks {
+        let mut f = self.init.fallbacks();
+        f.dp_to_init = self.fallbacks;
+        f
+    }
+}

@@ -1,0 +1,184 @@
+//! The adaptive grid shared by `spline`, `dp11` and `dp202` (Sections 3.2.3,
+//! 3.2.4; F.2.1, F.2.2): means and variances of `x_1..x_N` propagated by the
+//! unscented transformation under `init`'s controls, the seven points `P_k`
+//! around each mean (F.1), the target substitution that makes `G_k^init`
+//! (3.54), and the buffer of four dummy points that makes `G_k^ext` (F.2).
+
+use crate::math::unscented;
+use crate::problem::Problem;
+
+/// Points of `P_k` and `G_k^init`.
+pub const INIT_POINTS: usize = 7;
+/// Points of `G_k^ext`.
+pub const EXT_POINTS: usize = 11;
+/// Offsets of `P_k` in standard deviations (F.1).
+pub const P_OFFSETS: [f64; INIT_POINTS] = [-1.5, -0.75, -0.375, 0.0, 0.375, 0.75, 1.5];
+/// First stage at which the target `c` replaces its nearest grid point
+/// (F.2.2, "heuristically chosen for system (4.1)").
+pub const TARGET_FROM_STAGE: usize = 3;
+
+/// `kappa_k` of the k-th prediction step (Section 3.2.3, n = 1): 2 for the
+/// first two steps, then `2.5 - 2k/N`, reaching 1/2 at k = N.
+pub fn kappa(k: usize, horizon: usize) -> f64 {
+    if k <= 2 {
+        2.0
+    } else {
+        2.5 - 2.0 * k as f64 / horizon as f64
+    }
+}
+
+/// Grids of all stages 0..=N for one measured state and control sequence.
+#[derive(Clone, Debug, Default)]
+pub struct AdaptiveGrid {
+    means: Vec<f64>,
+    vars: Vec<f64>,
+    init: Vec<[f64; INIT_POINTS]>,
+    ext: Vec<[f64; EXT_POINTS]>,
+}
+
+impl AdaptiveGrid {
+    /// Storage for horizon `n`.
+    pub fn new(n: usize) -> Self {
+        AdaptiveGrid {
+            means: vec![0.0; n + 1],
+            vars: vec![0.0; n + 1],
+            init: vec![[0.0; INIT_POINTS]; n + 1],
+            ext: vec![[0.0; EXT_POINTS]; n + 1],
+        }
+    }
+
+    /// Builds the grids from the measured state `x0` under controls `u`
+    /// (`u.len()` = N). Allocation-free.
+    pub fn build(&mut self, problem: &Problem, x0: f64, u: &[f64]) {
+        let n = problem.horizon;
+        let sigma = problem.sigma;
+        let plant = problem.plant;
+        let c = problem.cost.c;
+        self.means[0] = x0;
+        self.vars[0] = 0.0;
+        for k in 1..=n {
+            // Prediction step k maps x_{k-1} to x_k; x_0 is known exactly.
+            let sp = unscented::sigma_points(self.means[k - 1], self.vars[k - 1], kappa(k, n));
+            let uk = u[k - 1];
+            let (m, v) = unscented::transform(&sp, |x| plant.f(x, uk));
+            self.means[k] = m;
+            self.vars[k] = v.max(0.0) + sigma * sigma;
+        }
+        for k in 0..=n {
+            let mean = self.means[k];
+            let sd = self.vars[k].sqrt();
+            let mut p = [0.0; INIT_POINTS];
+            for (pi, off) in p.iter_mut().zip(P_OFFSETS) {
+                *pi = mean + sd * off;
+            }
+            if k >= TARGET_FROM_STAGE && p[0] <= c && c <= p[INIT_POINTS - 1] {
+                // (3.54), F.2.2: the nearest point of the unmodified P_k becomes c,
+                // its mirror image 2 mean - c keeps the set symmetric.
+                let mut i = 0;
+                for (j, pj) in p.iter().enumerate() {
+                    if (pj - c).abs() < (p[i] - c).abs() {
+                        i = j;
+                    }
+                }
+                let centre = INIT_POINTS / 2;
+                if i == centre {
+                    p[centre] = c;
+                } else {
+                    p[i] = c;
+                    p[INIT_POINTS - 1 - i] = 2.0 * mean - c;
+                }
+                // The substitution keeps the order except at exact ties; sort to be sure.
+                p.sort_by(f64::total_cmp);
+            }
+            self.init[k] = p;
+            let (lo, hi) = (p[0], p[INIT_POINTS - 1]);
+            let mut e = [0.0; EXT_POINTS];
+            e[0] = lo - 3.0 * sigma;
+            e[1] = lo - 1.5 * sigma;
+            e[2..2 + INIT_POINTS].copy_from_slice(&p);
+            e[EXT_POINTS - 2] = hi + 1.5 * sigma;
+            e[EXT_POINTS - 1] = hi + 3.0 * sigma;
+            self.ext[k] = e;
+        }
+    }
+
+    /// Horizon N the grid was built for.
+    pub fn horizon(&self) -> usize {
+        self.means.len() - 1
+    }
+
+    /// Predicted mean of `x_k`.
+    pub fn mean(&self, k: usize) -> f64 {
+        self.means[k]
+    }
+
+    /// Predicted variance of `x_k` (0 at k = 0).
+    pub fn variance(&self, k: usize) -> f64 {
+        self.vars[k]
+    }
+
+    /// `G_k^init`, ascending.
+    pub fn init(&self, k: usize) -> &[f64; INIT_POINTS] {
+        &self.init[k]
+    }
+
+    /// `G_k^ext`, ascending.
+    pub fn ext(&self, k: usize) -> &[f64; EXT_POINTS] {
+        &self.ext[k]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::problem::{Plant, Problem};
+
+    #[test]
+    fn kappa_schedule_matches_the_thesis() {
+        assert_eq!(kappa(1, 5), 2.0);
+        assert_eq!(kappa(2, 5), 2.0);
+        assert!((kappa(3, 5) - 1.3).abs() < 1e-15);
+        assert!((kappa(5, 5) - 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn first_step_is_gaussian_with_the_noise_variance() {
+        let pr = Problem::thesis(Plant::Sine, 0.2).unwrap();
+        let mut g = AdaptiveGrid::new(5);
+        let u = [0.1, -0.2, 0.0, 0.05, 0.0];
+        g.build(&pr, -1.0, &u);
+        assert_eq!(g.mean(0), -1.0);
+        assert!((g.mean(1) - Plant::Sine.f(-1.0, 0.1)).abs() < 1e-15);
+        assert!((g.variance(1) - 0.04).abs() < 1e-15);
+        // every later variance includes the noise
+        for k in 1..=5 {
+            assert!(g.variance(k) >= 0.04 - 1e-15);
+        }
+    }
+
+    #[test]
+    fn grids_are_sorted_symmetric_and_hold_the_target() {
+        let pr = Problem::thesis(Plant::ShiftedSine, 3.0).unwrap();
+        let mut g = AdaptiveGrid::new(5);
+        g.build(&pr, 2.0, &[-1.0, -0.5, -0.2, -0.1, 0.0]);
+        for k in 0..=5 {
+            let e = g.ext(k);
+            assert!(e.windows(2).all(|w| w[0] <= w[1]), "stage {k}: {e:?}");
+            let init = g.init(k);
+            // symmetric about the mean
+            for i in 0..INIT_POINTS {
+                let a = init[i] - g.mean(k);
+                let b = g.mean(k) - init[INIT_POINTS - 1 - i];
+                assert!(
+                    (a - b).abs() < 1e-9 * (1.0 + a.abs()) || k >= TARGET_FROM_STAGE,
+                    "stage {k}: {init:?}"
+                );
+            }
+            if k >= TARGET_FROM_STAGE && init[0] <= 0.0 && 0.0 <= init[6] {
+                assert!(init.contains(&0.0), "stage {k}: {init:?}");
+            }
+            assert!((e[0] - (init[0] - 9.0)).abs() < 1e-12);
+            assert!((e[10] - (init[6] + 9.0)).abs() < 1e-12);
+        }
+    }
+}

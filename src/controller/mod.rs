@@ -1,0 +1,193 @@
+//! Controllers: one trait, one factory by name, one file per controller.
+//!
+//! Every controller maps a measured state to a control for the [`Problem`] it
+//! was built for (model predictive control: it solves the N-step problem from
+//! the measured state and returns the first control). Each holds its own
+//! workspace, so a call allocates nothing after the first.
+
+mod dp11;
+mod dp202;
+pub mod grid;
+pub mod init;
+mod spline;
+pub mod static_dp;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::problem::Problem;
+
+pub use dp11::Dp11;
+pub use dp202::Dp202;
+pub use init::{Init, InitStats};
+pub use spline::{ExpectationRule, SplineDp, StageView};
+pub use static_dp::{StaticDp, StaticTable};
+
+/// What a controller decided at one measured state.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Decision {
+    /// The control to apply (always finite).
+    pub u: f64,
+    /// The controller's own estimate of the N-step expected cost from this
+    /// state, where it has one (`init`: the approximation (4.6)).
+    pub value: Option<f64>,
+}
+
+/// Counters of numerical trouble, cumulative over the controller's life.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Fallbacks {
+    /// Continuation steps that failed at the fixed 0.01 step and were retried
+    /// with halved steps (SPEC §6).
+    pub halved_steps: u64,
+    /// Calls where the continuation path folded and the global minimiser of
+    /// the noise-free N-step cost was used instead (SPEC §6).
+    pub global: u64,
+    /// Calls where a DP stage failed numerically (degenerate grid, spline fit)
+    /// and `init`'s control was applied instead.
+    pub dp_to_init: u64,
+}
+
+impl Fallbacks {
+    /// Events that changed the computed control path: global minimiser and
+    /// DP-to-init fallbacks. Halved steps reach the same solution and are
+    /// reported separately.
+    pub fn total(&self) -> u64 {
+        self.global + self.dp_to_init
+    }
+
+    /// Adds another counter set to this one.
+    pub fn add(&mut self, other: &Fallbacks) {
+        self.halved_steps += other.halved_steps;
+        self.global += other.global;
+        self.dp_to_init += other.dp_to_init;
+    }
+}
+
+/// A model predictive controller for one [`Problem`].
+pub trait Controller: Send {
+    /// The controller's name (as in [`ControllerKind::name`]).
+    fn name(&self) -> &'static str;
+    /// The problem it was built for.
+    fn problem(&self) -> &Problem;
+    /// Solves the N-step problem from the measured state `x` (finite) and
+    /// returns the first control.
+    fn decide(&mut self, x: f64) -> Decision;
+    /// `init`'s whole control sequence `U` of the last call, for the
+    /// controllers that compute it (init, the spline family, dp11, dp202).
+    fn plan(&self) -> Option<&[f64]> {
+        None
+    }
+    /// Numerical-trouble counters since construction.
+    fn fallbacks(&self) -> Fallbacks;
+    /// The per-stage grids and value functions of the last call (spline family).
+    fn stages(&self) -> Option<&[StageView]> {
+        None
+    }
+}
+
+/// The controllers by name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    Init,
+    Spline,
+    SplineUt,
+    SplineUtScaled,
+    Dp11,
+    Dp202,
+    Static,
+}
+
+impl ControllerKind {
+    /// Every controller, in report order.
+    pub const ALL: [ControllerKind; 7] = [
+        ControllerKind::Init,
+        ControllerKind::Spline,
+        ControllerKind::SplineUt,
+        ControllerKind::SplineUtScaled,
+        ControllerKind::Dp11,
+        ControllerKind::Dp202,
+        ControllerKind::Static,
+    ];
+
+    /// The name used on the command line, in the TUI and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Init => "init",
+            ControllerKind::Spline => "spline",
+            ControllerKind::SplineUt => "spline-ut",
+            ControllerKind::SplineUtScaled => "spline-ut-scaled",
+            ControllerKind::Dp11 => "dp11",
+            ControllerKind::Dp202 => "dp202",
+            ControllerKind::Static => "static",
+        }
+    }
+
+    /// Parses a controller name.
+    pub fn from_name(name: &str) -> Result<ControllerKind> {
+        ControllerKind::ALL
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(|| Error::Unknown {
+                kind: "controller",
+                name: name.to_string(),
+                expected: ControllerKind::ALL.map(|k| k.name()).join(", "),
+            })
+    }
+
+    /// The execution time relative to init measured in the thesis (Table 4.3),
+    /// where it was measured.
+    pub fn thesis_relative_time(self) -> Option<f64> {
+        match self {
+            ControllerKind::Init => Some(1.0),
+            ControllerKind::Spline => Some(2.51),
+            ControllerKind::Dp11 => Some(1.04),
+            ControllerKind::Dp202 => Some(31.72),
+            _ => None,
+        }
+    }
+
+    /// Builds the controller for `problem`. `static` builds (or takes from
+    /// the process-wide cache) its table here.
+    pub fn build(self, problem: &Problem) -> Box<dyn Controller> {
+        match self {
+            ControllerKind::Init => Box::new(Init::new(problem)),
+            ControllerKind::Spline => Box::new(SplineDp::new(problem, ExpectationRule::Exact)),
+            ControllerKind::SplineUt => {
+                Box::new(SplineDp::new(problem, ExpectationRule::Unscented))
+            }
+            ControllerKind::SplineUtScaled => {
+                Box::new(SplineDp::new(problem, ExpectationRule::ScaledUnscented))
+            }
+            ControllerKind::Dp11 => Box::new(Dp11::new(problem)),
+            ControllerKind::Dp202 => Box::new(Dp202::new(problem)),
+            ControllerKind::Static => Box::new(StaticDp::new(problem)),
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for ControllerKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        ControllerKind::from_name(s)
+    }
+}
+
+/// Builds a controller by name (the factory of SPEC §2).
+pub fn build(name: &str, problem: &Problem) -> Result<Box<dyn Controller>> {
+    Ok(ControllerKind::from_name(name)?.build(problem))
+}
+
+/// Whether `(v, u)` beats the incumbent `(best_v, best_u)` in a discrete
+/// minimisation: a lower value, ties to the smallest |u|, then the smallest u.
+#[inline]
+pub(crate) fn better(v: f64, u: f64, best_v: f64, best_u: f64) -> bool {
+    v < best_v
+        || (v == best_v && (u.abs() < best_u.abs() || (u.abs() == best_u.abs() && u < best_u)))
+}

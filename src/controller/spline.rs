@@ -1,0 +1,239 @@
+//! `spline`, `spline-ut`, `spline-ut-scaled`: dynamic programming with a
+//! cubic-spline value function on the adaptive grid (Algorithms 4, 8; F.2).
+//!
+//! From `init`'s control sequence the adaptive grid is built
+//! ([`AdaptiveGrid`]); `J_N` is the not-a-knot spline of `gN` on `G_N^ext`.
+//! For k = N-1 .. 0, each successor `x_{k+1}^(j)` of `G_{k+1}^init` gets its
+//! expected cost-to-go `E_j`; each state of `G_k^ext` gets the seven controls
+//! `u^(i,j) = x_{k+1}^(j) - f0(x_k^(i))` that reach those successors, the
+//! values `V = g + E_j`, a spline of V in u and its global minimum over the
+//! span of the seven controls; `J_k` is the spline of those minima. At k = 0
+//! only the measured state is needed, and its minimiser is the control.
+//!
+//! The variants differ in `E_j` only (Section 4.4): `spline` integrates the
+//! piecewise cubic against the Gaussian exactly over `[min G_{k+1}^ext, max
+//! G_{k+1}^ext]`, not renormalised (Remark F.1; the thesis used adaptive
+//! quadrature, the closed form is exact); `spline-ut` uses the unscaled
+//! unscented transformation (kappa = 2); `spline-ut-scaled` the scaled one
+//! with alpha = 0.01 and the weights of (D.15). The UT variants evaluate the
+//! spline at their sigma points, extrapolating with the end pieces there.
+
+use super::grid::{AdaptiveGrid, EXT_POINTS, INIT_POINTS};
+use super::init::Init;
+use super::{Controller, Decision, Fallbacks};
+use crate::math::spline::CubicSpline;
+use crate::math::unscented;
+use crate::problem::Problem;
+
+/// How `E[J_{k+1}(x_{k+1}^(j) + w)]` is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExpectationRule {
+    /// Closed-form integral of the spline against the Gaussian (`spline`).
+    Exact,
+    /// Unscaled unscented transformation, kappa = 2 (`spline-ut`).
+    Unscented,
+    /// Scaled unscented transformation, alpha = 0.01 (`spline-ut-scaled`).
+    ScaledUnscented,
+}
+
+/// Scaling parameter alpha of `spline-ut-scaled` (Section 4.4).
+pub const SCALED_ALPHA: f64 = 0.01;
+
+/// One stage of the last call: its grid and value function, for display.
+#[derive(Clone, Debug, Default)]
+pub struct StageView {
+    /// Stage index k (0 = the measured state).
+    pub k: usize,
+    /// `G_k^init`.
+    pub init: Vec<f64>,
+    /// The states where `J_k` was computed: `G_k^ext`, or only the measured
+    /// state at k = 0.
+    pub points: Vec<f64>,
+    /// `J_k` at `points`.
+    pub values: Vec<f64>,
+    /// The spline of `J_k` over `points` (fitted for k >= 1).
+    pub spline: CubicSpline,
+}
+
+impl StageView {
+    /// Whether `spline` holds this stage's value function (k >= 1).
+    pub fn has_spline(&self) -> bool {
+        self.k > 0 && self.values.len() == EXT_POINTS
+    }
+}
+
+/// The spline-family controller and its workspace.
+#[derive(Clone, Debug)]
+pub struct SplineDp {
+    rule: ExpectationRule,
+    init: Init,
+    grid: AdaptiveGrid,
+    plan: Vec<f64>,
+    stages: Vec<StageView>,
+    vfit: CubicSpline,
+    /// Sigma-point offsets (in units of sigma) and weights of the UT rules.
+    ut_offsets: [f64; 3],
+    ut_weights: [f64; 3],
+    fallbacks: u64,
+}
+
+impl SplineDp {
+    /// The controller for `problem` with expectation rule `rule`.
+    pub fn new(problem: &Problem, rule: ExpectationRule) -> SplineDp {
+        let n = problem.horizon;
+        let sigma = problem.sigma;
+        let sp = match rule {
+            ExpectationRule::ScaledUnscented => {
+                unscented::scaled_sigma_points(0.0, sigma * sigma, 2.0, SCALED_ALPHA, 0.0)
+            }
+            _ => unscented::sigma_points(0.0, sigma * sigma, 2.0),
+        };
+        let stages = (0..=n)
+            .map(|k| StageView {
+                k,
+                init: Vec::with_capacity(INIT_POINTS),
+                points: Vec::with_capacity(EXT_POINTS),
+                values: Vec::with_capacity(EXT_POINTS),
+                spline: CubicSpline::with_capacity(EXT_POINTS),
+            })
+            .collect();
+        SplineDp {
+            rule,
+            init: Init::new(problem),
+            grid: AdaptiveGrid::new(n),
+            plan: vec![0.0; n],
+            stages,
+            vfit: CubicSpline::with_capacity(INIT_POINTS),
+            ut_offsets: sp.points,
+            ut_weights: sp.weights_mean,
+            fallbacks: 0,
+        }
+    }
+
+    /// The adaptive grid of the last call.
+    pub fn grid(&self) -> &AdaptiveGrid {
+        &self.grid
+    }
+
+    fn expectation(&self, j_next: &CubicSpline, mean: f64, lo: f64, hi: f64) -> f64 {
+        let sigma = self.init.problem().sigma;
+        match self.rule {
+            ExpectationRule::Exact => j_next.gaussian_integral(mean, sigma, lo, hi),
+            _ => self
+                .ut_offsets
+                .iter()
+                .zip(&self.ut_weights)
+                .map(|(o, w)| w * j_next.eval(mean + o))
+                .sum(),
+        }
+    }
+
+    /// Algorithm 8 from the measured state `x0`; `None` on numerical failure.
+    fn dynamic_programming(&mut self, x0: f64) -> Option<f64> {
+        let problem = *self.init.problem();
+        let n = problem.horizon;
+        let cost = problem.cost;
+        let plant = problem.plant;
+        for (k, st) in self.stages.iter_mut().enumerate() {
+            st.init.clear();
+            st.init.extend_from_slice(self.grid.init(k));
+            st.points.clear();
+            st.values.clear();
+        }
+        {
+            let last = &mut self.stages[n];
+            last.points.extend_from_slice(self.grid.ext(n));
+            last.values
+                .extend(last.points.iter().map(|&x| cost.terminal(x)));
+            last.spline.fit(&last.points, &last.values).ok()?;
+        }
+        let mut e = [0.0; INIT_POINTS];
+        let mut us = [0.0; INIT_POINTS];
+        let mut vs = [0.0; INIT_POINTS];
+        for k in (0..n).rev() {
+            let next_init = *self.grid.init(k + 1);
+            let next_ext = self.grid.ext(k + 1);
+            let (lo, hi) = (next_ext[0], next_ext[EXT_POINTS - 1]);
+            for (ej, &xj) in e.iter_mut().zip(&next_init) {
+                *ej = self.expectation(&self.stages[k + 1].spline, xj, lo, hi);
+                if !ej.is_finite() {
+                    return None;
+                }
+            }
+            let states: &[f64] = if k == 0 {
+                std::slice::from_ref(&x0)
+            } else {
+                self.grid.ext(k)
+            };
+            let mut u0 = f64::NAN;
+            let st = &mut self.stages[k];
+            for &xi in states {
+                let drift = plant.f0(xi);
+                for j in 0..INIT_POINTS {
+                    us[j] = next_init[j] - drift;
+                    vs[j] = cost.stage(xi, us[j]) + e[j];
+                }
+                self.vfit.fit(&us, &vs).ok()?;
+                let (ustar, vstar) = self.vfit.minimum_on(us[0], us[INIT_POINTS - 1]);
+                if !(ustar.is_finite() && vstar.is_finite()) {
+                    return None;
+                }
+                st.points.push(xi);
+                st.values.push(vstar);
+                u0 = ustar;
+            }
+            if k == 0 {
+                return Some(u0);
+            }
+            st.spline.fit(&st.points, &st.values).ok()?;
+        }
+        None
+    }
+}
+
+impl Controller for SplineDp {
+    fn name(&self) -> &'static str {
+        match self.rule {
+            ExpectationRule::Exact => "spline",
+            ExpectationRule::Unscented => "spline-ut",
+            ExpectationRule::ScaledUnscented => "spline-ut-scaled",
+        }
+    }
+
+    fn problem(&self) -> &Problem {
+        self.init.problem()
+    }
+
+    fn decide(&mut self, x: f64) -> Decision {
+        let problem = *self.init.problem();
+        self.plan.copy_from_slice(self.init.solve(x));
+        self.grid.build(&problem, x, &self.plan);
+        match self.dynamic_programming(x) {
+            Some(u) => Decision {
+                u,
+                value: self.stages[0].values.first().copied(),
+            },
+            None => {
+                self.fallbacks += 1;
+                Decision {
+                    u: self.plan[0],
+                    value: self.init.value(),
+                }
+            }
+        }
+    }
+
+    fn plan(&self) -> Option<&[f64]> {
+        Some(&self.plan)
+    }
+
+    fn fallbacks(&self) -> Fallbacks {
+        let mut f = self.init.fallbacks();
+        f.dp_to_init = self.fallbacks;
+        f
+    }
+
+    fn stages(&self) -> Option<&[StageView]> {
+        Some(&self.stages)
+    }
+}

@@ -1,0 +1,31 @@
+//! # mpclab
+//!
+//! The controllers of *An Online-Computation Approach to Optimal
+//! Finite-Horizon State-Feedback Control of Nonlinear Stochastic Systems*
+//! (Diplomarbeit, Karlsruhe/Osaka 2006), runnable and measurable.
+//!
+//! The problem: a scalar plant `x_{k+1} = f0(x_k) + u_k + w_k`,
+//! `w_k ~ N(0, sigma^2)`, the stage cost `g = 1/2 ((x - c)^2 + a u^2)` and the
+//! terminal cost `gN = 1/2 (x - c)^2`. A model predictive controller solves
+//! the N-step stochastic problem from the measured state at every step and
+//! applies the first control. The controllers differ in how they solve it:
+//!
+//! - `init`: the minimum principle along the noise-free path, solved by
+//!   continuation from the linear-quadratic problem (Algorithms 2, 3, 7);
+//! - `spline` (and `spline-ut`, `spline-ut-scaled`): dynamic programming with
+//!   a cubic-spline value function on an adaptive grid (Algorithms 4, 8);
+//! - `dp11`, `dp202`: dynamic programming on the adaptive grid without
+//!   splines, with 11 and 202 points (Sections 4.5.1, 4.5.3);
+//! - `static`: offline dynamic programming on a static 250 x 300 grid (F.3).
+//!
+//! Numbers flow one way: [`problem`] → [`controller`] → [`sim`].
+
+pub mod controller;
+pub mod error;
+pub mod math;
+pub mod problem;
+pub mod sim;
+
+pub use controller::{Controller, ControllerKind, Decision, Fallbacks};
+pub use error::{Error, Result};
+pub use problem::{Cost, Plant, Problem};

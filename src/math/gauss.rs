@@ -1,0 +1,313 @@
+//! Standard normal density, distribution and tail functions, Gaussian interval masses and
+//! the probabilists' Gauss-Hermite rule.
+//!
+//! Everything is written so that probabilities far in either tail keep full *relative*
+//! accuracy: a mass such as `P(8 < Z < 9) ~ 6e-16` is never formed as a difference of two
+//! numbers close to one. The trick is to carry, for every point `z`, the *smaller* tail
+//! `min(Phi(z), 1 - Phi(z)) = erfc(|z|/sqrt 2)/2` (see [`StdPoint`]) and to combine tails
+//! according to where the interval lies relative to the mean.
+
+/// `1/sqrt(2 pi)`.
+const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
+/// Standard normal density `phi(z) = exp(-z^2/2)/sqrt(2 pi)`.
+#[inline]
+pub fn normal_pdf(z: f64) -> f64 {
+    INV_SQRT_2PI * libm::exp(-0.5 * z * z)
+}
+
+/// Standard normal distribution `Phi(z) = erfc(-z/sqrt 2)/2`.
+///
+/// The erfc form keeps full relative accuracy in the lower tail (`Phi(-30) ~ 5e-198`),
+/// where `(1 + erf(z/sqrt 2))/2` would cancel to zero.
+#[inline]
+pub fn normal_cdf(z: f64) -> f64 {
+    0.5 * libm::erfc(-z * std::f64::consts::FRAC_1_SQRT_2)
+}
+
+/// Standard normal survival function `1 - Phi(z) = erfc(z/sqrt 2)/2`, accurate in the upper tail.
+#[inline]
+pub fn normal_sf(z: f64) -> f64 {
+    0.5 * libm::erfc(z * std::f64::consts::FRAC_1_SQRT_2)
+}
+
+/// A standardised point `z` with its smaller tail probability and its density, computed once
+/// (one `erfc` and one `exp`) and shared by the intervals that meet at `z`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StdPoint {
+    /// The standardised abscissa (may be `+-inf`).
+    pub z: f64,
+    /// `min(Phi(z), 1 - Phi(z)) = erfc(|z|/sqrt 2)/2`, always accurate.
+    pub tail: f64,
+    /// `phi(z)`.
+    pub pdf: f64,
+}
+
+impl StdPoint {
+    /// Evaluates the tail and the density at `z`.
+    #[inline]
+    pub fn new(z: f64) -> Self {
+        StdPoint {
+            z,
+            tail: 0.5 * libm::erfc(z.abs() * std::f64::consts::FRAC_1_SQRT_2),
+            pdf: normal_pdf(z),
+        }
+    }
+
+    /// `Phi(b) - Phi(a)` for `a = self.z <= b = other.z`, from the two smaller tails:
+    /// both below 0: `tail_b - tail_a`; both above 0: `tail_a - tail_b` (the survival form);
+    /// straddling 0: `1 - tail_a - tail_b`. No difference of two numbers near one is formed,
+    /// so the result has full relative accuracy in both tails (up to the inherent
+    /// conditioning of a narrow interval). Clamped at 0 against rounding; NaN propagates.
+    #[inline]
+    pub fn mass_to(&self, other: &StdPoint) -> f64 {
+        let m = if other.z <= 0.0 {
+            other.tail - self.tail
+        } else if self.z >= 0.0 {
+            self.tail - other.tail
+        } else {
+            1.0 - self.tail - other.tail
+        };
+        // Not `max`, which would turn a NaN into 0.
+        if m < 0.0 {
+            0.0
+        } else {
+            m
+        }
+    }
+}
+
+/// Mass of `N(mean, sd^2)` on `[a, b]` (`a <= b`, either may be `+-inf`), `sd > 0`.
+///
+/// Accurate in both tails: above the mean it is computed as a difference of survival
+/// functions, below the mean as a difference of distribution functions (see
+/// [`StdPoint::mass_to`]). Returns 0 when `b <= a`, NaN for NaN input.
+pub fn interval_mass(mean: f64, sd: f64, a: f64, b: f64) -> f64 {
+    if b <= a {
+        return 0.0;
+    }
+    let pa = StdPoint::new((a - mean) / sd);
+    let pb = StdPoint::new((b - mean) / sd);
+    pa.mass_to(&pb)
+}
+
+/// Gaussian mass of each point's cell, for sorted `points`: the cell of `points[i]` is bounded by
+/// the midpoints to its neighbours, the first cell extends to `-inf` and the last to `+inf`, so the
+/// masses sum to one. A single point gets mass 1. Writes `out[i]`; no allocation
+/// (one `erfc` per midpoint, each shared by the two cells it separates).
+///
+/// # Panics
+/// If `out.len() != points.len()`.
+pub fn cell_masses(points: &[f64], mean: f64, sd: f64, out: &mut [f64]) {
+    assert_eq!(
+        points.len(),
+        out.len(),
+        "cell_masses: out.len() must equal points.len()"
+    );
+    let n = points.len();
+    if n == 0 {
+        return;
+    }
+    let mut left = StdPoint {
+        z: f64::NEG_INFINITY,
+        tail: 0.0,
+        pdf: 0.0,
+    };
+    for i in 0..n {
+        let right = if i + 1 < n {
+            StdPoint::new((0.5 * (points[i] + points[i + 1]) - mean) / sd)
+        } else {
+            StdPoint {
+                z: f64::INFINITY,
+                tail: 0.0,
+                pdf: 0.0,
+            }
+        };
+        out[i] = left.mass_to(&right);
+        left = right;
+    }
+}
+
+/// Probabilists' Gauss-Hermite rule with `n` nodes for `E[h(Z)]`, `Z ~ N(0, 1)`:
+/// returns `(nodes, weights)`, nodes ascending, weights summing to one; exact for
+/// polynomials of degree `< 2n`.
+///
+/// Golub-Welsch: the nodes are the eigenvalues of the Jacobi matrix of the orthonormal
+/// Hermite polynomials (zero diagonal, off-diagonal `sqrt(k)`, from
+/// `sqrt(k+1) p_{k+1} = z p_k - sqrt(k) p_{k-1}`). Each node is then polished by Newton on
+/// `p_n` (with `p_n' = sqrt(n) p_{n-1}`), and the weights are the Christoffel numbers
+/// `1 / sum_{k<n} p_k(z_i)^2`, which are more accurate for the small outer weights than the
+/// squared first eigenvector components. Allocates; meant for offline set-up. `n = 0` gives
+/// empty vectors.
+pub fn gauss_hermite(n: usize) -> (Vec<f64>, Vec<f64>) {
+    if n == 0 {
+        return (Vec::new(), Vec::new());
+    }
+    let jacobi = nalgebra::DMatrix::from_fn(n, n, |i, j| {
+        if i + 1 == j || j + 1 == i {
+            ((i.max(j)) as f64).sqrt()
+        } else {
+            0.0
+        }
+    });
+    let mut nodes: Vec<f64> = nalgebra::SymmetricEigen::new(jacobi)
+        .eigenvalues
+        .iter()
+        .copied()
+        .collect();
+    nodes.sort_by(f64::total_cmp);
+
+    // (p_n(z), p_{n-1}(z), sum_{k<n} p_k(z)^2) by the orthonormal three-term recurrence.
+    let eval = |z: f64| {
+        let (mut prev, mut cur) = (0.0_f64, 1.0_f64);
+        let mut sumsq = 0.0;
+        for k in 0..n {
+            sumsq += cur * cur;
+            let next = (z * cur - (k as f64).sqrt() * prev) / ((k + 1) as f64).sqrt();
+            prev = cur;
+            cur = next;
+        }
+        (cur, prev, sumsq)
+    };
+    let mut weights = Vec::with_capacity(n);
+    for z in nodes.iter_mut() {
+        for _ in 0..3 {
+            let (pn, pn1, _) = eval(*z);
+            let dp = (n as f64).sqrt() * pn1;
+            if dp == 0.0 || !dp.is_finite() {
+                break;
+            }
+            let step = pn / dp;
+            *z -= step;
+            if step.abs() <= 1e-16 * z.abs().max(1.0) {
+                break;
+            }
+        }
+        weights.push(1.0 / eval(*z).2);
+    }
+    // The rule is symmetric: enforce it exactly (odd moments vanish to rounding).
+    for i in 0..n / 2 {
+        let j = n - 1 - i;
+        let z = 0.5 * (nodes[j] - nodes[i]);
+        let w = 0.5 * (weights[i] + weights[j]);
+        nodes[i] = -z;
+        nodes[j] = z;
+        weights[i] = w;
+        weights[j] = w;
+    }
+    if n % 2 == 1 {
+        nodes[n / 2] = 0.0;
+    }
+    let total: f64 = weights.iter().sum();
+    weights.iter_mut().for_each(|w| *w /= total);
+    (nodes, weights)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rel(a: f64, b: f64) -> f64 {
+        (a - b).abs() / b.abs().max(f64::MIN_POSITIVE)
+    }
+
+    #[test]
+    fn known_values() {
+        assert_eq!(normal_cdf(0.0), 0.5);
+        assert_eq!(normal_sf(0.0), 0.5);
+        assert!(rel(normal_cdf(1.96), 0.975_002_104_851_779_5) < 1e-14);
+        assert!(rel(normal_sf(8.0), 6.220_960_574_271_78e-16) < 1e-12);
+        assert!(rel(normal_cdf(-8.0), 6.220_960_574_271_78e-16) < 1e-12);
+        assert!(rel(normal_pdf(0.0), INV_SQRT_2PI) < 1e-15);
+        assert!(rel(normal_pdf(1.0), 0.241_970_724_519_143_37) < 1e-14);
+        assert_eq!(normal_cdf(f64::NEG_INFINITY), 0.0);
+        assert_eq!(normal_cdf(f64::INFINITY), 1.0);
+    }
+
+    #[test]
+    fn interval_mass_tails_and_infinite_ends() {
+        let (m, s) = (1.5, 2.0);
+        // Upper tail: [m + 8s, m + 9s] = sf(8) - sf(9), both tiny.
+        let want = normal_sf(8.0) - normal_sf(9.0);
+        assert!(rel(interval_mass(m, s, m + 8.0 * s, m + 9.0 * s), want) < 1e-12);
+        // Lower tail mirrors it.
+        assert!(rel(interval_mass(m, s, m - 9.0 * s, m - 8.0 * s), want) < 1e-12);
+        // Deeper: [20, 21] standard.
+        let want = normal_sf(20.0) - normal_sf(21.0);
+        assert!(want > 0.0);
+        assert!(rel(interval_mass(0.0, 1.0, 20.0, 21.0), want) < 1e-12);
+        // Infinite ends.
+        assert_eq!(
+            interval_mass(0.0, 1.0, f64::NEG_INFINITY, f64::INFINITY),
+            1.0
+        );
+        assert!(rel(interval_mass(0.0, 1.0, 3.0, f64::INFINITY), normal_sf(3.0)) < 1e-15);
+        assert!(
+            rel(
+                interval_mass(0.0, 1.0, f64::NEG_INFINITY, -3.0),
+                normal_sf(3.0)
+            ) < 1e-15
+        );
+        assert!(
+            rel(
+                interval_mass(0.0, 1.0, -1.0, 2.0),
+                normal_cdf(2.0) - normal_cdf(-1.0)
+            ) < 1e-15
+        );
+        assert_eq!(interval_mass(0.0, 1.0, 2.0, 2.0), 0.0);
+    }
+
+    #[test]
+    fn cell_masses_sum_to_one() {
+        let pts = [-3.0, -1.0, -0.2, 0.5, 0.6, 2.0, 7.0];
+        let mut out = [0.0; 7];
+        cell_masses(&pts, 0.3, 1.3, &mut out);
+        let total: f64 = out.iter().sum();
+        assert!((total - 1.0).abs() < 1e-15);
+        assert!(out.iter().all(|&w| w >= 0.0));
+        // Interior cell equals the interval mass between midpoints.
+        let want = interval_mass(0.3, 1.3, -0.6, 0.15);
+        assert!(rel(out[2], want) < 1e-14);
+        // Last cell far in the upper tail keeps relative accuracy.
+        assert!(rel(out[6], normal_sf((4.5 - 0.3) / 1.3)) < 1e-13);
+
+        let mut one = [0.0];
+        cell_masses(&[42.0], 0.0, 1.0, &mut one);
+        assert_eq!(one[0], 1.0);
+        cell_masses(&[], 0.0, 1.0, &mut []);
+    }
+
+    #[test]
+    fn gauss_hermite_moments() {
+        // E[Z^k] = (k-1)!! for even k, 0 for odd k.
+        let double_fact = |k: usize| (1..k).step_by(2).map(|j| j as f64).product::<f64>();
+        for n in 1..=20 {
+            let (z, w) = gauss_hermite(n);
+            assert_eq!(z.len(), n);
+            assert!(z.windows(2).all(|p| p[0] < p[1]));
+            assert!(w.iter().all(|&wi| wi > 0.0));
+            for k in 0..2 * n {
+                let got: f64 = z
+                    .iter()
+                    .zip(&w)
+                    .map(|(zi, wi)| wi * zi.powi(k as i32))
+                    .sum();
+                let want = if k % 2 == 1 { 0.0 } else { double_fact(k) };
+                // Odd moments cancel: measure the error against E|Z|^k of the rule.
+                let scale: f64 = z
+                    .iter()
+                    .zip(&w)
+                    .map(|(zi, wi)| wi * zi.abs().powi(k as i32))
+                    .sum();
+                assert!(
+                    (got - want).abs() <= 1e-12 * scale.max(1.0),
+                    "n={n} k={k}: {got} vs {want}"
+                );
+            }
+        }
+        let (z, w) = gauss_hermite(3);
+        assert!(rel(z[2], 3f64.sqrt()) < 1e-15);
+        assert!(rel(w[1], 2.0 / 3.0) < 1e-15);
+        assert_eq!(gauss_hermite(0), (vec![], vec![]));
+    }
+}

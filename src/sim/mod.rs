@@ -1,0 +1,115 @@
+//! Simulation: one closed-loop run (SPEC §1) and the common random numbers
+//! that make runs of different controllers comparable.
+
+pub mod noise;
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::controller::Controller;
+use crate::error::{Error, Result};
+
+/// Closed-loop steps of the thesis (Section 4.1).
+pub const DEFAULT_STEPS: usize = 10;
+
+/// One closed-loop run: `x_{k+1} = f(x_k, u_k) + w_k`, k = 0..T-1.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Trajectory {
+    /// States `x_0..x_T`.
+    pub x: Vec<f64>,
+    /// Controls `u_0..u_{T-1}`.
+    pub u: Vec<f64>,
+    /// Stage costs `g(x_k, u_k)`; the terminal cost is `cost - sum(stage_cost)`.
+    pub stage_cost: Vec<f64>,
+    /// Wall time of each controller call, seconds.
+    pub step_time: Vec<f64>,
+    /// `C = sum_k g(x_k, u_k) + gN(x_T)`.
+    pub cost: f64,
+}
+
+/// Runs `controller` in closed loop from `x0` for `noise.len()` steps with the
+/// given noise realisation `w_k` (already scaled by sigma).
+///
+/// Fails only if a state or cost becomes non-finite (the controllers return
+/// finite controls, so this means the plant itself blew up).
+pub fn closed_loop(controller: &mut dyn Controller, x0: f64, noise: &[f64]) -> Result<Trajectory> {
+    let mut traj = Trajectory {
+        x: Vec::with_capacity(noise.len() + 1),
+        u: Vec::with_capacity(noise.len()),
+        stage_cost: Vec::with_capacity(noise.len()),
+        step_time: Vec::with_capacity(noise.len()),
+        cost: 0.0,
+    };
+    traj.cost = run(controller, x0, noise, |step| {
+        traj.x.push(step.x);
+        traj.u.push(step.u);
+        traj.stage_cost.push(step.stage_cost);
+        traj.step_time.push(step.seconds);
+    })?;
+    traj.x.push(final_state(controller, &traj, noise));
+    Ok(traj)
+}
+
+fn final_state(controller: &dyn Controller, traj: &Trajectory, noise: &[f64]) -> f64 {
+    match (traj.x.last(), traj.u.last(), noise.last()) {
+        (Some(&x), Some(&u), Some(&w)) => controller.problem().plant.f(x, u) + w,
+        _ => f64::NAN,
+    }
+}
+
+/// One step of a closed-loop run, as seen by an observer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    /// Step index k.
+    pub k: usize,
+    /// Measured state `x_k`.
+    pub x: f64,
+    /// Applied control `u_k`.
+    pub u: f64,
+    /// `g(x_k, u_k)`.
+    pub stage_cost: f64,
+    /// Wall time of the controller call, seconds.
+    pub seconds: f64,
+    /// The controller's value estimate at `x_k`, if it has one.
+    pub value: Option<f64>,
+}
+
+/// Runs the closed loop, handing every step to `on_step`, and returns the run
+/// cost. Allocates nothing itself (the controllers' workspaces exist).
+pub fn run(
+    controller: &mut dyn Controller,
+    x0: f64,
+    noise: &[f64],
+    mut on_step: impl FnMut(Step),
+) -> Result<f64> {
+    if !x0.is_finite() {
+        return Err(Error::invalid("x0", format!("{x0} (must be finite)")));
+    }
+    let problem = *controller.problem();
+    let mut x = x0;
+    let mut total = 0.0;
+    for (k, &w) in noise.iter().enumerate() {
+        let t0 = Instant::now();
+        let d = controller.decide(x);
+        let seconds = t0.elapsed().as_secs_f64();
+        let g = problem.cost.stage(x, d.u);
+        on_step(Step {
+            k,
+            x,
+            u: d.u,
+            stage_cost: g,
+            seconds,
+            value: d.value,
+        });
+        total += g;
+        x = problem.plant.f(x, d.u) + w;
+        if !(x.is_finite() && total.is_finite()) {
+            return Err(Error::Numerical(format!(
+                "{}: state or cost became non-finite at step {k}",
+                controller.name()
+            )));
+        }
+    }
+    Ok(total + problem.cost.terminal(x))
+}

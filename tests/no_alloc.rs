@@ -1,0 +1,60 @@
+//! An MPC step allocates nothing after the first (every controller holds its
+//! workspace). Checked with a counting global allocator, per thread.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use mpclab::controller::ControllerKind;
+use mpclab::problem::{Plant, Problem};
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|a| a.get())
+}
+
+#[test]
+fn an_mpc_step_allocates_nothing_after_the_first() {
+    for (plant, sigma) in [(Plant::Sine, 0.2), (Plant::ShiftedSine, 3.0)] {
+        let problem = Problem::thesis(plant, sigma).unwrap();
+        let grid = plant.x0_grid();
+        for kind in ControllerKind::ALL {
+            let mut c = kind.build(&problem);
+            c.decide(grid[0]);
+            let before = allocations();
+            for &x in &grid {
+                std::hint::black_box(c.decide(x));
+            }
+            // Far states too, where init halves steps or falls back.
+            for x in [-30.0, 2.5, 17.0] {
+                std::hint::black_box(c.decide(x));
+            }
+            let n = allocations() - before;
+            assert_eq!(
+                n, 0,
+                "{kind} on {plant}/{sigma}: {n} allocations in 14 calls"
+            );
+        }
+    }
+}
