@@ -146,9 +146,10 @@ impl Cost {
     }
 }
 
-/// The largest horizon accepted (the algorithms are O(N) to O(N^3) in it; the
-/// thesis uses 5).
-pub const MAX_HORIZON: usize = 30;
+/// The largest horizon accepted. The thesis uses 5; `init`'s Newton kernel is
+/// specialised at compile time for every horizon up to this one (so its small
+/// loops unroll), and the algorithms are O(N) to O(N^3) in it.
+pub const MAX_HORIZON: usize = 12;
 
 /// One stochastic N-step problem: plant, cost, noise level and horizon.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -3,7 +3,9 @@
 //!
 //! Stage-k states: 202 points spaced uniformly on `[min G_k^ext, max G_k^ext]`
 //! (at k = 0 only the measured state). Candidate successors of a state: the
-//! stage-(k+1) points inside `[min G_{k+1}^init, max G_{k+1}^init]`, each
+//! stage-(k+1) points inside `[min G_{k+1}^init, max G_{k+1}^init]` (up to
+//! 1e-9 of the spacing, so that bounds that are grid points in exact
+//! arithmetic count as inside whichever way they round), each
 //! reached by `u = s - f0(x)`. `E[J_{k+1}]` at a successor s is the sum of
 //! `J_{k+1}` over the stage-(k+1) points weighted with the Gaussian mass of
 //! each point's cell (midpoint cells, outer cells to +-inf) centred at s.
@@ -18,7 +20,7 @@
 use super::grid::{AdaptiveGrid, EXT_POINTS, INIT_POINTS};
 use super::init::Init;
 use super::{better, Controller, Decision, Fallbacks};
-use crate::math::gauss;
+use crate::math::{gauss, linalg};
 use crate::problem::Problem;
 
 /// States per stage.
@@ -35,9 +37,12 @@ pub struct Dp202 {
     cur_pts: Vec<f64>,
     next_val: Vec<f64>,
     cur_val: Vec<f64>,
-    /// Interior cell mass by |l - j| and tail mass by distance to the border.
-    interior: Vec<f64>,
+    /// Cell mass by index offset (`kernel[POINTS - 1 + d]`), and the tail
+    /// mass beyond a border cell by distance to it.
+    kernel: Vec<f64>,
     tail: Vec<f64>,
+    /// Candidate values of one state.
+    vals: Vec<f64>,
     /// `E[J_{k+1}]` per candidate successor.
     expect: Vec<f64>,
     fallbacks: u64,
@@ -55,8 +60,9 @@ impl Dp202 {
             cur_pts: vec![0.0; POINTS],
             next_val: vec![0.0; POINTS],
             cur_val: vec![0.0; POINTS],
-            interior: vec![0.0; POINTS],
+            kernel: vec![0.0; 2 * POINTS - 1],
             tail: vec![0.0; POINTS],
+            vals: vec![0.0; POINTS],
             expect: vec![0.0; POINTS],
             fallbacks: 0,
         }
@@ -71,26 +77,30 @@ impl Dp202 {
         }
         let last = POINTS - 1;
         for k in (0..n).rev() {
-            // Masses for the uniform stage-(k+1) grid of spacing h.
-            for d in 0..POINTS {
-                let df = d as f64;
-                self.interior[d] = gauss::interval_mass(0.0, sigma, (df - 0.5) * h, (df + 0.5) * h);
-                self.tail[d] = gauss::normal_sf((df - 0.5) * h / sigma);
+            // Masses for the uniform stage-(k+1) grid of spacing h: kernel[last + d]
+            // is the mass of the cell at index offset d, tail[d] the mass beyond
+            // the border cell seen from distance d.
+            gauss::uniform_cell_kernel(h / sigma, &mut self.kernel[last..], &mut self.tail);
+            for d in 1..POINTS {
+                self.kernel[last - d] = self.kernel[last + d];
             }
             let init = self.grid.init(k + 1);
             let (slo, shi) = (init[0], init[INIT_POINTS - 1]);
-            let jlo = self.next_pts.iter().position(|&s| s >= slo)?;
-            let jhi = self.next_pts.iter().rposition(|&s| s <= shi)?;
+            // Inside up to rounding: at stage 1 the variance is exactly sigma^2 and the
+            // G^init bounds fall exactly on points 67 and 134 in exact arithmetic.
+            let eps = 1e-9 * h;
+            let jlo = self.next_pts.iter().position(|&s| s >= slo - eps)?;
+            let jhi = self.next_pts.iter().rposition(|&s| s <= shi + eps)?;
             if jlo > jhi {
                 return None;
             }
+            let interior = &self.next_val[1..last];
             for j in jlo..=jhi {
-                let mut e =
-                    self.tail[j] * self.next_val[0] + self.tail[last - j] * self.next_val[last];
-                for l in 1..last {
-                    e += self.interior[l.abs_diff(j)] * self.next_val[l];
-                }
-                self.expect[j] = e;
+                // Cells 1..last-1 seen from j: offsets 1-j ..= last-1-j.
+                let window = &self.kernel[last + 1 - j..2 * last - j];
+                self.expect[j] = self.tail[j] * self.next_val[0]
+                    + self.tail[last - j] * self.next_val[last]
+                    + linalg::dot(window, interior);
             }
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
@@ -98,18 +108,32 @@ impl Dp202 {
                 h = stage_points(&self.grid, k, &mut self.cur_pts);
                 &self.cur_pts
             };
+            let succ = &self.next_pts[jlo..=jhi];
+            let expect = &self.expect[jlo..=jhi];
+            let vals = &mut self.vals[..succ.len()];
             for (i, &xi) in states.iter().enumerate() {
                 let drift = plant.f0(xi);
-                let (mut best_v, mut best_u) = (f64::INFINITY, f64::NAN);
-                for j in jlo..=jhi {
-                    let u = self.next_pts[j] - drift;
-                    let v = cost.stage(xi, u) + self.expect[j];
-                    if better(v, u, best_v, best_u) {
-                        (best_v, best_u) = (v, u);
+                // Values first (a branch-free loop), then the minimum with its ties.
+                for t in 0..vals.len() {
+                    vals[t] = cost.stage(xi, succ[t] - drift) + expect[t];
+                }
+                let mut best_v = f64::INFINITY;
+                for &v in vals.iter() {
+                    if v < best_v {
+                        best_v = v;
                     }
                 }
                 if !best_v.is_finite() {
                     return None;
+                }
+                let mut best_u = f64::NAN;
+                for (&v, &s) in vals.iter().zip(succ) {
+                    if v == best_v {
+                        let u = s - drift;
+                        if better(v, u, best_v, best_u) || best_u.is_nan() {
+                            best_u = u;
+                        }
+                    }
                 }
                 if k == 0 {
                     return Some((best_u, best_v));

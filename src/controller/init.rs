@@ -27,9 +27,9 @@
 use serde::Serialize;
 
 use super::{Controller, Decision, Fallbacks};
-use crate::math::linalg::QrSolver;
-use crate::math::riccati;
+use crate::math::{linalg, riccati};
 use crate::problem::Problem;
+use crate::problem::MAX_HORIZON;
 
 /// Newton tolerance on `||F||` (Algorithm 7, `tolF`).
 pub const TOL: f64 = 1e-8;
@@ -62,34 +62,46 @@ pub struct InitStats {
 pub struct Init {
     problem: Problem,
     /// LQ gains of the gamma = 0 problem (depend on a and N only).
-    lq_gains: Vec<f64>,
-    u: Vec<f64>,
-    x: Vec<f64>,
-    p: Vec<f64>,
-    /// `d f_gamma / dx` and `d^2 f_gamma / dx^2` along the propagation.
-    phi: Vec<f64>,
-    psi: Vec<f64>,
-    residual: Vec<f64>,
-    jac: Vec<f64>,
-    /// `d x_k / d u_j`, row k, (N+1) x N.
-    sens: Vec<f64>,
-    /// `d p_k / d u_j`, row k, (N+1) x N.
-    dcost: Vec<f64>,
+    lq_gains: [f64; MAX_HORIZON],
+    /// The current control sequence (first N entries).
+    u: [f64; MAX_HORIZON],
     /// Saved U per halving depth.
-    saved: Vec<f64>,
-    qr: QrSolver,
+    saved: [[f64; MAX_HORIZON]; MAX_HALVINGS + 1],
     fallback: GlobalMinimiser,
     value: Option<f64>,
     stats: InitStats,
 }
 
+/// Calls `$f::<N>(args)` with the problem's horizon as a compile-time constant.
+macro_rules! with_horizon {
+    ($n:expr, $f:ident($($arg:expr),*)) => {
+        match $n {
+            1 => $f::<1>($($arg),*),
+            2 => $f::<2>($($arg),*),
+            3 => $f::<3>($($arg),*),
+            4 => $f::<4>($($arg),*),
+            5 => $f::<5>($($arg),*),
+            6 => $f::<6>($($arg),*),
+            7 => $f::<7>($($arg),*),
+            8 => $f::<8>($($arg),*),
+            9 => $f::<9>($($arg),*),
+            10 => $f::<10>($($arg),*),
+            11 => $f::<11>($($arg),*),
+            12 => $f::<12>($($arg),*),
+            n => unreachable!("horizon {n} exceeds MAX_HORIZON = {MAX_HORIZON}"),
+        }
+    };
+}
+
 impl Init {
-    /// Allocates every buffer a call needs (O(N^2) plus the fallback's
-    /// O(N * 401) grid), so that [`Init::solve`] allocates nothing.
+    /// Allocates every buffer a call needs (the fallback's O(N * 401) grid;
+    /// the Newton kernel works on the stack), so that [`Init::solve`]
+    /// allocates nothing.
     pub fn new(problem: &Problem) -> Init {
         let n = problem.horizon;
-        let mut lq_gains = vec![0.0; n];
-        let mut k = vec![0.0; n + 1];
+        assert!((1..=MAX_HORIZON).contains(&n), "horizon {n} out of range");
+        let mut lq_gains = [0.0; MAX_HORIZON];
+        let mut k = [0.0; MAX_HORIZON + 1];
         // gamma = 0: z_{k+1} = z_k + u_k with z = x - c, cost 1/2 sum (z^2 + a u^2) + 1/2 z_N^2.
         riccati::scalar_gains(
             1.0,
@@ -97,23 +109,14 @@ impl Init {
             0.5,
             0.5 * problem.cost.a,
             0.5,
-            &mut lq_gains,
-            &mut k,
+            &mut lq_gains[..n],
+            &mut k[..=n],
         );
         Init {
             problem: *problem,
             lq_gains,
-            u: vec![0.0; n],
-            x: vec![0.0; n + 1],
-            p: vec![0.0; n + 1],
-            phi: vec![0.0; n],
-            psi: vec![0.0; n],
-            residual: vec![0.0; n],
-            jac: vec![0.0; n * n],
-            sens: vec![0.0; (n + 1) * n],
-            dcost: vec![0.0; (n + 1) * n],
-            saved: vec![0.0; (MAX_HALVINGS + 1) * n],
-            qr: QrSolver::new(n),
+            u: [0.0; MAX_HORIZON],
+            saved: [[0.0; MAX_HORIZON]; MAX_HALVINGS + 1],
             fallback: GlobalMinimiser::new(n),
             value: None,
             stats: InitStats::default(),
@@ -132,8 +135,9 @@ impl Init {
             self.stats.global_fallbacks += 1;
             self.global_fallback(x0);
         }
-        self.value = self.approximate_value(x0);
-        &self.u
+        let (value, _) = self.at_solution(x0);
+        self.value = value;
+        self.controls()
     }
 
     /// The approximate value (4.6) at the last solution, if finite.
@@ -143,26 +147,25 @@ impl Init {
 
     /// The last solution `U`.
     pub fn controls(&self) -> &[f64] {
-        &self.u
+        &self.u[..self.problem.horizon]
     }
 
     /// `max_k |a u_k + p_{k+1}|` of the last solution at gamma = 1: the
     /// stationarity residual (4.7).
     pub fn stationarity_residual(&mut self, x0: f64) -> f64 {
-        self.eval(1.0, x0);
-        self.residual.iter().fold(0.0, |m, r| m.max(r.abs()))
+        self.at_solution(x0).1
     }
 
     /// The noise-free N-step cost of the last solution at gamma = 1.
     pub fn deterministic_cost(&self, x0: f64) -> f64 {
-        deterministic_cost(&self.problem, x0, &self.u)
+        deterministic_cost(&self.problem, x0, self.controls())
     }
 
     fn continuation(&mut self, x0: f64) -> bool {
         // gamma = 0: the LQ solution, exact (F = 0 up to rounding).
-        let c = self.problem.cost.c;
-        let mut z = x0 - c;
-        for (u, l) in self.u.iter_mut().zip(&self.lq_gains) {
+        let n = self.problem.horizon;
+        let mut z = x0 - self.problem.cost.c;
+        for (u, l) in self.u[..n].iter_mut().zip(&self.lq_gains) {
             *u = -l * z;
             z += *u;
         }
@@ -179,13 +182,11 @@ impl Init {
 
     /// Moves the solution from gamma = g0 to g1, halving the step on failure.
     fn segment(&mut self, g0: f64, g1: f64, x0: f64, depth: usize) -> bool {
-        let n = self.problem.horizon;
-        let slot = depth * n;
-        self.saved[slot..slot + n].copy_from_slice(&self.u);
+        self.saved[depth] = self.u;
         if self.newton(g1, x0) {
             return true;
         }
-        self.u.copy_from_slice(&self.saved[slot..slot + n]);
+        self.u = self.saved[depth];
         if depth == MAX_HALVINGS {
             return false;
         }
@@ -194,134 +195,197 @@ impl Init {
         self.segment(g0, mid, x0, depth + 1) && self.segment(mid, g1, x0, depth + 1)
     }
 
-    /// Algorithm 7 at homotopy parameter `gamma`, starting from `self.u`.
+    /// Algorithm 7 at homotopy parameter `gamma`, starting from the current U.
     fn newton(&mut self, gamma: f64, x0: f64) -> bool {
-        let mut norm = self.eval(gamma, x0);
-        if !norm.is_finite() {
-            return false;
-        }
-        if norm < TOL {
-            return true;
-        }
-        for _ in 0..MAX_IT {
-            self.jacobian();
-            for r in self.residual.iter_mut() {
-                *r = -*r;
-            }
-            if !self.qr.solve(&mut self.jac, &mut self.residual) {
-                return false;
-            }
-            self.stats.newton_iterations += 1;
-            for (u, d) in self.u.iter_mut().zip(&self.residual) {
-                *u += d;
-            }
-            norm = self.eval(gamma, x0);
-            if !norm.is_finite() {
-                return false;
-            }
-            if norm < TOL {
-                return true;
-            }
-        }
-        false
+        let model = Model::new(&self.problem, gamma, x0);
+        let n = self.problem.horizon;
+        with_horizon!(n, newton_kernel(&model, &mut self.u, &mut self.stats))
     }
 
-    /// Propagates (3.7) under `f_gamma`, runs the costate recursion (3.11),
-    /// (3.12) and fills the residual `F`; returns `||F||`.
-    fn eval(&mut self, gamma: f64, x0: f64) -> f64 {
-        self.stats.residual_evals += 1;
+    /// The approximate value (4.6) and the stationarity residual at gamma = 1.
+    fn at_solution(&mut self, x0: f64) -> (Option<f64>, f64) {
+        let model = Model::new(&self.problem, 1.0, x0);
         let n = self.problem.horizon;
-        let plant = self.problem.plant;
-        let (a, c) = (self.problem.cost.a, self.problem.cost.c);
-        let lin = 1.0 - gamma;
-        self.x[0] = x0;
-        for k in 0..n {
-            let xk = self.x[k];
-            let (s, d1, d2) = plant.f0_derivs(xk);
-            self.phi[k] = gamma * d1 + lin;
-            self.psi[k] = gamma * d2;
-            self.x[k + 1] = gamma * s + lin * xk + self.u[k];
-        }
-        self.p[n] = self.x[n] - c;
-        for k in (0..n).rev() {
-            self.p[k] = (self.x[k] - c) + self.p[k + 1] * self.phi[k];
-        }
-        let mut sq = 0.0;
-        for k in 0..n {
-            let r = a * self.u[k] + self.p[k + 1];
-            self.residual[k] = r;
-            sq += r * r;
-        }
-        sq.sqrt()
-    }
-
-    /// The analytic Jacobian `dF/dU` at the last [`Init::eval`] point.
-    fn jacobian(&mut self) {
-        let n = self.problem.horizon;
-        let a = self.problem.cost.a;
-        // Forward: x_{k+1} = f_gamma(x_k) + u_k  =>  S_{k+1,j} = phi_k S_{k,j} + [j = k].
-        self.sens[..n].fill(0.0);
-        for k in 0..n {
-            for j in 0..n {
-                let prev = self.sens[k * n + j];
-                self.sens[(k + 1) * n + j] = self.phi[k] * prev + if j == k { 1.0 } else { 0.0 };
-            }
-        }
-        // Backward: p_N = x_N - c, p_k = (x_k - c) + p_{k+1} phi_k(x_k).
-        for j in 0..n {
-            self.dcost[n * n + j] = self.sens[n * n + j];
-        }
-        for k in (1..n).rev() {
-            let (phi, psi, pn) = (self.phi[k], self.psi[k], self.p[k + 1]);
-            for j in 0..n {
-                let s = self.sens[k * n + j];
-                self.dcost[k * n + j] = s + self.dcost[(k + 1) * n + j] * phi + pn * psi * s;
-            }
-        }
-        for k in 0..n {
-            for j in 0..n {
-                let diag = if j == k { a } else { 0.0 };
-                self.jac[k * n + j] = diag + self.dcost[(k + 1) * n + j];
-            }
-        }
-    }
-
-    /// (4.6) with the 1/2 convention: `J_0 = sum_k [g(x_k, u_k) + 1/2 sigma^2
-    /// h_{k+1}(x_{k+1})] + gN(x_N)`, where h is the Hessian recursion of
-    /// Theorem 3.3 in scalar form, derived from (3.22)-(3.25) (the printed
-    /// (3.21) drops `H_uu` from the inverse; (3.24) has it):
-    /// `h_N = 1`, `h_k = (1 + p_{k+1} f_xx) + f_x^2 h_{k+1} - (f_x h_{k+1} f_u)^2 / (f_u^2 h_{k+1} + a)`,
-    /// with `f_u = 1` and `H_xu = 0` for these input-affine plants.
-    fn approximate_value(&mut self, x0: f64) -> Option<f64> {
-        self.eval(1.0, x0);
-        let n = self.problem.horizon;
-        let cost = self.problem.cost;
-        let s2 = self.problem.sigma * self.problem.sigma;
-        let mut h = 1.0;
-        let mut total = cost.terminal(self.x[n]);
-        for k in (0..n).rev() {
-            // h here is h_{k+1}, the Hessian at x_{k+1}.
-            total += cost.stage(self.x[k], self.u[k]) + 0.5 * s2 * h;
-            let fx = self.phi[k];
-            let denom = h + cost.a;
-            h = 1.0 + self.p[k + 1] * self.psi[k] + fx * fx * h - (fx * h) * (fx * h) / denom;
-        }
-        total.is_finite().then_some(total)
+        let sigma = self.problem.sigma;
+        with_horizon!(n, value_kernel(&model, &self.u, sigma))
     }
 
     fn global_fallback(&mut self, x0: f64) {
-        self.fallback.solve(&self.problem, x0, &mut self.u);
+        let n = self.problem.horizon;
+        self.fallback.solve(&self.problem, x0, &mut self.u[..n]);
         // Polish to a stationary point near the DP solution; keep it only if it
         // converges and is no worse.
-        let dp_cost = deterministic_cost(&self.problem, x0, &self.u);
-        let n = self.problem.horizon;
-        self.saved[..n].copy_from_slice(&self.u);
-        let polished = self.newton(1.0, x0)
-            && deterministic_cost(&self.problem, x0, &self.u) <= dp_cost + 1e-12;
+        let dp_cost = self.deterministic_cost(x0);
+        let dp_u = self.u;
+        let polished = self.newton(1.0, x0) && self.deterministic_cost(x0) <= dp_cost + 1e-12;
         if !polished {
-            self.u.copy_from_slice(&self.saved[..n]);
+            self.u = dp_u;
         }
     }
+}
+
+/// The homotopy model `f_gamma = gamma f0 + (1 - gamma) x + u` from `x0`,
+/// with the cost's a and c.
+struct Model {
+    plant: crate::problem::Plant,
+    gamma: f64,
+    x0: f64,
+    a: f64,
+    c: f64,
+}
+
+impl Model {
+    fn new(problem: &Problem, gamma: f64, x0: f64) -> Model {
+        Model {
+            plant: problem.plant,
+            gamma,
+            x0,
+            a: problem.cost.a,
+            c: problem.cost.c,
+        }
+    }
+}
+
+/// The noise-free path under U: `x[k] = x_{k+1}`, `p[k] = p_{k+1}`,
+/// `phi[k]`, `psi[k]` = first and second derivative of `f_gamma` at `x_k`,
+/// and the residual `r[k] = F_k = a u_k + p_{k+1}`.
+struct Path<const N: usize> {
+    x: [f64; N],
+    p: [f64; N],
+    phi: [f64; N],
+    psi: [f64; N],
+    r: [f64; N],
+}
+
+// Index loops over fixed-size arrays: they read like the recurrences (3.7),
+// (3.12) and unroll at compile time.
+#[allow(clippy::needless_range_loop)]
+impl<const N: usize> Path<N> {
+    /// Propagates (3.7) under `f_gamma`, runs the costate recursion (3.11),
+    /// (3.12) and forms the residual; returns the path and `||F||`.
+    #[inline(always)]
+    fn eval(m: &Model, u: &[f64; N]) -> (Path<N>, f64) {
+        let lin = 1.0 - m.gamma;
+        let mut path = Path {
+            x: [0.0; N],
+            p: [0.0; N],
+            phi: [0.0; N],
+            psi: [0.0; N],
+            r: [0.0; N],
+        };
+        let mut xk = m.x0;
+        for k in 0..N {
+            let (s, d1, d2) = m.plant.f0_derivs(xk);
+            path.phi[k] = m.gamma * d1 + lin;
+            path.psi[k] = m.gamma * d2;
+            xk = m.gamma * s + lin * xk + u[k];
+            path.x[k] = xk;
+        }
+        path.p[N - 1] = path.x[N - 1] - m.c;
+        for k in (0..N - 1).rev() {
+            path.p[k] = (path.x[k] - m.c) + path.p[k + 1] * path.phi[k + 1];
+        }
+        let mut sq = 0.0;
+        for k in 0..N {
+            let r = m.a * u[k] + path.p[k];
+            path.r[k] = r;
+            sq += r * r;
+        }
+        (path, sq.sqrt())
+    }
+
+    /// The analytic Jacobian `dF/dU`, column-major (`cols[j][k] = dF_k/du_j`).
+    #[inline(always)]
+    fn jacobian(&self, a: f64) -> [[f64; N]; N] {
+        // S[k][j] = d x_{k+1} / d u_j: S[k] = phi_k S[k-1] + e_k (x_0 is fixed).
+        // D[k][j] = d p_{k+1} / d u_j: D[N-1] = S[N-1],
+        // D[k] = S[k] + phi_{k+1} D[k+1] + p_{k+2} psi_{k+1} S[k].
+        let mut s = [[0.0; N]; N];
+        for k in 0..N {
+            for j in 0..k {
+                s[k][j] = self.phi[k] * s[k - 1][j];
+            }
+            s[k][k] = 1.0;
+        }
+        let mut cols = [[0.0; N]; N];
+        let mut d = s[N - 1];
+        for j in 0..N {
+            cols[j][N - 1] = d[j];
+        }
+        for k in (0..N - 1).rev() {
+            let (phi, w) = (self.phi[k + 1], self.p[k + 1] * self.psi[k + 1]);
+            for j in 0..N {
+                d[j] = s[k][j] * (1.0 + w) + phi * d[j];
+                cols[j][k] = d[j];
+            }
+        }
+        for (k, col) in cols.iter_mut().enumerate() {
+            col[k] += a;
+        }
+        cols
+    }
+}
+
+/// Algorithm 7 for horizon `N` on `u[..N]`.
+fn newton_kernel<const N: usize>(
+    m: &Model,
+    u_all: &mut [f64; MAX_HORIZON],
+    stats: &mut InitStats,
+) -> bool {
+    let mut u = [0.0; N];
+    u.copy_from_slice(&u_all[..N]);
+    let (mut path, mut norm) = Path::<N>::eval(m, &u);
+    stats.residual_evals += 1;
+    let mut converged = norm < TOL;
+    let mut it = 0;
+    while norm.is_finite() && !converged && it < MAX_IT {
+        let mut cols = path.jacobian(m.a);
+        let mut step = path.r.map(|r| -r);
+        if !linalg::solve_fixed(&mut cols, &mut step) {
+            break;
+        }
+        it += 1;
+        for (uk, dk) in u.iter_mut().zip(&step) {
+            *uk += dk;
+        }
+        (path, norm) = Path::<N>::eval(m, &u);
+        stats.residual_evals += 1;
+        converged = norm < TOL;
+    }
+    stats.newton_iterations += it as u64;
+    u_all[..N].copy_from_slice(&u);
+    converged
+}
+
+/// (4.6) with the 1/2 convention: `J_0 = sum_k [g(x_k, u_k) + 1/2 sigma^2
+/// h_{k+1}(x_{k+1})] + gN(x_N)`, where h is the Hessian recursion of
+/// Theorem 3.3 in scalar form, derived from (3.22)-(3.25) (the printed
+/// (3.21) drops `H_uu` from the inverse; (3.24) has it):
+/// `h_N = 1`, `h_k = (1 + p_{k+1} f_xx) + f_x^2 h_{k+1} - (f_x h_{k+1} f_u)^2 / (f_u^2 h_{k+1} + a)`,
+/// with `f_u = 1` and `H_xu = 0` for these input-affine plants.
+/// Also returns `max_k |F_k|`, the stationarity residual.
+fn value_kernel<const N: usize>(
+    m: &Model,
+    u_all: &[f64; MAX_HORIZON],
+    sigma: f64,
+) -> (Option<f64>, f64) {
+    let mut u = [0.0; N];
+    u.copy_from_slice(&u_all[..N]);
+    let (path, _) = Path::<N>::eval(m, &u);
+    let residual = path.r.iter().fold(0.0_f64, |acc, r| acc.max(r.abs()));
+    let s2 = sigma * sigma;
+    let (a, c) = (m.a, m.c);
+    let stage = |x: f64, u: f64| 0.5 * ((x - c) * (x - c) + a * u * u);
+    let mut h = 1.0;
+    let mut total = 0.5 * (path.x[N - 1] - c) * (path.x[N - 1] - c);
+    for k in (0..N).rev() {
+        // h is h_{k+1} here, the Hessian at x_{k+1}.
+        let xk = if k == 0 { m.x0 } else { path.x[k - 1] };
+        total += stage(xk, u[k]) + 0.5 * s2 * h;
+        let fx = path.phi[k];
+        h = 1.0 + path.p[k] * path.psi[k] + fx * fx * h - (fx * h) * (fx * h) / (h + a);
+    }
+    (total.is_finite().then_some(total), residual)
 }
 
 /// The noise-free N-step cost `sum g(x_k, u_k) + gN(x_N)` of `u` from `x0`.
@@ -431,7 +495,7 @@ impl Controller for Init {
     }
 
     fn plan(&self) -> Option<&[f64]> {
-        Some(&self.u)
+        Some(self.controls())
     }
 
     fn fallbacks(&self) -> Fallbacks {

@@ -88,15 +88,9 @@ impl StaticTable {
         }
         // Discretised Gaussian (F.4): mass of the cell at offset d, and the
         // tail beyond the border cell at distance d from it.
-        let interior: Vec<f64> = (0..STATES)
-            .map(|d| {
-                let df = d as f64;
-                gauss::interval_mass(0.0, sigma, (df - 0.5) * dx, (df + 0.5) * dx)
-            })
-            .collect();
-        let tail: Vec<f64> = (0..STATES)
-            .map(|d| gauss::normal_sf((d as f64 - 0.5) * dx / sigma))
-            .collect();
+        let mut interior = vec![0.0; STATES];
+        let mut tail = vec![0.0; STATES];
+        gauss::uniform_cell_kernel(dx / sigma, &mut interior, &mut tail);
         let last = STATES - 1;
         let mut j_next: Vec<f64> = xs.iter().map(|&x| cost.terminal(x)).collect();
         let mut j_cur = vec![0.0; STATES];

@@ -91,6 +91,37 @@ pub fn interval_mass(mean: f64, sd: f64, a: f64, b: f64) -> f64 {
     pa.mass_to(&pb)
 }
 
+/// The cell masses of a uniform grid seen from one of its points, by index offset: with
+/// `r = spacing / sd`, `interior[d]` is the standard normal mass of `[(d - 1/2) r, (d + 1/2) r]`
+/// and `tail[d]` the mass above `(d - 1/2) r` (what a border cell at distance d collects,
+/// its own half cell and everything beyond). One `erfc` per cell boundary, shared by the two
+/// cells that meet there (the interior masses are differences of upper tails, accurate far
+/// out). `interior` and `tail` must have the same length.
+pub fn uniform_cell_kernel(r: f64, interior: &mut [f64], tail: &mut [f64]) {
+    assert_eq!(
+        interior.len(),
+        tail.len(),
+        "uniform_cell_kernel: length mismatch"
+    );
+    let n = tail.len();
+    if n == 0 {
+        return;
+    }
+    for (d, t) in tail.iter_mut().enumerate() {
+        *t = normal_sf((d as f64 - 0.5) * r);
+    }
+    // The centre cell is symmetric: erf avoids 1 - 2 Q(r/2) losing digits when r is small.
+    interior[0] = libm::erf(0.5 * r * std::f64::consts::FRAC_1_SQRT_2);
+    for d in 1..n {
+        let next = if d + 1 < n {
+            tail[d + 1]
+        } else {
+            normal_sf((d as f64 + 0.5) * r)
+        };
+        interior[d] = tail[d] - next;
+    }
+}
+
 /// Gaussian mass of each point's cell, for sorted `points`: the cell of `points[i]` is bounded by
 /// the midpoints to its neighbours, the first cell extends to `-inf` and the last to `+inf`, so the
 /// masses sum to one. A single point gets mass 1. Writes `out[i]`; no allocation
@@ -309,5 +340,29 @@ mod tests {
         assert!(rel(z[2], 3f64.sqrt()) < 1e-15);
         assert!(rel(w[1], 2.0 / 3.0) < 1e-15);
         assert_eq!(gauss_hermite(0), (vec![], vec![]));
+    }
+
+    #[test]
+    fn uniform_kernel_matches_interval_masses() {
+        for r in [1e-3, 0.05, 0.7, 3.0] {
+            let mut interior = [0.0; 40];
+            let mut tail = [0.0; 40];
+            uniform_cell_kernel(r, &mut interior, &mut tail);
+            for d in 0..40 {
+                let df = d as f64;
+                let m = interval_mass(0.0, 1.0, (df - 0.5) * r, (df + 0.5) * r);
+                let t = interval_mass(0.0, 1.0, (df - 0.5) * r, f64::INFINITY);
+                assert!(
+                    (interior[d] - m).abs() <= 1e-12 * m + 1e-300,
+                    "r={r} d={d}: {} vs {m}",
+                    interior[d]
+                );
+                assert!((tail[d] - t).abs() <= 1e-12 * t + 1e-300, "r={r} d={d}");
+            }
+            // a whole line of cells holds all the mass
+            let total =
+                interior[0] + 2.0 * interior[1..].iter().sum::<f64>() + 2.0 * normal_sf(39.5 * r);
+            assert!((total - 1.0).abs() < 1e-12, "r={r}: {total}");
+        }
     }
 }

@@ -103,7 +103,10 @@ impl QrSolver {
         }
 
         let rmax = rdiag.iter().fold(0.0_f64, |m, r| m.max(r.abs()));
-        if !rmax.is_finite() || rmax == 0.0 || rdiag.iter().any(|r| r.is_nan() || r.abs() <= 1e-14 * rmax) {
+        if !rmax.is_finite()
+            || rmax == 0.0
+            || rdiag.iter().any(|r| r.is_nan() || r.abs() <= 1e-14 * rmax)
+        {
             return false;
         }
         // Back substitution R x = Q'b, column-oriented: R[i][k] = cols[k * n + i].
@@ -118,6 +121,96 @@ impl QrSolver {
         a.copy_from_slice(cols);
         b.iter().all(|x| x.is_finite())
     }
+}
+
+/// The same Householder QR solve for a compile-time size `N`, on a column-major matrix
+/// (`cols[j][i]` is row i of column j), everything on the stack.
+///
+/// This is the hot path of `init`'s Newton steps: with `N` known the many short loops of
+/// a 5 x 5 solve unroll, several times faster than [`QrSolver::solve`]. Overwrites
+/// `cols` with the factors and `b` with the solution; `false` under the same conditions.
+#[inline]
+pub fn solve_fixed<const N: usize>(cols: &mut [[f64; N]; N], b: &mut [f64; N]) -> bool {
+    let mut rdiag = [0.0; N];
+    for k in 0..N {
+        let (done, rest) = cols.split_at_mut(k + 1);
+        let v = &mut done[k];
+        let mut scale = 0.0_f64;
+        let mut ss = 0.0;
+        for &x in &v[k..] {
+            scale = scale.max(x.abs());
+            ss += x * x;
+        }
+        if !scale.is_finite() {
+            return false;
+        }
+        if scale == 0.0 {
+            continue;
+        }
+        if !ss.is_normal() || !ss.is_finite() {
+            let inv = 1.0 / scale;
+            ss = v[k..].iter().map(|x| (x * inv) * (x * inv)).sum::<f64>() * scale * scale;
+        }
+        let norm = ss.sqrt();
+        let x0 = v[k];
+        let alpha = -norm.copysign(x0);
+        v[k] = x0 - alpha;
+        let inv_beta = 1.0 / (norm * (norm + x0.abs()));
+        rdiag[k] = alpha;
+        for col in rest.iter_mut() {
+            let mut w = 0.0;
+            for i in k..N {
+                w += v[i] * col[i];
+            }
+            w *= inv_beta;
+            for i in k..N {
+                col[i] -= v[i] * w;
+            }
+        }
+        let mut w = 0.0;
+        for i in k..N {
+            w += v[i] * b[i];
+        }
+        w *= inv_beta;
+        for i in k..N {
+            b[i] -= v[i] * w;
+        }
+    }
+    let rmax = rdiag.iter().fold(0.0_f64, |m, r| m.max(r.abs()));
+    if !rmax.is_finite()
+        || rmax == 0.0
+        || rdiag.iter().any(|r| r.is_nan() || r.abs() <= 1e-14 * rmax)
+    {
+        return false;
+    }
+    for k in (0..N).rev() {
+        let xk = b[k] / rdiag[k];
+        b[k] = xk;
+        for i in 0..k {
+            b[i] -= cols[k][i] * xk;
+        }
+    }
+    b.iter().all(|x| x.is_finite())
+}
+
+/// Dot product with four independent accumulators, so the compiler can keep
+/// several multiply-adds in flight (a single running sum serialises them).
+#[inline]
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len(), "dot: length mismatch");
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..4 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]
@@ -226,6 +319,65 @@ mod tests {
         #[test]
         fn random_systems(n in 1usize..12, seed in 1u64..u64::MAX) {
             check_against_lu(n, seed);
+        }
+    }
+
+    fn check_fixed<const N: usize>(seed: u64) {
+        let mut rng = Rng(seed | 1);
+        let shift = 2.0 + (N as f64).sqrt();
+        let a: Vec<f64> = (0..N * N)
+            .map(|i| rng.next() + if i % (N + 1) == 0 { shift } else { 0.0 })
+            .collect();
+        let b: Vec<f64> = (0..N).map(|_| rng.next()).collect();
+        let mut cols = [[0.0; N]; N];
+        for i in 0..N {
+            for j in 0..N {
+                cols[j][i] = a[i * N + j];
+            }
+        }
+        let mut x = [0.0; N];
+        x.copy_from_slice(&b);
+        assert!(solve_fixed(&mut cols, &mut x));
+        let (mut ad, mut bd) = (a.clone(), b.clone());
+        assert!(QrSolver::new(N).solve(&mut ad, &mut bd));
+        for i in 0..N {
+            assert!(
+                (x[i] - bd[i]).abs() < 1e-12 * (1.0 + bd[i].abs()),
+                "N={N} i={i}: {} vs {}",
+                x[i],
+                bd[i]
+            );
+            // and the residual of the original system
+            let r: f64 = (0..N).map(|j| a[i * N + j] * x[j]).sum::<f64>() - b[i];
+            assert!(r.abs() < 1e-12, "N={N}: residual {r}");
+        }
+    }
+
+    #[test]
+    fn fixed_size_matches_the_general_solver() {
+        for seed in 1..50 {
+            check_fixed::<1>(seed);
+            check_fixed::<2>(seed);
+            check_fixed::<5>(seed);
+            check_fixed::<8>(seed);
+            check_fixed::<12>(seed);
+        }
+        let mut sing = [[1.0, 2.0], [2.0, 4.0]];
+        assert!(!solve_fixed(&mut sing, &mut [1.0, 1.0]));
+        let mut nan = [[f64::NAN, 0.0], [0.0, 1.0]];
+        assert!(!solve_fixed(&mut nan, &mut [1.0, 1.0]));
+    }
+
+    #[test]
+    fn dot_matches_the_naive_sum() {
+        for n in 0..23 {
+            let a: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).sin()).collect();
+            let b: Vec<f64> = (0..n).map(|i| 1.0 + i as f64).collect();
+            let naive: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            assert!(
+                (dot(&a, &b) - naive).abs() < 1e-12 * (1.0 + naive.abs()),
+                "n={n}"
+            );
         }
     }
 }

@@ -278,6 +278,11 @@ impl CubicSpline {
             } else {
                 hi.min(self.breaks[i + 1])
             } - base;
+            // The piece's left knot is a candidate too: a stationary point that sits on a
+            // knot (symmetric data put one there) can round to just outside both pieces.
+            if t_lo <= 0.0 && 0.0 <= t_hi {
+                consider(base, c[0]);
+            }
             let (a, b, cc) = (3.0 * c[3], 2.0 * c[2], c[1]);
             let disc = b * b - 4.0 * a * cc;
             if disc < 0.0 {
@@ -816,5 +821,34 @@ mod tests {
             let want = sp.gaussian_integral(mean, sd, mean - 40.0 * sd, mean + 40.0 * sd);
             prop_assert!((whole - want).abs() <= 1e-12 * want.abs().max(1.0));
         }
+    }
+
+    #[test]
+    fn minimum_on_a_knot_is_found() {
+        // Regression: symmetric data with the minimum exactly at the centre knot.
+        // The derivative roots of both neighbouring pieces round to just outside
+        // them; the knot itself must still be a candidate.
+        let u = [
+            -0.7851230388654495,
+            -0.39256151943272477,
+            -0.19628075971636239,
+            0.0,
+            0.19628075971636239,
+            0.39256151943272477,
+            0.7851230388654495,
+        ];
+        let v = [
+            1.5122202484389935,
+            0.6679307323779686,
+            0.24686305030647016,
+            0.0691979052114873,
+            0.24686305030647016,
+            0.6679307323779686,
+            1.5122202484389935,
+        ];
+        let mut s = CubicSpline::new();
+        s.fit(&u, &v).unwrap();
+        let (x, m) = s.minimum_on(u[0], u[6]);
+        assert!(x.abs() < 1e-9 && (m - v[3]).abs() < 1e-12, "({x}, {m})");
     }
 }

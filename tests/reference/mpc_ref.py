@@ -28,6 +28,27 @@ Controllers: init, spline, spline-ut, spline-ut-scaled, dp11, dp202, static.
 
 Conventions (SPEC section 1): f(x,u) = f0(x) + u, g = 1/2((x-c)^2 + a u^2),
 gN = 1/2 (x-c)^2, w ~ N(0, sigma^2).
+
+Readings taken where SPEC/thesis leave room (also noted at the code):
+* init: gamma_i = i/100 exactly; ||.|| is the 2-norm; a Newton step "fails"
+  after 20 iterations without ||F|| < 1e-8, on a non-finite iterate or a
+  singular R.  `fallbacks` = halvings + global_fallbacks (both are also given
+  separately): `halvings` counts failed steps that were split in two,
+  `global_fallbacks` continuations abandoned for the global minimiser.
+* value (4.6): the Hessian recursion uses (3.24) with H_uu = a inside the
+  inverse (the printed (3.21) drops it).
+* G_k^init: on an exact distance tie the first (lowest) index of P_k is the
+  one replaced.  E_j integrates over [min G_{k+1}^ext, max G_{k+1}^ext] (SPEC;
+  the thesis' F.2.3 writes G_k^ext).
+* dp11: ties -> first minimum (smallest u).  dp202: candidate successors are
+  the stage-(k+1) points inside [min, max] of G_{k+1}^init INCLUSIVE with a
+  1e-9-spacing tolerance (at stage 1 two points lie exactly on the bounds);
+  ties -> smallest |u|, then smallest u (exact comparisons).  static: cells
+  bounded by midpoints, outer cells to +-inf; nearest point by
+  floor((v - x_min)/d + 1/2) clamped; ties -> first minimum (MATLAB's min).
+* Discrete controllers also report `margin` (relative gap to the best other
+  control) and `near_ties` (all controls within 1e-9 relative of the
+  minimum); the spline family reports `local_minima` of the final V-spline.
 """
 
 import argparse
@@ -160,20 +181,20 @@ def residual(prob, x0, U, gamma, stats_=None):
     for k in range(N):
         x = xs[k]
         xs[k + 1] = gamma * pl.f0_s(x) + (1.0 - gamma) * x + U[k]
-    F = np.empty(N)
+    F = [0.0] * N
     p = xs[N] - c
     for k in range(N - 1, -1, -1):
         F[k] = a * U[k] + p  # uses p_{k+1}
         x = xs[k]
         p = (x - c) + p * (gamma * pl.df0_s(x) + 1.0 - gamma)
-    return F
+    return np.array(F)
 
 
 def newton(prob, x0, U_init, gamma, st):
     """Algorithm 7: check ||F|| < tolF first, then at most MaxIt iterations of
     forward-finite-difference Jacobian, QR, update.  Returns (U, converged)."""
     U = np.array(U_init, dtype=float)
-    F = residual(prob, x0, U, gamma, st)
+    F = residual(prob, x0, U.tolist(), gamma, st)
     if np.linalg.norm(F) < NEWTON_TOL:
         return U, True
     N = prob.N
@@ -182,7 +203,7 @@ def newton(prob, x0, U_init, gamma, st):
         Jac = np.empty((N, N))
         for j in range(N):
             h = SQRT_EPS * max(1.0, abs(U[j]))
-            Uh = U.copy()
+            Uh = U.tolist()
             Uh[j] += h
             h = Uh[j] - U[j]  # the step actually taken (exactly representable)
             Jac[:, j] = (residual(prob, x0, Uh, gamma, st) - F) / h
@@ -194,7 +215,7 @@ def newton(prob, x0, U_init, gamma, st):
         except np.linalg.LinAlgError:
             return U, False
         U = U + du
-        F = residual(prob, x0, U, gamma, st)
+        F = residual(prob, x0, U.tolist(), gamma, st)
         if not (np.all(np.isfinite(U)) and np.all(np.isfinite(F))):
             return U, False
         if np.linalg.norm(F) < NEWTON_TOL:
