@@ -14,6 +14,75 @@ use mpclab::Error;
 pub struct Cli {
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Options of the live dashboard (used when no command is given).
+    #[command(flatten)]
+    pub tui: TuiArgs,
+}
+
+/// The dashboard's options: `mpclab [OPTIONS]` with no command opens it.
+#[derive(Debug, Args, Clone)]
+pub struct TuiArgs {
+    #[command(flatten)]
+    pub problem: ProblemArgs,
+    /// Initial state of every episode [default: -1 for sine, -10 for shifted-sine].
+    #[arg(long, allow_negative_numbers = true)]
+    pub x0: Option<f64>,
+    /// Seed of the common random numbers.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Controllers shown at start: a comma-separated list or `all`.
+    #[arg(long, default_value = "all")]
+    pub controllers: String,
+    /// Closed-loop steps per episode.
+    #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
+    pub steps: usize,
+}
+
+impl TuiArgs {
+    /// The validated dashboard options.
+    pub fn options(&self) -> Result<mpclab::tui::TuiOptions, Error> {
+        let problem = self.problem.problem()?;
+        let x0 = self.x0.unwrap_or(match problem.plant {
+            Plant::Sine => -1.0,
+            Plant::ShiftedSine => -10.0,
+        });
+        if !x0.is_finite() {
+            return Err(Error::invalid("x0", format!("{x0} (must be finite)")));
+        }
+        if self.steps == 0 || self.steps > 10_000 {
+            return Err(Error::invalid(
+                "steps",
+                format!("{} (must be between 1 and 10000)", self.steps),
+            ));
+        }
+        Ok(mpclab::tui::TuiOptions {
+            problem,
+            x0,
+            seed: self.seed,
+            controllers: parse_controllers(&self.controllers)?,
+            steps: self.steps,
+        })
+    }
+}
+
+/// Parses `all` or a comma-separated list of controller names (no duplicates,
+/// not empty), in the order given.
+pub fn parse_controllers(list: &str) -> Result<Vec<ControllerKind>, Error> {
+    if list.trim() == "all" {
+        return Ok(ControllerKind::ALL.to_vec());
+    }
+    let mut out: Vec<ControllerKind> = Vec::new();
+    for name in list.split(',').map(str::trim) {
+        if name.is_empty() {
+            return Err(Error::invalid("controllers", format!("'{list}' has an empty name")));
+        }
+        let kind = ControllerKind::from_name(name)?;
+        if out.contains(&kind) {
+            return Err(Error::invalid("controllers", format!("'{name}' is listed twice")));
+        }
+        out.push(kind);
+    }
+    Ok(out)
 }
 
 #[derive(Debug, Subcommand)]
@@ -37,7 +106,7 @@ pub struct ProblemArgs {
     /// Target state c.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub c: f64,
-    /// MPC horizon N (1..=30).
+    /// MPC horizon N (1..=12).
     #[arg(long, default_value_t = 5)]
     pub horizon: usize,
 }

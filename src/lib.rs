@@ -25,6 +25,7 @@ pub mod error;
 pub mod math;
 pub mod problem;
 pub mod sim;
+pub mod tui;
 
 pub use controller::{Controller, ControllerKind, Decision, Fallbacks};
 pub use error::{Error, Result};

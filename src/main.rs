@@ -4,7 +4,7 @@ mod cli;
 
 use std::process::ExitCode;
 
-use clap::{CommandFactory, Parser};
+use clap::Parser;
 
 use mpclab::Error;
 
@@ -12,15 +12,7 @@ fn main() -> ExitCode {
     let args = cli::Cli::parse();
     let result = match &args.command {
         Some(cli::Command::Control(c)) => cli::control(c),
-        None => {
-            // The live dashboard (issue 4) is not built yet; say so plainly.
-            eprintln!(
-                "mpclab: the live dashboard is not available in this build yet.\n\
-                 Use a subcommand, e.g. `mpclab control --plant sine --sigma 0.2 --controller spline --x=-1`.\n"
-            );
-            let _ = cli::Cli::command().print_help();
-            return ExitCode::from(2);
-        }
+        None => args.tui.options().and_then(mpclab::tui::run),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,6 +9,7 @@ mod dp11;
 mod dp202;
 pub mod grid;
 pub mod init;
+pub mod opt;
 mod spline;
 pub mod static_dp;
 
