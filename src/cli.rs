@@ -6,7 +6,10 @@ use serde::Serialize;
 
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Cost, Plant, Problem};
+use mpclab::report::{self, Report};
+use mpclab::sim::montecarlo::{McConfig, McResult};
 use mpclab::Error;
+use mpclab::{bench, plots};
 
 /// Stochastic model predictive control, side by side on the same noise.
 #[derive(Debug, Parser)]
@@ -74,11 +77,17 @@ pub fn parse_controllers(list: &str) -> Result<Vec<ControllerKind>, Error> {
     let mut out: Vec<ControllerKind> = Vec::new();
     for name in list.split(',').map(str::trim) {
         if name.is_empty() {
-            return Err(Error::invalid("controllers", format!("'{list}' has an empty name")));
+            return Err(Error::invalid(
+                "controllers",
+                format!("'{list}' has an empty name"),
+            ));
         }
         let kind = ControllerKind::from_name(name)?;
         if out.contains(&kind) {
-            return Err(Error::invalid("controllers", format!("'{name}' is listed twice")));
+            return Err(Error::invalid(
+                "controllers",
+                format!("'{name}' is listed twice"),
+            ));
         }
         out.push(kind);
     }
@@ -89,6 +98,32 @@ pub fn parse_controllers(list: &str) -> Result<Vec<ControllerKind>, Error> {
 pub enum Command {
     /// What would a controller do here: the first control from one measured state.
     Control(ControlArgs),
+    /// Monte-Carlo closed-loop benchmark on common random numbers (the thesis' Chapter 4).
+    Bench(BenchArgs),
+    /// All six thesis cases, every controller: JSON/CSV per case, summary.md, SVG figures.
+    Reproduce(ReproduceArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ReproduceArgs {
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+    /// Monte-Carlo runs per initial state (M >= 2).
+    #[arg(long, default_value_t = 2000)]
+    pub runs: usize,
+    /// Runs for dp202, the slowest controller (at most --runs).
+    #[arg(long, default_value_t = 500)]
+    pub dp202_runs: usize,
+    /// Seed of the common random numbers.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads [default: the number of cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// The problem flags shared by every command.
@@ -141,6 +176,267 @@ pub struct ControlArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    pub problem: ProblemArgs,
+    /// Initial states, comma-separated (e.g. --x0=-1,0,1) [default: the thesis' grid of the plant].
+    #[arg(long, allow_hyphen_values = true)]
+    pub x0: Option<String>,
+    /// Monte-Carlo runs per initial state (M >= 2).
+    #[arg(long, default_value_t = 2000)]
+    pub runs: usize,
+    /// Closed-loop steps per run (T).
+    #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
+    pub steps: usize,
+    /// Seed of the common random numbers.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Controllers: a comma-separated list or `all`.
+    #[arg(long, default_value = "all")]
+    pub controllers: String,
+    /// Worker threads [default: the number of cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Runs for dp202 (the slowest controller), at most --runs [default: --runs].
+    #[arg(long)]
+    pub dp202_runs: Option<usize>,
+    /// Write the JSON report here (SPEC §5).
+    #[arg(long)]
+    pub out: Option<std::path::PathBuf>,
+    /// Write one CSV row per (controller, x0) here.
+    #[arg(long)]
+    pub csv: Option<std::path::PathBuf>,
+    /// No progress bar and no summary table.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl BenchArgs {
+    /// The validated Monte-Carlo configuration.
+    pub fn config(&self) -> Result<McConfig, Error> {
+        let problem = self.problem.problem()?;
+        let x0 = match &self.x0 {
+            Some(list) => parse_floats("x0", list)?,
+            None => problem.plant.x0_grid(),
+        };
+        bench_config(
+            problem,
+            x0,
+            self.runs,
+            self.steps,
+            self.seed,
+            parse_controllers(&self.controllers)?,
+            self.threads,
+            self.dp202_runs,
+        )
+    }
+}
+
+/// Validates the Monte-Carlo flags shared by `bench` and `reproduce`.
+#[allow(clippy::too_many_arguments)]
+pub fn bench_config(
+    problem: Problem,
+    x0: Vec<f64>,
+    runs: usize,
+    steps: usize,
+    seed: u64,
+    controllers: Vec<ControllerKind>,
+    threads: Option<usize>,
+    dp202_runs: Option<usize>,
+) -> Result<McConfig, Error> {
+    if runs < 2 {
+        return Err(Error::invalid(
+            "runs",
+            format!("{runs} (at least 2: a standard error needs two runs)"),
+        ));
+    }
+    if steps == 0 || steps > 10_000 {
+        return Err(Error::invalid(
+            "steps",
+            format!("{steps} (must be between 1 and 10000)"),
+        ));
+    }
+    let threads = match threads {
+        Some(0) => return Err(Error::invalid("threads", "0 (must be at least 1)")),
+        Some(t) if t > 256 => return Err(Error::invalid("threads", format!("{t} (at most 256)"))),
+        Some(t) => t,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let mut limited_runs = Vec::new();
+    if let Some(r) = dp202_runs {
+        if r < 2 {
+            return Err(Error::invalid("dp202-runs", format!("{r} (at least 2)")));
+        }
+        limited_runs.push((ControllerKind::Dp202, r.min(runs)));
+    }
+    let config = McConfig {
+        problem,
+        x0,
+        runs,
+        steps,
+        seed,
+        controllers,
+        threads,
+        limited_runs,
+    };
+    config.validate()?;
+    Ok(config)
+}
+
+/// Parses a comma-separated list of finite numbers (not empty).
+pub fn parse_floats(what: &'static str, list: &str) -> Result<Vec<f64>, Error> {
+    if list.trim().is_empty() {
+        return Err(Error::invalid(what, "the list is empty"));
+    }
+    list.split(',')
+        .map(|t| {
+            let t = t.trim();
+            match t.parse::<f64>() {
+                Ok(v) if v.is_finite() => Ok(v),
+                Ok(v) => Err(Error::invalid(what, format!("{v} (must be finite)"))),
+                Err(_) => Err(Error::invalid(what, format!("'{t}' is not a number"))),
+            }
+        })
+        .collect()
+}
+
+/// A progress bar on stderr, hidden when stderr is not a terminal or when quiet.
+fn progress_bar(quiet: bool, label: String) -> Option<indicatif::ProgressBar> {
+    use std::io::IsTerminal;
+    if quiet || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new(1);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{prefix} [{bar:40}] {pos}/{len} runs  {elapsed_precise} (eta {eta})",
+    ) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_prefix(label);
+    Some(bar)
+}
+
+/// Runs one Monte-Carlo case with a progress bar.
+fn run_case(config: &McConfig, quiet: bool) -> Result<(Report, McResult), Error> {
+    let label = format!("{}/{}", config.problem.plant, config.problem.sigma);
+    let bar = progress_bar(quiet, label);
+    let out = bench::run_case(config, &mut |done, total| {
+        if let Some(b) = &bar {
+            if done == 1 {
+                b.set_length(total as u64);
+            }
+            if done % 16 == 0 || done == total {
+                b.set_position(done as u64);
+            }
+        }
+    });
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    out
+}
+
+/// `mpclab reproduce`.
+pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
+    let t0 = std::time::Instant::now();
+    std::fs::create_dir_all(&args.out).map_err(|e| {
+        Error::invalid(
+            "out",
+            format!("{}: cannot create the directory: {e}", args.out.display()),
+        )
+    })?;
+    let summary_path = args.out.join("summary.md");
+    report::check_writable(&summary_path)?;
+    let controllers = ControllerKind::ALL.to_vec();
+    let mut configs = Vec::new();
+    for (plant, sigma) in bench::thesis_cases() {
+        let problem = Problem::thesis(plant, sigma)?;
+        configs.push(bench_config(
+            problem,
+            plant.x0_grid(),
+            args.runs,
+            mpclab::sim::DEFAULT_STEPS,
+            args.seed,
+            controllers.clone(),
+            args.threads,
+            Some(args.dp202_runs),
+        )?);
+    }
+    let mut cases = Vec::new();
+    for config in &configs {
+        let (report, result) = run_case(config, args.quiet)?;
+        let stem = format!("{}-{}", config.problem.plant, config.problem.sigma);
+        report::write_atomic(
+            &args.out.join(format!("{stem}.json")),
+            report.to_json()?.as_bytes(),
+        )?;
+        report::write_atomic(
+            &args.out.join(format!("{stem}.csv")),
+            report.to_csv()?.as_bytes(),
+        )?;
+        if !args.quiet {
+            eprintln!("{stem}: {:.1} s", report.elapsed_s);
+        }
+        cases.push(bench::CaseOutcome {
+            problem: config.problem,
+            report,
+            result,
+        });
+    }
+    let figures = args.out.join("figures");
+    std::fs::create_dir_all(&figures).map_err(|e| Error::Io {
+        path: figures.clone(),
+        source: e,
+    })?;
+    for spec in plots::thesis_figures() {
+        let svg = plots::render(&spec, &cases)?;
+        report::write_atomic(&figures.join(plots::file_name(&spec)), svg.as_bytes())?;
+    }
+    let threads = configs.first().map_or(1, |c| c.threads);
+    let settings = format!(
+        "Settings: M = {} runs per x0 (dp202: {} runs — it is ~30x slower than init in the thesis; paired \
+         comparisons with it use its runs only), T = {} steps, N = 5, a = 2, c = 0, seed {}, {} worker threads.",
+        args.runs,
+        args.dp202_runs.min(args.runs),
+        mpclab::sim::DEFAULT_STEPS,
+        args.seed,
+        threads
+    );
+    let md = bench::summary_markdown(&cases, &settings, t0.elapsed().as_secs_f64());
+    report::write_atomic(&summary_path, md.as_bytes())?;
+    if !args.quiet {
+        eprintln!(
+            "wrote {} in {:.1} s",
+            args.out.display(),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+/// `mpclab bench`.
+pub fn bench(args: &BenchArgs) -> Result<(), Error> {
+    let config = args.config()?;
+    for path in [&args.out, &args.csv].into_iter().flatten() {
+        report::check_writable(path)?;
+    }
+    let (report, _) = run_case(&config, args.quiet)?;
+    // Encode both before writing either, so a failure leaves no file behind.
+    let json = report.to_json()?;
+    let csv = report.to_csv()?;
+    if let Some(path) = &args.out {
+        report::write_atomic(path, json.as_bytes())?;
+    }
+    if let Some(path) = &args.csv {
+        report::write_atomic(path, csv.as_bytes())?;
+    }
+    if !args.quiet {
+        print!("{}", report.summary());
+    }
+    Ok(())
 }
 
 /// The answer of `mpclab control`.

@@ -20,10 +20,13 @@
 //!
 //! Numbers flow one way: [`problem`] → [`controller`] → [`sim`].
 
+pub mod bench;
 pub mod controller;
 pub mod error;
 pub mod math;
+pub mod plots;
 pub mod problem;
+pub mod report;
 pub mod sim;
 pub mod tui;
 

@@ -12,6 +12,8 @@ fn main() -> ExitCode {
     let args = cli::Cli::parse();
     let result = match &args.command {
         Some(cli::Command::Control(c)) => cli::control(c),
+        Some(cli::Command::Bench(b)) => cli::bench(b),
+        Some(cli::Command::Reproduce(r)) => cli::reproduce(r),
         None => args.tui.options().and_then(mpclab::tui::run),
     };
     match result {

@@ -79,12 +79,12 @@ impl Plant {
 
     /// The thesis' initial states for this plant (`X_1`, `X_2` of Section 4.1).
     pub fn x0_grid(self) -> Vec<f64> {
-        let (lo, step) = match self {
-            Plant::Sine => (-1.0, 0.2),
-            Plant::ShiftedSine => (-10.0, 2.0),
-        };
-        // i * step (not accumulated) so that 0 is exactly 0.
-        (0..11).map(|i| lo + step * i as f64).collect()
+        // Integers divided or multiplied, so every point is the double nearest
+        // to its decimal (-0.6 is -3 / 5; -1 + 0.2 * 2 would be -0.6000000000000001).
+        match self {
+            Plant::Sine => (-5..=5).map(|i| i as f64 / 5.0).collect(),
+            Plant::ShiftedSine => (-5..=5).map(|i| i as f64 * 2.0).collect(),
+        }
     }
 
     /// The thesis' noise levels for this plant (`S_1`, `S_2`).
@@ -237,7 +237,10 @@ mod tests {
         let g = Plant::Sine.x0_grid();
         assert_eq!(g.len(), 11);
         assert_eq!(g[0], -1.0);
-        assert!((g[10] - 1.0).abs() < 1e-15);
+        assert_eq!(g[10], 1.0);
+        assert_eq!(g[3], -0.4);
+        assert_eq!(g[2], -0.6);
+        assert_eq!(g[8], 0.6);
         assert_eq!(g[5], 0.0);
         let g = Plant::ShiftedSine.x0_grid();
         assert_eq!((g[0], g[5], g[10]), (-10.0, 0.0, 10.0));

@@ -97,6 +97,8 @@ pub enum ControllerKind {
     Dp11,
     Dp202,
     Static,
+    /// The reference optimum (not in the thesis): exact N-step stochastic MPC.
+    Opt,
 }
 
 impl ControllerKind {
@@ -121,6 +123,7 @@ impl ControllerKind {
             ControllerKind::Dp11 => "dp11",
             ControllerKind::Dp202 => "dp202",
             ControllerKind::Static => "static",
+            ControllerKind::Opt => "opt",
         }
     }
 
@@ -163,6 +166,7 @@ impl ControllerKind {
             ControllerKind::Dp11 => Box::new(Dp11::new(problem)),
             ControllerKind::Dp202 => Box::new(Dp202::new(problem)),
             ControllerKind::Static => Box::new(StaticDp::new(problem)),
+            ControllerKind::Opt => Box::new(opt::Opt::new(problem)),
         }
     }
 }

@@ -1,7 +1,9 @@
 //! Simulation: one closed-loop run (SPEC §1) and the common random numbers
 //! that make runs of different controllers comparable.
 
+pub mod montecarlo;
 pub mod noise;
+pub mod stats;
 
 use std::time::Instant;
 

@@ -1,0 +1,388 @@
+//! The headless main job: one Monte-Carlo case with its timing pass, and the
+//! thesis' Chapter 4 in one go (`reproduce`): six cases, every controller,
+//! the qualitative findings checked with paired differences.
+
+use std::fmt::Write as _;
+
+use crate::controller::ControllerKind;
+use crate::error::Result;
+use crate::problem::{Plant, Problem};
+use crate::report::Report;
+use crate::sim::montecarlo::{self, McConfig, McResult};
+
+/// Calls per state in the relative-time measurement.
+pub const TIMING_REPEATS: usize = 3;
+
+/// Runs one case: the Monte-Carlo simulation, then Table 4.3's timing pass on
+/// identical states (init always included for the ratio).
+pub fn run_case(
+    config: &McConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<(Report, McResult)> {
+    let result = montecarlo::run(config, progress)?;
+    let mut kinds = config.controllers.clone();
+    if !kinds.contains(&ControllerKind::Init) {
+        kinds.insert(0, ControllerKind::Init);
+    }
+    let states = montecarlo::timing_states(config);
+    let timing = montecarlo::timing_pass(&config.problem, &kinds, &states, TIMING_REPEATS);
+    let report = Report::new(config, &result, &timing, states.len());
+    Ok((report, result))
+}
+
+/// The six (plant, sigma) cases of the thesis' Chapter 4.
+pub fn thesis_cases() -> Vec<(Plant, f64)> {
+    Plant::ALL
+        .into_iter()
+        .flat_map(|p| p.sigma_sweep().map(move |s| (p, s)))
+        .collect()
+}
+
+/// What a finding claims about controllers A and B.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Claim {
+    /// A has the lower expected cost.
+    Better,
+    /// A and B are of about the same quality.
+    Similar,
+}
+
+/// One qualitative statement of SPEC §4 at one case.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Finding {
+    /// The thesis figure.
+    pub figure: &'static str,
+    pub plant: Plant,
+    pub sigma: f64,
+    pub a: ControllerKind,
+    pub b: ControllerKind,
+    pub claim: Claim,
+}
+
+/// SPEC §4, one entry per (statement, case).
+pub fn thesis_findings() -> Vec<Finding> {
+    use ControllerKind::*;
+    let f = |figure, plant, sigma, a, b, claim| Finding {
+        figure,
+        plant,
+        sigma,
+        a,
+        b,
+        claim,
+    };
+    let mut v = vec![
+        f("4.4", Plant::Sine, 0.1, Static, Init, Claim::Similar),
+        f("4.4", Plant::Sine, 0.3, Static, Init, Claim::Better),
+        f("4.5", Plant::ShiftedSine, 3.0, Static, Init, Claim::Better),
+        f("4.5", Plant::ShiftedSine, 5.0, Init, Static, Claim::Better),
+    ];
+    for (plant, sigma) in thesis_cases() {
+        let fig = if plant == Plant::Sine { "4.10" } else { "4.11" };
+        v.push(f(fig, plant, sigma, Spline, Init, Claim::Better));
+    }
+    v.extend([
+        f(
+            "4.12",
+            Plant::ShiftedSine,
+            5.0,
+            Spline,
+            SplineUt,
+            Claim::Better,
+        ),
+        f(
+            "4.13",
+            Plant::Sine,
+            0.2,
+            Init,
+            SplineUtScaled,
+            Claim::Better,
+        ),
+        f("4.14", Plant::Sine, 0.2, SplineUt, Init, Claim::Better),
+        f("4.15", Plant::ShiftedSine, 5.0, Spline, Dp11, Claim::Better),
+        f("4.16", Plant::Sine, 0.1, Spline, Static, Claim::Similar),
+        f("4.16", Plant::Sine, 0.3, Spline, Static, Claim::Better),
+        f(
+            "4.17",
+            Plant::ShiftedSine,
+            1.0,
+            Spline,
+            Static,
+            Claim::Similar,
+        ),
+        f(
+            "4.17",
+            Plant::ShiftedSine,
+            5.0,
+            Spline,
+            Static,
+            Claim::Better,
+        ),
+        f(
+            "4.18",
+            Plant::ShiftedSine,
+            3.0,
+            Spline,
+            Dp202,
+            Claim::Similar,
+        ),
+        f(
+            "4.18",
+            Plant::ShiftedSine,
+            5.0,
+            Spline,
+            Dp202,
+            Claim::Similar,
+        ),
+    ]);
+    v
+}
+
+/// Relative difference below which two controllers count as "about equal".
+pub const SIMILAR_WITHIN: f64 = 0.01;
+/// |z| beyond which a paired difference counts as clear.
+pub const CLEAR_Z: f64 = 2.0;
+
+/// The numbers behind a finding, from paired differences on the common noise.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Evidence {
+    /// Mean over x0 of `cost(A) - cost(B)`, and its standard error
+    /// (`sqrt(sum se_i^2) / n`: the x0's use independent noise).
+    pub mean_diff: f64,
+    pub stderr: f64,
+    /// `mean_diff` relative to the mean cost of B over x0.
+    pub relative: f64,
+    /// x0's where A is clearly better (z < -2), clearly worse (z > 2).
+    pub a_better: usize,
+    pub b_better: usize,
+    pub points: usize,
+}
+
+impl Evidence {
+    /// From the Monte-Carlo result of the finding's case; `None` if A or B was not run.
+    pub fn of(f: &Finding, result: &McResult) -> Option<Evidence> {
+        let pairs = result.paired(f.a, f.b)?;
+        let base = result.controller(f.b)?;
+        let n = pairs.len() as f64;
+        let mean_diff = pairs.iter().map(|p| p.0).sum::<f64>() / n;
+        let stderr = pairs.iter().map(|p| p.1 * p.1).sum::<f64>().sqrt() / n;
+        let base_mean = base.cost.iter().map(|w| w.mean()).sum::<f64>() / n;
+        Some(Evidence {
+            mean_diff,
+            stderr,
+            relative: mean_diff / base_mean,
+            a_better: pairs.iter().filter(|p| p.0 < -CLEAR_Z * p.1).count(),
+            b_better: pairs.iter().filter(|p| p.0 > CLEAR_Z * p.1).count(),
+            points: pairs.len(),
+        })
+    }
+
+    /// z of the mean difference.
+    pub fn z(&self) -> f64 {
+        self.mean_diff / self.stderr
+    }
+
+    /// Whether the numbers support the claim: "better" needs a clearly
+    /// negative mean difference; "similar" needs the mean difference within
+    /// [`SIMILAR_WITHIN`] of the cost.
+    pub fn supports(&self, claim: Claim) -> bool {
+        match claim {
+            Claim::Better => self.z() < -CLEAR_Z,
+            Claim::Similar => self.relative.abs() < SIMILAR_WITHIN,
+        }
+    }
+
+    /// A one-line verdict.
+    pub fn verdict(&self, claim: Claim) -> &'static str {
+        match (claim, self.supports(claim)) {
+            (_, true) => "reproduced",
+            (Claim::Better, false) if self.z() > CLEAR_Z => "reversed",
+            (Claim::Better, false) => "not significant",
+            (Claim::Similar, false) => "not similar",
+        }
+    }
+}
+
+/// One finished case of `reproduce`.
+pub struct CaseOutcome {
+    pub problem: Problem,
+    pub report: Report,
+    pub result: McResult,
+}
+
+/// The markdown summary of `reproduce`.
+pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# mpclab reproduce: the thesis' Chapter 4\n");
+    let _ = writeln!(s, "{settings}\n\nTotal wall time: {elapsed:.1} s.\n");
+
+    let _ = writeln!(s, "## Relative execution time (Table 4.3)\n");
+    let _ = writeln!(
+        s,
+        "Median wall time of one controller call (one MPC step, init's solve included) on identical states \
+         (the x0 grid and the states init visits from it), relative to init. The thesis measured the sine plant \
+         in MATLAB 7.1; `static` is a look-up (its table is built once per case, offline).\n"
+    );
+    let kinds: Vec<ControllerKind> = cases
+        .first()
+        .map(|c| c.result.controllers.iter().map(|r| r.kind).collect())
+        .unwrap_or_default();
+    let _ = write!(s, "| controller | thesis |");
+    for c in cases {
+        let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.sigma);
+    }
+    let _ = write!(s, "\n|---|---|");
+    for _ in cases {
+        let _ = write!(s, "---|");
+    }
+    s.push('\n');
+    for &k in &kinds {
+        let thesis = k
+            .thesis_relative_time()
+            .map_or("—".into(), |t| format!("{t:.2}"));
+        let _ = write!(s, "| {k} | {thesis} |");
+        for c in cases {
+            let cell = c
+                .report
+                .controllers
+                .iter()
+                .find(|r| r.name == k.name())
+                .and_then(|r| r.relative_time.zip(r.step_time_s))
+                .map_or("—".into(), |(rel, t)| {
+                    format!("{rel:.3} ({})", crate::report::duration(t.median))
+                });
+            let _ = write!(s, " {cell} |");
+        }
+        s.push('\n');
+    }
+    let _ = writeln!(s, "\nIn parentheses: the median per-step time inside the Monte-Carlo runs (all threads busy).\n");
+
+    let _ = writeln!(s, "## The thesis' findings (SPEC §4)\n");
+    let _ = writeln!(
+        s,
+        "Paired differences on the common noise, averaged over the x0 grid: mean of cost(A) − cost(B) ± its \
+         standard error, relative to B's cost; 'A/B clearly better' counts the x0 where |z| > {CLEAR_Z}. \
+         'Better' is reproduced when z < −{CLEAR_Z}; 'similar' when the difference is within {:.0} %.\n",
+        SIMILAR_WITHIN * 100.0
+    );
+    let _ = writeln!(
+        s,
+        "| fig | case | claim | mean diff ± se | relative | A/B clearly better at | verdict |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for f in thesis_findings() {
+        let Some(case) = cases
+            .iter()
+            .find(|c| c.problem.plant == f.plant && c.problem.sigma == f.sigma)
+        else {
+            continue;
+        };
+        let claim = match f.claim {
+            Claim::Better => format!("{} better than {}", f.a, f.b),
+            Claim::Similar => format!("{} ≈ {}", f.a, f.b),
+        };
+        match Evidence::of(&f, &case.result) {
+            Some(e) => {
+                let _ = writeln!(
+                    s,
+                    "| {} | {}/{} | {claim} | {:+.4} ± {:.4} | {:+.2} % | {}/{} of {} | {} |",
+                    f.figure,
+                    f.plant,
+                    f.sigma,
+                    e.mean_diff,
+                    e.stderr,
+                    100.0 * e.relative,
+                    e.a_better,
+                    e.b_better,
+                    e.points,
+                    e.verdict(f.claim)
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    s,
+                    "| {} | {}/{} | {claim} | — | — | — | not run |",
+                    f.figure, f.plant, f.sigma
+                );
+            }
+        }
+    }
+
+    if kinds.contains(&ControllerKind::Opt) {
+        let _ = writeln!(s, "\n## Gap to the optimum\n");
+        let _ = writeln!(
+            s,
+            "Mean over x0 of 100 (cost − cost_opt) / cost_opt, from paired differences. `opt` is the exact 5-step \
+             stochastic MPC, not a bound on the 10-step closed-loop cost: a controller may beat it slightly.\n"
+        );
+        let _ = write!(s, "| controller |");
+        for c in cases {
+            let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.sigma);
+        }
+        let _ = write!(s, "\n|---|");
+        for _ in cases {
+            let _ = write!(s, "---|");
+        }
+        s.push('\n');
+        for &k in &kinds {
+            let _ = write!(s, "| {k} |");
+            for c in cases {
+                let cell = c
+                    .report
+                    .controllers
+                    .iter()
+                    .find(|r| r.name == k.name())
+                    .and_then(|r| {
+                        r.gap_to_opt_pct
+                            .as_ref()
+                            .zip(r.gap_to_opt_stderr_pct.as_ref())
+                    })
+                    .map_or("—".into(), |(g, se)| {
+                        let n = g.len() as f64;
+                        let mean = g.iter().sum::<f64>() / n;
+                        let se = se.iter().map(|x| x * x).sum::<f64>().sqrt() / n;
+                        format!("{mean:+.2} ± {se:.2}")
+                    });
+                let _ = write!(s, " {cell} |");
+            }
+            s.push('\n');
+        }
+    }
+
+    let _ = writeln!(s, "\n## Mean closed-loop cost per x0\n");
+    for c in cases {
+        let _ = writeln!(s, "### {}/{}\n", c.problem.plant, c.problem.sigma);
+        let _ = write!(s, "| x0 |");
+        for r in &c.report.controllers {
+            let _ = write!(s, " {} |", r.name);
+        }
+        let _ = write!(s, "\n|---|");
+        for _ in &c.report.controllers {
+            let _ = write!(s, "---|");
+        }
+        s.push('\n');
+        for (i, x0) in c.report.x0.iter().enumerate() {
+            let _ = write!(s, "| {x0} |");
+            for r in &c.report.controllers {
+                let _ = write!(s, " {:.4} ± {:.4} |", r.mean_cost[i], r.stderr[i]);
+            }
+            s.push('\n');
+        }
+        let fb: Vec<String> = c
+            .report
+            .controllers
+            .iter()
+            .filter(|r| r.fallbacks > 0 || r.halved_steps > 0)
+            .map(|r| {
+                format!(
+                    "{}: {} fallbacks, {} halved steps",
+                    r.name, r.fallbacks, r.halved_steps
+                )
+            })
+            .collect();
+        if !fb.is_empty() {
+            let _ = writeln!(s, "\nNumerical events: {}.", fb.join("; "));
+        }
+        s.push('\n');
+    }
+    s
+}

@@ -1,0 +1,330 @@
+//! The headless report (SPEC §5): one JSON document and one CSV table per
+//! (plant, sigma), built from a Monte-Carlo result, and written atomically
+//! (a temporary file in the target directory, renamed when complete).
+
+use std::io::Write;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::controller::ControllerKind;
+use crate::error::{Error, Result};
+use crate::sim::montecarlo::{McConfig, McResult};
+use crate::sim::stats::StepTime;
+
+/// One controller's line of the report.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ControllerReport {
+    pub name: &'static str,
+    /// Mean closed-loop cost per x0.
+    pub mean_cost: Vec<f64>,
+    /// Its standard error per x0.
+    pub stderr: Vec<f64>,
+    /// The first control from each x0.
+    pub u0: Vec<f64>,
+    /// Per-step controller wall time over all Monte-Carlo calls.
+    pub step_time_s: Option<StepTime>,
+    /// Median call time on identical states relative to init (Table 4.3).
+    pub relative_time: Option<f64>,
+    /// The thesis' Table 4.3 ratio, where it measured one.
+    pub thesis_relative_time: Option<f64>,
+    /// Calls whose control came from a fallback (global minimiser or DP-to-init).
+    pub fallbacks: u64,
+    /// Continuation steps that were halved (same solution, more work).
+    pub halved_steps: u64,
+    /// Runs per x0 this controller did.
+    pub runs: usize,
+    /// `100 (cost - cost_opt) / cost_opt` per x0 from paired differences, when
+    /// `opt` was run.
+    pub gap_to_opt_pct: Option<Vec<f64>>,
+    /// Standard error of that gap (paired, on the common noise).
+    pub gap_to_opt_stderr_pct: Option<Vec<f64>>,
+}
+
+/// The per-(plant, sigma) report.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Report {
+    pub plant: &'static str,
+    pub sigma: f64,
+    pub a: f64,
+    pub c: f64,
+    pub horizon: usize,
+    pub steps: usize,
+    pub runs: usize,
+    pub seed: u64,
+    pub x0: Vec<f64>,
+    pub controllers: Vec<ControllerReport>,
+    /// Worker threads used.
+    pub threads: usize,
+    /// Wall time of the Monte-Carlo simulation, seconds.
+    pub elapsed_s: f64,
+    /// States used for the relative-time measurement (Table 4.3).
+    pub timing_states: usize,
+}
+
+/// Keys whose values depend on the machine, not on the seed.
+pub const TIMING_KEYS: [&str; 5] = [
+    "step_time_s",
+    "relative_time",
+    "elapsed_s",
+    "threads",
+    "timing_states",
+];
+
+impl Report {
+    /// Builds the report; `timing` holds the median call time per controller
+    /// on identical states (init's included for the ratio).
+    pub fn new(
+        config: &McConfig,
+        result: &McResult,
+        timing: &[(ControllerKind, f64)],
+        timing_states: usize,
+    ) -> Report {
+        let init_time = timing
+            .iter()
+            .find(|(k, _)| *k == ControllerKind::Init)
+            .map(|&(_, t)| t);
+        let opt = result.controller(ControllerKind::Opt);
+        let controllers = result
+            .controllers
+            .iter()
+            .map(|c| {
+                let own_time = timing.iter().find(|(k, _)| *k == c.kind).map(|&(_, t)| t);
+                let relative_time = match (own_time, init_time) {
+                    (Some(t), Some(i)) if i > 0.0 => Some(t / i),
+                    _ => None,
+                };
+                let (gap, gap_se) = match (opt, result.paired(c.kind, ControllerKind::Opt)) {
+                    (Some(o), Some(p)) => {
+                        let base: Vec<f64> = o.cost.iter().map(|w| w.mean()).collect();
+                        (
+                            Some(p.iter().zip(&base).map(|(d, b)| 100.0 * d.0 / b).collect()),
+                            Some(p.iter().zip(&base).map(|(d, b)| 100.0 * d.1 / b).collect()),
+                        )
+                    }
+                    (Some(_), None) if c.kind == ControllerKind::Opt => (
+                        Some(vec![0.0; config.x0.len()]),
+                        Some(vec![0.0; config.x0.len()]),
+                    ),
+                    _ => (None, None),
+                };
+                ControllerReport {
+                    name: c.kind.name(),
+                    mean_cost: c.cost.iter().map(|w| w.mean()).collect(),
+                    stderr: c.cost.iter().map(|w| w.stderr()).collect(),
+                    u0: c.u0.clone(),
+                    step_time_s: StepTime::of(&c.step_times),
+                    relative_time,
+                    thesis_relative_time: c.kind.thesis_relative_time(),
+                    fallbacks: c.fallbacks.total(),
+                    halved_steps: c.fallbacks.halved_steps,
+                    runs: c.runs,
+                    gap_to_opt_pct: gap,
+                    gap_to_opt_stderr_pct: gap_se,
+                }
+            })
+            .collect();
+        Report {
+            plant: config.problem.plant.name(),
+            sigma: config.problem.sigma,
+            a: config.problem.cost.a,
+            c: config.problem.cost.c,
+            horizon: config.problem.horizon,
+            steps: config.steps,
+            runs: config.runs,
+            seed: config.seed,
+            x0: config.x0.clone(),
+            controllers,
+            threads: config.threads,
+            elapsed_s: result.elapsed,
+            timing_states,
+        }
+    }
+
+    /// Every number must be finite: a NaN or infinity is an error, not output
+    /// (a single run gives no standard error, so ask for at least two).
+    pub fn check_finite(&self) -> Result<()> {
+        let bad = |what: &str, name: &str| {
+            Err(Error::Numerical(format!(
+                "non-finite {what} for {name} in the report (at least 2 runs are needed for a standard error)"
+            )))
+        };
+        for c in &self.controllers {
+            let lists = [
+                Some(&c.mean_cost),
+                Some(&c.stderr),
+                Some(&c.u0),
+                c.gap_to_opt_pct.as_ref(),
+                c.gap_to_opt_stderr_pct.as_ref(),
+            ];
+            for (what, list) in [
+                "mean_cost",
+                "stderr",
+                "u0",
+                "gap_to_opt_pct",
+                "gap_to_opt_stderr_pct",
+            ]
+            .iter()
+            .zip(lists)
+            {
+                if list.is_some_and(|v| v.iter().any(|x| !x.is_finite())) {
+                    return bad(what, c.name);
+                }
+            }
+            if c.relative_time.is_some_and(|x| !x.is_finite()) {
+                return bad("relative_time", c.name);
+            }
+            if let Some(t) = c.step_time_s {
+                if !(t.median.is_finite() && t.p90.is_finite()) {
+                    return bad("step_time_s", c.name);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The JSON document (pretty-printed), after [`Report::check_finite`].
+    pub fn to_json(&self) -> Result<String> {
+        self.check_finite()?;
+        serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Numerical(format!("cannot encode the report: {e}")))
+    }
+
+    /// The CSV table: one row per (controller, x0).
+    pub fn to_csv(&self) -> Result<String> {
+        self.check_finite()?;
+        let mut out = String::from(
+            "plant,sigma,controller,x0,runs,mean_cost,stderr,u0,gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks\n",
+        );
+        let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
+        for c in &self.controllers {
+            for (i, x0) in self.x0.iter().enumerate() {
+                out.push_str(&format!(
+                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                    self.plant,
+                    self.sigma,
+                    c.name,
+                    x0,
+                    c.runs,
+                    c.mean_cost[i],
+                    c.stderr[i],
+                    c.u0[i],
+                    opt(c.gap_to_opt_pct.as_ref().map(|g| g[i])),
+                    opt(c.gap_to_opt_stderr_pct.as_ref().map(|g| g[i])),
+                    opt(c.step_time_s.map(|t| t.median)),
+                    opt(c.step_time_s.map(|t| t.p90)),
+                    opt(c.relative_time),
+                    c.fallbacks
+                ));
+            }
+        }
+        Ok(out)
+    }
+
+    /// A plain-text summary for the terminal.
+    pub fn summary(&self) -> String {
+        let mut s = format!(
+            "{} sigma={} a={} c={} N={} T={} runs={} seed={} ({} threads, {:.1} s)\n\n",
+            self.plant,
+            self.sigma,
+            self.a,
+            self.c,
+            self.horizon,
+            self.steps,
+            self.runs,
+            self.seed,
+            self.threads,
+            self.elapsed_s
+        );
+        s.push_str(&format!("{:>8}", "x0"));
+        for c in &self.controllers {
+            s.push_str(&format!(" {:>22}", c.name));
+        }
+        s.push('\n');
+        for (i, x0) in self.x0.iter().enumerate() {
+            s.push_str(&format!("{x0:>8.3}"));
+            for c in &self.controllers {
+                let cell = format!("{:.4} ± {:.4}", c.mean_cost[i], c.stderr[i]);
+                s.push_str(&format!(" {cell:>22}"));
+            }
+            s.push('\n');
+        }
+        s.push_str(&format!(
+            "\n{:<18} {:>8} {:>12} {:>12} {:>10} {:>8} {:>10} {:>10}\n",
+            "controller", "runs", "median", "p90", "rel. time", "thesis", "gap opt %", "fallbacks"
+        ));
+        for c in &self.controllers {
+            let f = |v: Option<f64>, p: usize| v.map_or("—".to_string(), |x| format!("{x:.p$}"));
+            let gap = c
+                .gap_to_opt_pct
+                .as_ref()
+                .map(|g| g.iter().sum::<f64>() / g.len() as f64);
+            s.push_str(&format!(
+                "{:<18} {:>8} {:>12} {:>12} {:>10} {:>8} {:>10} {:>10}\n",
+                c.name,
+                c.runs,
+                c.step_time_s.map_or("—".into(), |t| duration(t.median)),
+                c.step_time_s.map_or("—".into(), |t| duration(t.p90)),
+                f(c.relative_time, 3),
+                f(c.thesis_relative_time, 2),
+                f(gap, 2),
+                c.fallbacks
+            ));
+        }
+        s
+    }
+}
+
+/// A duration in seconds with a unit that keeps three significant digits.
+pub fn duration(seconds: f64) -> String {
+    if !seconds.is_finite() {
+        "—".to_string()
+    } else if seconds < 1e-6 {
+        format!("{:.0} ns", seconds * 1e9)
+    } else if seconds < 1e-3 {
+        format!("{:.1} µs", seconds * 1e6)
+    } else if seconds < 1.0 {
+        format!("{:.2} ms", seconds * 1e3)
+    } else {
+        format!("{seconds:.2} s")
+    }
+}
+
+/// Fails early (before any work) if `path` cannot be written: its directory
+/// must exist and accept a new file, and it must not be a directory.
+pub fn check_writable(path: &Path) -> Result<()> {
+    if path.is_dir() {
+        return Err(Error::invalid(
+            "output path",
+            format!("{} is a directory", path.display()),
+        ));
+    }
+    let dir = parent_dir(path);
+    tempfile::NamedTempFile::new_in(dir).map(drop).map_err(|e| {
+        Error::invalid(
+            "output path",
+            format!("{}: cannot write there: {e}", path.display()),
+        )
+    })
+}
+
+/// Writes `contents` to `path` atomically: a temporary file in the same
+/// directory, flushed, then renamed over `path`.
+pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut tmp = tempfile::NamedTempFile::new_in(parent_dir(path)).map_err(io)?;
+    tmp.write_all(contents).map_err(io)?;
+    tmp.as_file().sync_all().map_err(io)?;
+    tmp.persist(path).map_err(|e| io(e.error))?;
+    Ok(())
+}
+
+fn parent_dir(path: &Path) -> &Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
+}

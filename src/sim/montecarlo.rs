@@ -1,0 +1,369 @@
+//! Monte-Carlo closed-loop simulation on common random numbers (SPEC §1, §3):
+//! M runs per initial state, every selected controller on the same noise,
+//! in parallel, with results bit-identical whatever the number of threads.
+//!
+//! Work items (run m, x0 index i) are handed out in run-major order from an
+//! atomic counter; each worker owns one instance of every controller. The
+//! per-item costs come back over a channel and the collector reduces them in
+//! item order (a small reorder buffer absorbs the out-of-order arrivals), so
+//! the floating-point sums are always taken in the same order. Memory stays
+//! flat in M: only running sums, one histogram of step times per controller,
+//! and the reorder buffer (a few items per thread) are kept.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Instant;
+
+use crossbeam::channel;
+
+use super::noise;
+use super::stats::{TimeHistogram, Welford};
+use crate::controller::{Controller, ControllerKind, Fallbacks};
+use crate::error::{Error, Result};
+use crate::problem::Problem;
+
+/// What to simulate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct McConfig {
+    pub problem: Problem,
+    /// Initial states; the noise of x0[i] is keyed by its index i.
+    pub x0: Vec<f64>,
+    /// Runs per initial state (M).
+    pub runs: usize,
+    /// Closed-loop steps per run (T).
+    pub steps: usize,
+    pub seed: u64,
+    pub controllers: Vec<ControllerKind>,
+    /// Worker threads (>= 1).
+    pub threads: usize,
+    /// Controllers that use fewer runs (the first ones of the M), e.g. dp202.
+    pub limited_runs: Vec<(ControllerKind, usize)>,
+}
+
+impl McConfig {
+    /// Checks the configuration (the problem is valid by construction).
+    pub fn validate(&self) -> Result<()> {
+        if self.x0.is_empty() {
+            return Err(Error::invalid("x0", "the list of initial states is empty"));
+        }
+        if let Some(x) = self.x0.iter().find(|x| !x.is_finite()) {
+            return Err(Error::invalid("x0", format!("{x} (must be finite)")));
+        }
+        if self.runs == 0 {
+            return Err(Error::invalid("runs", "0 (must be at least 1)"));
+        }
+        if self.steps == 0 {
+            return Err(Error::invalid("steps", "0 (must be at least 1)"));
+        }
+        if self.controllers.is_empty() {
+            return Err(Error::invalid("controllers", "none selected"));
+        }
+        if self.threads == 0 {
+            return Err(Error::invalid("threads", "0 (must be at least 1)"));
+        }
+        Ok(())
+    }
+
+    /// How many runs controller `kind` does.
+    pub fn runs_of(&self, kind: ControllerKind) -> usize {
+        self.limited_runs
+            .iter()
+            .find(|(k, _)| *k == kind)
+            .map_or(self.runs, |&(_, r)| r.min(self.runs))
+    }
+}
+
+/// Per-controller Monte-Carlo results.
+#[derive(Clone, Debug)]
+pub struct ControllerResult {
+    pub kind: ControllerKind,
+    /// Cost statistics per x0.
+    pub cost: Vec<Welford>,
+    /// The first control from each x0.
+    pub u0: Vec<f64>,
+    /// Wall time of every controller call in the runs.
+    pub step_times: TimeHistogram,
+    /// Fallback counters summed over all runs.
+    pub fallbacks: Fallbacks,
+    /// Runs done per x0.
+    pub runs: usize,
+}
+
+/// Paired differences `cost(a) - cost(b)` on the common noise, per x0.
+#[derive(Clone, Debug)]
+pub struct PairResult {
+    pub a: ControllerKind,
+    pub b: ControllerKind,
+    pub diff: Vec<Welford>,
+}
+
+/// Everything a Monte-Carlo run produced.
+#[derive(Clone, Debug)]
+pub struct McResult {
+    pub controllers: Vec<ControllerResult>,
+    /// Every unordered pair (a before b in the configured order).
+    pub pairs: Vec<PairResult>,
+    /// Wall time of the simulation, seconds.
+    pub elapsed: f64,
+}
+
+impl McResult {
+    /// The result of controller `kind`, if it was run.
+    pub fn controller(&self, kind: ControllerKind) -> Option<&ControllerResult> {
+        self.controllers.iter().find(|c| c.kind == kind)
+    }
+
+    /// Paired difference `a - b` per x0 as (mean, stderr, n); `None` if either was not run.
+    pub fn paired(&self, a: ControllerKind, b: ControllerKind) -> Option<Vec<(f64, f64, u64)>> {
+        let (pair, sign) = self.pairs.iter().find_map(|p| {
+            if p.a == a && p.b == b {
+                Some((p, 1.0))
+            } else if p.a == b && p.b == a {
+                Some((p, -1.0))
+            } else {
+                None
+            }
+        })?;
+        Some(
+            pair.diff
+                .iter()
+                .map(|w| (sign * w.mean(), w.stderr(), w.count()))
+                .collect(),
+        )
+    }
+}
+
+/// One finished work item: the run cost of each controller (NaN where the
+/// controller does not do this run).
+struct ItemResult {
+    item: usize,
+    costs: Vec<f64>,
+}
+
+/// Runs the Monte-Carlo simulation. `progress` is called from the collecting
+/// thread with (items done, items total).
+pub fn run(config: &McConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<McResult> {
+    config.validate()?;
+    let t0 = Instant::now();
+    let nx = config.x0.len();
+    let nc = config.controllers.len();
+    let total = config.runs * nx;
+    let runs_of: Vec<usize> = config
+        .controllers
+        .iter()
+        .map(|&k| config.runs_of(k))
+        .collect();
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let (tx, rx) = channel::bounded::<Result<ItemResult>>(4 * config.threads.max(1));
+
+    let mut cost = vec![vec![Welford::default(); nx]; nc];
+    let mut pairs: Vec<PairResult> = Vec::new();
+    for a in 0..nc {
+        for b in a + 1..nc {
+            pairs.push(PairResult {
+                a: config.controllers[a],
+                b: config.controllers[b],
+                diff: vec![Welford::default(); nx],
+            });
+        }
+    }
+
+    let worker_out = crossbeam::thread::scope(|scope| -> Result<Vec<WorkerStats>> {
+        let mut handles = Vec::new();
+        for _ in 0..config.threads {
+            let tx = tx.clone();
+            let (next, failed, runs_of) = (&next, &failed, &runs_of);
+            handles.push(scope.spawn(move |_| worker(config, runs_of, next, failed, total, tx)));
+        }
+        drop(tx);
+        // Collect in item order.
+        let mut pending: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+        let mut done = 0;
+        let mut first_error = None;
+        for msg in rx.iter() {
+            match msg {
+                Ok(r) => {
+                    pending.insert(r.item, r.costs);
+                }
+                Err(e) => {
+                    failed.store(true, Ordering::Relaxed);
+                    first_error.get_or_insert(e);
+                    continue;
+                }
+            }
+            while let Some(costs) = pending.remove(&done) {
+                let i = done % nx;
+                let mut p = 0;
+                for a in 0..nc {
+                    if costs[a].is_finite() {
+                        cost[a][i].push(costs[a]);
+                    }
+                    for b in a + 1..nc {
+                        if costs[a].is_finite() && costs[b].is_finite() {
+                            pairs[p].diff[i].push(costs[a] - costs[b]);
+                        }
+                        p += 1;
+                    }
+                }
+                done += 1;
+                progress(done, total);
+            }
+        }
+        let mut out = Vec::new();
+        for h in handles {
+            out.push(
+                h.join()
+                    .map_err(|_| Error::Numerical("a worker thread panicked".into()))?,
+            );
+        }
+        if let Some(e) = first_error {
+            return Err(e);
+        }
+        Ok(out)
+    })
+    .map_err(|_| Error::Numerical("a worker thread panicked".into()))??;
+
+    let mut controllers = Vec::with_capacity(nc);
+    for (a, &kind) in config.controllers.iter().enumerate() {
+        let mut step_times = TimeHistogram::default();
+        let mut fallbacks = Fallbacks::default();
+        for w in &worker_out {
+            step_times.merge(&w[a].0);
+            fallbacks.add(&w[a].1);
+        }
+        controllers.push(ControllerResult {
+            kind,
+            cost: std::mem::take(&mut cost[a]),
+            u0: first_controls(&config.problem, kind, &config.x0),
+            step_times,
+            fallbacks,
+            runs: runs_of[a],
+        });
+    }
+    Ok(McResult {
+        controllers,
+        pairs,
+        elapsed: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Per controller: the worker's step-time histogram and fallback counters.
+type WorkerStats = Vec<(TimeHistogram, Fallbacks)>;
+
+/// One worker: its own controller instances, items from the shared counter.
+fn worker(
+    config: &McConfig,
+    runs_of: &[usize],
+    next: &AtomicUsize,
+    failed: &AtomicBool,
+    total: usize,
+    tx: channel::Sender<Result<ItemResult>>,
+) -> WorkerStats {
+    let mut ctrls: Vec<Box<dyn Controller>> = config
+        .controllers
+        .iter()
+        .map(|k| k.build(&config.problem))
+        .collect();
+    let mut hists = vec![TimeHistogram::default(); ctrls.len()];
+    let mut noise_buf = vec![0.0; config.steps];
+    let nx = config.x0.len();
+    let problem = &config.problem;
+    loop {
+        if failed.load(Ordering::Relaxed) {
+            break;
+        }
+        let item = next.fetch_add(1, Ordering::Relaxed);
+        if item >= total {
+            break;
+        }
+        let (m, i) = (item / nx, item % nx);
+        noise::fill(
+            config.seed,
+            problem.plant,
+            problem.sigma,
+            i,
+            m as u64,
+            &mut noise_buf,
+        );
+        let mut costs = vec![f64::NAN; ctrls.len()];
+        let mut result = Ok(());
+        for (a, c) in ctrls.iter_mut().enumerate() {
+            if m >= runs_of[a] {
+                continue;
+            }
+            let h = &mut hists[a];
+            match super::run(c.as_mut(), config.x0[i], &noise_buf, |step| {
+                h.push(step.seconds)
+            }) {
+                Ok(cost) => costs[a] = cost,
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        let msg = result.map(|()| ItemResult { item, costs });
+        if tx.send(msg).is_err() {
+            break;
+        }
+    }
+    let fallbacks = ctrls.iter().map(|c| c.fallbacks());
+    hists.into_iter().zip(fallbacks).collect()
+}
+
+/// The first control each x0 gets from a fresh controller.
+fn first_controls(problem: &Problem, kind: ControllerKind, x0: &[f64]) -> Vec<f64> {
+    let mut c = kind.build(problem);
+    x0.iter().map(|&x| c.decide(x).u).collect()
+}
+
+/// Table 4.3's measurement: the median wall time of one controller call on
+/// identical states for every controller, `repeats` calls per state.
+pub fn timing_pass(
+    problem: &Problem,
+    kinds: &[ControllerKind],
+    states: &[f64],
+    repeats: usize,
+) -> Vec<(ControllerKind, f64)> {
+    kinds
+        .iter()
+        .map(|&kind| {
+            let mut c = kind.build(problem);
+            // Warm up: workspaces, tables, caches.
+            for &x in states.iter().take(3) {
+                std::hint::black_box(c.decide(x));
+            }
+            let mut times = Vec::with_capacity(states.len() * repeats);
+            for _ in 0..repeats {
+                for &x in states {
+                    let t = Instant::now();
+                    std::hint::black_box(c.decide(std::hint::black_box(x)));
+                    times.push(t.elapsed().as_secs_f64());
+                }
+            }
+            (kind, super::stats::median(&times))
+        })
+        .collect()
+}
+
+/// States for [`timing_pass`]: the x0's and the states `init` visits in
+/// closed loop from each of them (run 0 of the common noise).
+pub fn timing_states(config: &McConfig) -> Vec<f64> {
+    let problem = &config.problem;
+    let mut init = ControllerKind::Init.build(problem);
+    let mut noise_buf = vec![0.0; config.steps];
+    let mut states = Vec::new();
+    for (i, &x0) in config.x0.iter().enumerate() {
+        noise::fill(
+            config.seed,
+            problem.plant,
+            problem.sigma,
+            i,
+            0,
+            &mut noise_buf,
+        );
+        let _ = super::run(init.as_mut(), x0, &noise_buf, |step| states.push(step.x));
+    }
+    states
+}
