@@ -1,0 +1,302 @@
+//! `mpclab bench` and `mpclab control` as a user runs them: the report's
+//! format, determinism across threads and controller subsets, and clear
+//! errors (exit status 2, no partial output) on bad input.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn mpclab(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mpclab"))
+        .args(args)
+        .output()
+        .expect("run mpclab")
+}
+
+fn bench_json(dir: &Path, name: &str, extra: &[&str]) -> Value {
+    let out = dir.join(name);
+    let out_s = out.to_str().unwrap();
+    let mut args = vec![
+        "bench",
+        "--plant",
+        "sine",
+        "--sigma",
+        "0.3",
+        "--x0=-1,0,0.6",
+        "--runs",
+        "24",
+        "--quiet",
+        "--out",
+        out_s,
+    ];
+    args.extend_from_slice(extra);
+    let o = mpclab(&args);
+    assert!(
+        o.status.success(),
+        "bench failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap()
+}
+
+/// The report without the machine-dependent timing fields.
+fn without_timing(mut v: Value) -> Value {
+    fn strip(v: &mut Value) {
+        match v {
+            Value::Object(m) => {
+                for k in mpclab::report::TIMING_KEYS {
+                    m.remove(k);
+                }
+                m.values_mut().for_each(strip);
+            }
+            Value::Array(a) => a.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    strip(&mut v);
+    v
+}
+
+#[test]
+fn report_has_the_spec_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("r.csv");
+    let v = bench_json(
+        dir.path(),
+        "r.json",
+        &[
+            "--controllers",
+            "init,spline,static",
+            "--csv",
+            csv.to_str().unwrap(),
+        ],
+    );
+    for key in [
+        "plant",
+        "sigma",
+        "a",
+        "c",
+        "horizon",
+        "steps",
+        "runs",
+        "seed",
+        "x0",
+        "controllers",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(v["plant"], "sine");
+    assert_eq!(v["sigma"], 0.3);
+    assert_eq!(v["runs"], 24);
+    assert_eq!(v["x0"].as_array().unwrap().len(), 3);
+    let ctrls = v["controllers"].as_array().unwrap();
+    assert_eq!(ctrls.len(), 3);
+    for c in ctrls {
+        for key in [
+            "name",
+            "mean_cost",
+            "stderr",
+            "u0",
+            "step_time_s",
+            "relative_time",
+            "fallbacks",
+        ] {
+            assert!(c.get(key).is_some(), "missing {key} in {c}");
+        }
+        for key in ["mean_cost", "stderr", "u0"] {
+            let a = c[key].as_array().unwrap();
+            assert_eq!(a.len(), 3);
+            assert!(
+                a.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)),
+                "{key}: {a:?}"
+            );
+        }
+        let t = &c["step_time_s"];
+        assert!(
+            t["median"].as_f64().unwrap() > 0.0
+                && t["p90"].as_f64().unwrap() >= t["median"].as_f64().unwrap()
+        );
+    }
+    assert_eq!(ctrls[0]["name"], "init");
+    assert_eq!(ctrls[0]["relative_time"], 1.0);
+    // u0 is the control from x0 itself.
+    let init_u0 = ctrls[0]["u0"][1].as_f64().unwrap();
+    assert!(init_u0.abs() < 1e-12, "init at x0 = 0: {init_u0}");
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(rows.lines().count(), 1 + 3 * 3, "{rows}");
+    assert!(rows.starts_with("plant,sigma,controller,x0,"));
+}
+
+#[test]
+fn same_seed_same_numbers_for_any_threads_and_subset() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = without_timing(bench_json(
+        dir.path(),
+        "t1.json",
+        &["--controllers", "init,spline,dp11,static", "--threads", "1"],
+    ));
+    let two = without_timing(bench_json(
+        dir.path(),
+        "t2.json",
+        &["--controllers", "init,spline,dp11,static", "--threads", "2"],
+    ));
+    assert_eq!(one, two, "1 and 2 threads differ");
+    let three = without_timing(bench_json(
+        dir.path(),
+        "t3.json",
+        &["--controllers", "init,spline,dp11,static", "--threads", "3"],
+    ));
+    assert_eq!(one, three, "1 and 3 threads differ");
+    // A subset in another order: each controller's numbers are the same.
+    let sub = without_timing(bench_json(
+        dir.path(),
+        "s.json",
+        &["--controllers", "static,spline", "--threads", "2"],
+    ));
+    let find = |v: &Value, name: &str| {
+        v["controllers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == name)
+            .cloned()
+            .unwrap()
+    };
+    for name in ["spline", "static"] {
+        let mut a = find(&one, name);
+        let mut b = find(&sub, name);
+        // gap fields depend on opt being selected; neither run has it.
+        a.as_object_mut().unwrap().remove("gap_to_opt_pct");
+        b.as_object_mut().unwrap().remove("gap_to_opt_pct");
+        assert_eq!(a, b, "{name} differs between the full set and the subset");
+    }
+    // A different seed gives different numbers.
+    let other = without_timing(bench_json(
+        dir.path(),
+        "o.json",
+        &["--controllers", "init,spline,dp11,static", "--seed", "2"],
+    ));
+    assert_ne!(one["controllers"], other["controllers"]);
+}
+
+fn assert_usage_error(args: &[&str], needle: &str) {
+    let o = mpclab(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{args:?}: status {:?}, stderr {err}",
+        o.status
+    );
+    assert!(
+        err.to_lowercase().contains(&needle.to_lowercase()),
+        "{args:?}: stderr lacks '{needle}': {err}"
+    );
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+}
+
+#[test]
+fn bad_bench_arguments_exit_2_without_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.json");
+    let o = out.to_str().unwrap();
+    let base = |extra: &[&'static str]| -> Vec<String> {
+        let mut v: Vec<String> = ["bench", "--runs", "4", "--quiet", "--out", o]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (base(&["--sigma", "0"]), "sigma"),
+        (base(&["--sigma=-1"]), "sigma"),
+        (base(&["--sigma", "NaN"]), "sigma"),
+        (base(&["--sigma", "inf"]), "sigma"),
+        (base(&["--plant", "cosine"]), "unknown plant 'cosine'"),
+        (
+            base(&["--controllers", "init,mpc"]),
+            "unknown controller 'mpc'",
+        ),
+        (base(&["--controllers", "init,init"]), "twice"),
+        (base(&["--x0", ""]), "empty"),
+        (base(&["--x0=1,,2"]), "not a number"),
+        (base(&["--x0=1,nan"]), "finite"),
+        (base(&["--runs", "1"]), "runs"),
+        (base(&["--threads", "0"]), "threads"),
+        (base(&["--horizon", "0"]), "horizon"),
+        (base(&["--horizon", "13"]), "horizon"),
+        (base(&["--a", "0"]), "a"),
+    ];
+    for (args, needle) in &cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        assert_usage_error(&args, needle);
+        assert!(!out.exists(), "{args:?} left {o} behind");
+    }
+    // Unwritable outputs fail before any work.
+    let missing = dir.path().join("no/such/dir/out.json");
+    let m = missing.to_str().unwrap();
+    assert_usage_error(
+        &["bench", "--runs", "4", "--quiet", "--out", m],
+        "cannot write",
+    );
+    assert_usage_error(
+        &["bench", "--runs", "4", "--quiet", "--csv", m],
+        "cannot write",
+    );
+    let d = dir.path().to_str().unwrap();
+    assert_usage_error(
+        &["bench", "--runs", "4", "--quiet", "--out", d],
+        "is a directory",
+    );
+    assert!(
+        std::fs::read_dir(dir.path()).unwrap().next().is_none(),
+        "stray files in the output directory"
+    );
+}
+
+#[test]
+fn bad_control_arguments_exit_2() {
+    assert_usage_error(&["control", "--x", "nan"], "x");
+    assert_usage_error(
+        &["control", "--x=1", "--controller", "lqr"],
+        "unknown controller 'lqr'",
+    );
+    assert_usage_error(
+        &["control", "--x=1", "--plant", "pendulum"],
+        "unknown plant",
+    );
+    assert_usage_error(&["control", "--x=1", "--sigma", "0"], "sigma");
+    assert_usage_error(&["control"], "--x");
+    let o = mpclab(&["control", "--x=-1", "--json"]);
+    assert!(o.status.success());
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["controller"], "init");
+    assert!(
+        (v["u"].as_f64().unwrap() - 0.5868613307849455).abs() < 1e-9,
+        "{v}"
+    );
+}
+
+#[test]
+fn reproduce_rejects_an_unusable_output_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let o = mpclab(&[
+        "reproduce",
+        "--out",
+        file.to_str().unwrap(),
+        "--runs",
+        "2",
+        "--quiet",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "x");
+}
