@@ -28,6 +28,7 @@ pub mod plots;
 pub mod problem;
 pub mod report;
 pub mod sim;
+pub mod sink;
 pub mod tui;
 
 pub use controller::{Controller, ControllerKind, Decision, Fallbacks};
