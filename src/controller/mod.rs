@@ -102,8 +102,21 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    /// Every controller, in report order.
-    pub const ALL: [ControllerKind; 7] = [
+    /// Every controller, in report order: the thesis' seven, then the
+    /// reference optimum.
+    pub const ALL: [ControllerKind; 8] = [
+        ControllerKind::Init,
+        ControllerKind::Spline,
+        ControllerKind::SplineUt,
+        ControllerKind::SplineUtScaled,
+        ControllerKind::Dp11,
+        ControllerKind::Dp202,
+        ControllerKind::Static,
+        ControllerKind::Opt,
+    ];
+
+    /// The thesis' controllers (SPEC §2), without the reference.
+    pub const THESIS: [ControllerKind; 7] = [
         ControllerKind::Init,
         ControllerKind::Spline,
         ControllerKind::SplineUt,
