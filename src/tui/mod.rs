@@ -1,5 +1,31 @@
 //! The live dashboard (issue 4): every selected controller driven by the same
 //! noise, sparklines, the execution-time table and the value-function view.
+//!
+//! - [`app`]: the state (plain data; keys, ticks and worker reports change it);
+//! - [`ui`]: rendering, `impl Widget for &App`, one widget per view;
+//! - [`sim`]: the closed loop on common noise and the worker thread running it;
+//! - [`theme`]: the one `THEME`.
+//!
+//! [`run`] owns the terminal: it checks that stdout is one, restores it on
+//! quit, on error and on panic (raw mode turns Ctrl-C into a key, which
+//! quits), polls input with a frame-length timeout so drawing never waits on
+//! a controller, and forwards the app's commands to the worker.
+
+pub mod app;
+pub mod sim;
+pub mod theme;
+pub mod ui;
+
+use std::collections::VecDeque;
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
+
+use crossterm::event::{self, DisableMouseCapture, EnableMouseCapture, Event};
+use crossterm::execute;
+use ratatui::layout::Rect;
+
+pub use app::{App, View};
+pub use sim::{Command, Report, SimConfig, Simulation, Worker};
 
 use crate::controller::ControllerKind;
 use crate::error::{Error, Result};
@@ -20,10 +46,177 @@ pub struct TuiOptions {
     pub steps: usize,
 }
 
+/// Time between frames when nothing happens (60 per second).
+pub const FRAME: Duration = Duration::from_micros(16_667);
+
 /// Runs the dashboard until the user quits.
-pub fn run(_opts: TuiOptions) -> Result<()> {
-    Err(Error::invalid(
-        "command",
-        "the live dashboard is not built yet; use `mpclab control` (see --help)",
-    ))
+pub fn run(opts: TuiOptions) -> Result<()> {
+    if !std::io::stdout().is_terminal() {
+        return Err(Error::invalid(
+            "output",
+            "stdout is not a terminal, and the live dashboard needs one; for scripted or \
+             piped runs use `mpclab bench` (see `mpclab --help`)",
+        ));
+    }
+    let mut app = App::new(&opts);
+    let worker = Worker::spawn(app.sim_config(), app.speed_steps_per_second(), app.paused)
+        .map_err(|e| io_error("cannot start the simulation thread", e))?;
+    let mut terminal = ratatui::try_init().map_err(|e| io_error("cannot open the terminal", e))?;
+    install_panic_hook();
+    let _guard = RestoreGuard;
+    // Mouse is optional: without it the keys still do everything.
+    let _ = execute!(std::io::stdout(), EnableMouseCapture);
+    let result = event_loop(&mut terminal, &mut app, &worker);
+    worker.stop();
+    result
+}
+
+fn io_error(what: &str, e: std::io::Error) -> Error {
+    Error::Io {
+        path: what.into(),
+        source: e,
+    }
+}
+
+/// Restores the terminal when dropped (quit, error, unwinding panic).
+struct RestoreGuard;
+
+impl Drop for RestoreGuard {
+    fn drop(&mut self) {
+        restore_terminal();
+    }
+}
+
+fn restore_terminal() {
+    let _ = execute!(std::io::stdout(), DisableMouseCapture);
+    ratatui::restore();
+}
+
+/// On top of ratatui's hook (restore, then report): mouse capture off too, and
+/// panics of the simulation thread stay off the screen — the worker catches
+/// them and the dashboard shows the controller as failed.
+fn install_panic_hook() {
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if std::thread::current().name() == Some(sim::WORKER_THREAD) {
+            return;
+        }
+        let _ = execute!(std::io::stdout(), DisableMouseCapture);
+        previous(info);
+    }));
+}
+
+/// Frame timing over the last second.
+struct FrameClock {
+    frames: VecDeque<Instant>,
+    last: Option<Instant>,
+    gaps: VecDeque<(Instant, f64)>,
+}
+
+impl FrameClock {
+    fn new() -> FrameClock {
+        FrameClock {
+            frames: VecDeque::new(),
+            last: None,
+            gaps: VecDeque::new(),
+        }
+    }
+
+    fn frame(&mut self, now: Instant, stats: &mut app::UiStats) {
+        let second = Duration::from_secs(1);
+        if let Some(last) = self.last {
+            self.gaps
+                .push_back((now, now.duration_since(last).as_secs_f64() * 1e3));
+        }
+        self.last = Some(now);
+        self.frames.push_back(now);
+        while self
+            .frames
+            .front()
+            .is_some_and(|&t| now.duration_since(t) > second)
+        {
+            self.frames.pop_front();
+        }
+        while self
+            .gaps
+            .front()
+            .is_some_and(|&(t, _)| now.duration_since(t) > second)
+        {
+            self.gaps.pop_front();
+        }
+        if let (Some(first), true) = (self.frames.front(), self.frames.len() > 1) {
+            let span = now.duration_since(*first).as_secs_f64();
+            if span > 0.25 {
+                stats.fps = Some((self.frames.len() - 1) as f64 / span);
+            }
+        }
+        stats.worst_frame_ms = self.gaps.iter().map(|g| g.1).reduce(f64::max);
+    }
+}
+
+fn event_loop(
+    terminal: &mut ratatui::DefaultTerminal,
+    app: &mut App,
+    worker: &Worker,
+) -> Result<()> {
+    let draw_error = |e| io_error("cannot draw on the terminal", e);
+    let read_error = |e| io_error("cannot read the terminal", e);
+    let mut clock = FrameClock::new();
+    let mut worker_lost = false;
+    let mut pending_input: Option<Instant> = None;
+    loop {
+        // Everything the worker has sent; the UI never waits for it.
+        loop {
+            match worker.reports.try_recv() {
+                Ok(r) => app.on_report(r),
+                Err(crossbeam::channel::TryRecvError::Empty) => break,
+                Err(crossbeam::channel::TryRecvError::Disconnected) => {
+                    if !worker_lost {
+                        worker_lost = true;
+                        app.on_worker_lost();
+                    }
+                    break;
+                }
+            }
+        }
+        let now = Instant::now();
+        app.on_tick(now);
+        let size = terminal.size().map_err(draw_error)?;
+        app.screen = Rect::new(0, 0, size.width, size.height);
+        terminal
+            .draw(|f| f.render_widget(&*app, f.area()))
+            .map_err(draw_error)?;
+        let drawn = Instant::now();
+        clock.frame(drawn, &mut app.ui);
+        if let Some(t) = pending_input.take() {
+            // Key read to its frame written to the terminal.
+            app.ui.key_latency_ms = Some(drawn.duration_since(t).as_secs_f64() * 1e3);
+        }
+        let next_frame = now + FRAME;
+
+        // Input until the next frame is due; input is drawn at once.
+        while pending_input.is_none() {
+            let timeout = next_frame.saturating_duration_since(Instant::now());
+            if !event::poll(timeout).map_err(read_error)? {
+                break;
+            }
+            while event::poll(Duration::ZERO).map_err(read_error)? {
+                match event::read().map_err(read_error)? {
+                    Event::Key(k) => app.on_key(k),
+                    Event::Mouse(m) => app.on_mouse(m),
+                    Event::Resize(..) => {}
+                    _ => continue,
+                }
+                pending_input.get_or_insert_with(Instant::now);
+            }
+        }
+        for cmd in app.take_commands() {
+            // A send fails only if the worker is gone, which the report
+            // channel already tells.
+            let _ = worker.commands.send(cmd);
+        }
+        if app.should_quit {
+            return Ok(());
+        }
+    }
 }

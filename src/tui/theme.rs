@@ -1,0 +1,98 @@
+//! The dashboard's colours and styles, in one place.
+
+use ratatui::style::{Color, Modifier, Style};
+
+/// Styles of the dashboard. Named terminal colours only, so it reads the same
+/// in 16-colour terminals, tmux and true-colour ones.
+pub struct Theme {
+    pub brand: Style,
+    pub header: Style,
+    pub value: Style,
+    pub running: Style,
+    pub paused: Style,
+    pub tab: Style,
+    pub tab_active: Style,
+    pub border: Style,
+    pub title: Style,
+    pub column: Style,
+    pub dim: Style,
+    pub key: Style,
+    pub hint: Style,
+    pub message: Style,
+    pub best: Style,
+    pub error: Style,
+    pub axis: Style,
+    pub grid_dummy: Style,
+    pub popup: Style,
+    /// One colour per controller, by position in `ControllerKind::ALL`,
+    /// used for its name, sparklines and chart lines everywhere.
+    pub controllers: [Color; 10],
+    /// One colour per stage k of the value view.
+    pub stages: [Color; 7],
+}
+
+impl Theme {
+    /// The colour of controller `i` (its position in `ControllerKind::ALL`).
+    pub fn controller(&self, i: usize) -> Color {
+        self.controllers[i % self.controllers.len()]
+    }
+
+    /// The colour of stage `k` in the value view.
+    pub fn stage(&self, k: usize) -> Color {
+        self.stages[k % self.stages.len()]
+    }
+}
+
+pub const THEME: Theme = Theme {
+    brand: Style::new()
+        .fg(Color::Black)
+        .bg(Color::Cyan)
+        .add_modifier(Modifier::BOLD),
+    header: Style::new().fg(Color::Gray),
+    value: Style::new().fg(Color::White).add_modifier(Modifier::BOLD),
+    running: Style::new().fg(Color::Green).add_modifier(Modifier::BOLD),
+    paused: Style::new()
+        .fg(Color::Black)
+        .bg(Color::Yellow)
+        .add_modifier(Modifier::BOLD),
+    tab: Style::new().fg(Color::Gray),
+    tab_active: Style::new()
+        .fg(Color::Black)
+        .bg(Color::White)
+        .add_modifier(Modifier::BOLD),
+    border: Style::new().fg(Color::DarkGray),
+    title: Style::new().fg(Color::White).add_modifier(Modifier::BOLD),
+    column: Style::new()
+        .fg(Color::Gray)
+        .add_modifier(Modifier::UNDERLINED),
+    dim: Style::new().fg(Color::DarkGray),
+    key: Style::new().fg(Color::Black).bg(Color::Gray),
+    hint: Style::new().fg(Color::Gray),
+    message: Style::new().fg(Color::Yellow).add_modifier(Modifier::BOLD),
+    best: Style::new().fg(Color::Green).add_modifier(Modifier::BOLD),
+    error: Style::new().fg(Color::Red).add_modifier(Modifier::BOLD),
+    axis: Style::new().fg(Color::Gray),
+    grid_dummy: Style::new().fg(Color::Gray),
+    popup: Style::new().fg(Color::White).bg(Color::Black),
+    controllers: [
+        Color::Cyan,
+        Color::Yellow,
+        Color::LightMagenta,
+        Color::LightGreen,
+        Color::LightRed,
+        Color::LightBlue,
+        Color::White,
+        Color::Magenta,
+        Color::Green,
+        Color::Red,
+    ],
+    stages: [
+        Color::LightBlue,
+        Color::Cyan,
+        Color::LightGreen,
+        Color::Yellow,
+        Color::LightRed,
+        Color::LightMagenta,
+        Color::White,
+    ],
+};

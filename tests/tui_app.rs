@@ -1,0 +1,365 @@
+//! The dashboard's state machine: keys, worker commands and reports, without
+//! a terminal.
+
+use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+
+use mpclab::controller::ControllerKind;
+use mpclab::problem::{Plant, Problem, MAX_HORIZON};
+use mpclab::tui::app::{App, Status, View, DEFAULT_SPEED, SPEEDS};
+use mpclab::tui::{Command, Report, Simulation, TuiOptions};
+
+fn options(controllers: &[ControllerKind]) -> TuiOptions {
+    TuiOptions {
+        problem: Problem::thesis(Plant::Sine, 0.2).unwrap(),
+        x0: -1.0,
+        seed: 1,
+        controllers: controllers.to_vec(),
+        steps: 10,
+    }
+}
+
+fn key(code: KeyCode) -> KeyEvent {
+    KeyEvent::new(code, KeyModifiers::NONE)
+}
+
+fn press(app: &mut App, c: char) {
+    app.on_key(key(KeyCode::Char(c)));
+}
+
+/// Runs the worker's loop synchronously: the app's commands go to a
+/// simulation, its reports back to the app.
+fn pump(app: &mut App, sim: &mut Simulation, steps: usize) {
+    let mut out = Vec::new();
+    for cmd in app.take_commands() {
+        match cmd {
+            Command::Reset(cfg) => {
+                *sim = Simulation::new(cfg);
+                sim.build_enabled(&mut out);
+            }
+            Command::Enable(k, on) => sim.set_enabled(k, on, &mut out),
+            Command::Step => sim.step(&mut out),
+            Command::Speed(_) | Command::Pause(_) => {}
+        }
+    }
+    for _ in 0..steps {
+        sim.step(&mut out);
+    }
+    for r in out {
+        app.on_report(r);
+    }
+}
+
+fn started(controllers: &[ControllerKind]) -> (App, Simulation) {
+    let app = App::new(&options(controllers));
+    let mut sim = Simulation::new(app.sim_config());
+    let mut out = Vec::new();
+    sim.build_enabled(&mut out);
+    let mut app = app;
+    for r in out {
+        app.on_report(r);
+    }
+    (app, sim)
+}
+
+#[test]
+fn quit_keys() {
+    for k in [key(KeyCode::Char('q')), key(KeyCode::Esc)] {
+        let mut app = App::new(&options(&ControllerKind::ALL));
+        app.on_key(k);
+        assert!(app.should_quit, "{k:?}");
+    }
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    app.on_key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL));
+    assert!(app.should_quit, "Ctrl-C quits");
+    // A key release (kitty protocol, Windows) is not a press.
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    let mut release = key(KeyCode::Char('q'));
+    release.kind = KeyEventKind::Release;
+    app.on_key(release);
+    assert!(!app.should_quit);
+}
+
+#[test]
+fn help_opens_and_esc_closes_it_before_quitting() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    press(&mut app, '?');
+    assert!(app.help);
+    app.on_key(key(KeyCode::Esc));
+    assert!(!app.help && !app.should_quit);
+    app.on_key(key(KeyCode::F(1)));
+    assert!(app.help);
+    press(&mut app, '?');
+    assert!(!app.help);
+}
+
+#[test]
+fn pause_single_step_and_speed() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    assert_eq!(app.speed, DEFAULT_SPEED);
+    press(&mut app, ' ');
+    assert!(app.paused);
+    assert_eq!(app.take_commands(), vec![Command::Pause(true)]);
+    press(&mut app, ' ');
+    assert!(!app.paused);
+    assert_eq!(app.take_commands(), vec![Command::Pause(false)]);
+    // '.' pauses first, then steps.
+    press(&mut app, '.');
+    assert!(app.paused);
+    assert_eq!(
+        app.take_commands(),
+        vec![Command::Pause(true), Command::Step]
+    );
+    press(&mut app, '.');
+    assert_eq!(app.take_commands(), vec![Command::Step]);
+    for _ in 0..20 {
+        press(&mut app, '+');
+    }
+    assert_eq!(app.speed, SPEEDS.len() - 1);
+    assert_eq!(app.speed_steps_per_second(), None, "fastest is max");
+    for _ in 0..20 {
+        press(&mut app, '-');
+    }
+    assert_eq!(app.speed, 0);
+    let cmds = app.take_commands();
+    let changes = (SPEEDS.len() - 1 - DEFAULT_SPEED) + (SPEEDS.len() - 1);
+    assert_eq!(cmds.len(), changes, "one command per change");
+}
+
+#[test]
+fn number_keys_toggle_controllers_in_all_order() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    press(&mut app, '1');
+    assert!(!app.rows[0].enabled);
+    assert_eq!(app.rows[0].kind, ControllerKind::ALL[0]);
+    assert_eq!(
+        app.take_commands(),
+        vec![Command::Enable(ControllerKind::ALL[0], false)]
+    );
+    press(&mut app, '1');
+    assert!(app.rows[0].enabled);
+    let n = ControllerKind::ALL.len();
+    press(&mut app, char::from_digit(n as u32, 10).unwrap());
+    assert!(!app.rows[n - 1].enabled);
+    // A digit beyond the list does nothing.
+    if n < 9 {
+        press(&mut app, '9');
+        assert!(app.rows.iter().filter(|r| !r.enabled).count() == 1);
+    }
+}
+
+#[test]
+fn problem_keys_change_the_problem_and_reset() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    let g0 = app.generation;
+    press(&mut app, 'S');
+    assert_eq!(app.problem.sigma, 0.3);
+    assert!(app.generation > g0);
+    match app.take_commands().as_slice() {
+        [Command::Reset(cfg)] => {
+            assert_eq!(cfg.problem.sigma, 0.3);
+            assert_eq!(cfg.generation, app.generation);
+            assert_eq!(cfg.enabled, ControllerKind::ALL.to_vec());
+        }
+        other => panic!("{other:?}"),
+    }
+    press(&mut app, 's');
+    press(&mut app, 's');
+    assert_eq!(app.problem.sigma, 0.1);
+    press(&mut app, 'X');
+    assert_eq!(app.x0, -0.8);
+    press(&mut app, 'x');
+    press(&mut app, 'x');
+    assert_eq!(app.x0, -1.2);
+    press(&mut app, 'A');
+    assert_eq!(app.problem.cost.a, 4.0);
+    press(&mut app, 'a');
+    press(&mut app, 'a');
+    assert_eq!(app.problem.cost.a, 1.0);
+    press(&mut app, 'C');
+    assert_eq!(app.problem.cost.c, 0.1);
+    press(&mut app, 'N');
+    assert_eq!(app.problem.horizon, 6);
+    for _ in 0..20 {
+        press(&mut app, 'N');
+    }
+    assert_eq!(app.problem.horizon, MAX_HORIZON);
+    for _ in 0..20 {
+        press(&mut app, 'n');
+    }
+    assert_eq!(app.problem.horizon, 1);
+    // Plant switch: the new plant's default sigma and first x0.
+    press(&mut app, 'p');
+    assert_eq!(app.problem.plant, Plant::ShiftedSine);
+    assert_eq!(app.problem.sigma, Plant::ShiftedSine.default_sigma());
+    assert_eq!(app.x0, -10.0);
+    press(&mut app, 'p');
+    assert_eq!(app.problem.plant, Plant::Sine);
+    // New seed.
+    let seed = app.seed;
+    press(&mut app, 'e');
+    assert_eq!(app.seed, seed + 1);
+}
+
+#[test]
+fn views_switch_with_tab() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    assert_eq!(app.view, View::Live);
+    app.on_key(key(KeyCode::Tab));
+    assert_eq!(app.view, View::Value);
+    press(&mut app, 'v');
+    assert_eq!(app.view, View::Live);
+    app.on_key(key(KeyCode::BackTab));
+    assert_eq!(app.view, View::Value);
+}
+
+#[test]
+fn reports_fill_trajectories_and_monte_carlo_statistics() {
+    let (mut app, mut sim) = started(&ControllerKind::ALL);
+    assert!(app.rows.iter().all(|r| r.status() == Status::Ready));
+    pump(&mut app, &mut sim, 3);
+    assert_eq!((app.episode, app.k), (0, 3));
+    for r in &app.rows {
+        assert_eq!(r.u.len(), 3);
+        assert_eq!(r.x.len(), 4);
+        assert_eq!(r.x[0], -1.0);
+        assert_eq!(r.mc.n, 0);
+    }
+    // Common noise: the first step of every controller starts at x0, and the
+    // next state differs only by the control.
+    let w: Vec<f64> = app
+        .rows
+        .iter()
+        .map(|r| r.x[1] - Plant::Sine.f(r.x[0], r.u[0]))
+        .collect();
+    assert!(w.iter().all(|&wi| (wi - w[0]).abs() < 1e-12), "{w:?}");
+    pump(&mut app, &mut sim, 7 + 10 * 4);
+    assert_eq!(app.episodes_done, 5);
+    for r in &app.rows {
+        assert_eq!(r.mc.n, 5);
+        assert!(r.mc.mean().unwrap().is_finite());
+        assert!(r.mc.standard_error().unwrap() > 0.0);
+        assert!(r.median_seconds().unwrap() > 0.0);
+    }
+    let best = app.best_mean().unwrap();
+    let gaps: Vec<f64> = app.rows.iter().filter_map(|r| app.gap_percent(r)).collect();
+    assert!(gaps.iter().all(|&g| g >= 0.0));
+    assert!(gaps.contains(&0.0), "the best has gap 0");
+    assert!(best > 0.0);
+    // Episode costs are the closed-loop costs of mpclab::sim on the same noise.
+    let mut noise = vec![0.0; 10];
+    mpclab::sim::noise::fill(1, Plant::Sine, 0.2, 0, 0, &mut noise);
+    let mut init = ControllerKind::Init.build(&app.problem);
+    let traj = mpclab::sim::closed_loop(init.as_mut(), -1.0, &noise).unwrap();
+    let (mut a, mut s2) = started(&[ControllerKind::Init]);
+    pump(&mut a, &mut s2, 10);
+    assert!((a.rows[0].mc.mean().unwrap() - traj.cost).abs() < 1e-12);
+    assert_eq!(a.rows[0].u, traj.u);
+}
+
+#[test]
+fn switched_on_mid_episode_a_controller_catches_up() {
+    let (mut app, mut sim) = started(&[ControllerKind::Init]);
+    pump(&mut app, &mut sim, 4);
+    let i = ControllerKind::ALL
+        .iter()
+        .position(|&k| k == ControllerKind::Dp11)
+        .unwrap();
+    app.toggle(i);
+    pump(&mut app, &mut sim, 0);
+    assert_eq!(app.rows[i].u.len(), 4, "replayed steps 0..3");
+    assert_eq!(app.k, 4, "the episode does not move");
+    pump(&mut app, &mut sim, 6);
+    assert_eq!(app.rows[i].mc.n, 1);
+    assert_eq!(app.rows[0].mc.n, 1);
+    // Switched off: no more episodes counted.
+    app.toggle(i);
+    pump(&mut app, &mut sim, 10);
+    assert_eq!(app.rows[i].mc.n, 1);
+    assert_eq!(app.rows[0].mc.n, 2);
+    assert_eq!(app.rows[i].status(), Status::Off);
+}
+
+#[test]
+fn reports_of_an_old_configuration_are_dropped() {
+    let (mut app, mut sim) = started(&[ControllerKind::Init]);
+    let mut out = Vec::new();
+    sim.step(&mut out);
+    press(&mut app, 'S'); // new generation
+    for r in out {
+        app.on_report(r);
+    }
+    assert!(app.rows[0].u.is_empty());
+    assert_eq!(app.k, 0);
+    assert_eq!(app.rows[0].status(), Status::Building);
+    pump(&mut app, &mut sim, 1);
+    assert_eq!(app.rows[0].status(), Status::Ready);
+    assert_eq!(app.rows[0].u.len(), 1);
+}
+
+#[test]
+fn a_failed_controller_is_shown_not_fatal() {
+    let mut app = App::new(&options(&[ControllerKind::Init]));
+    app.on_report(Report::Failed {
+        generation: app.generation,
+        kind: ControllerKind::Init,
+        message: "boom".into(),
+    });
+    assert_eq!(app.rows[0].status(), Status::Failed("boom".into()));
+    assert!(app.message.as_deref().unwrap().contains("boom"));
+}
+
+#[test]
+fn value_view_follows_the_spline_family() {
+    let (mut app, mut sim) = started(&ControllerKind::ALL);
+    pump(&mut app, &mut sim, 2);
+    let with_stages: Vec<ControllerKind> = app
+        .rows
+        .iter()
+        .filter(|r| r.stages.is_some())
+        .map(|r| r.kind)
+        .collect();
+    assert!(with_stages.contains(&ControllerKind::Spline));
+    assert!(!with_stages.contains(&ControllerKind::Init));
+    assert_eq!(app.value_row().unwrap().kind, with_stages[0]);
+    app.on_key(key(KeyCode::Right));
+    assert_eq!(app.value_row().unwrap().kind, with_stages[1]);
+    app.on_key(key(KeyCode::Left));
+    app.on_key(key(KeyCode::Left));
+    assert_eq!(app.value_row().unwrap().kind, *with_stages.last().unwrap());
+}
+
+#[test]
+fn mouse_clicks_toggle_rows_and_open_tabs() {
+    use crossterm::event::{MouseButton, MouseEvent, MouseEventKind};
+    use ratatui::layout::Rect;
+    let click = |column, row| MouseEvent {
+        kind: MouseEventKind::Down(MouseButton::Left),
+        column,
+        row,
+        modifiers: KeyModifiers::NONE,
+    };
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    app.screen = Rect::new(0, 0, 80, 24);
+    // Header line 0, table border 1, column titles 2: the first row is line 3.
+    app.on_mouse(click(10, 3));
+    assert!(!app.rows[0].enabled);
+    app.on_mouse(click(10, 4));
+    assert!(!app.rows[1].enabled);
+    // The same rows in the statistics table below.
+    let second = 3 + ControllerKind::ALL.len() as u16 + 3;
+    app.on_mouse(click(10, second));
+    assert!(app.rows[0].enabled);
+    // Borders and titles do nothing.
+    app.on_mouse(click(10, 1));
+    app.on_mouse(click(10, 2));
+    assert_eq!(app.rows.iter().filter(|r| !r.enabled).count(), 1);
+    // Wide enough for the tabs: "Value function" is at the right end.
+    app.screen = Rect::new(0, 0, 160, 48);
+    app.on_mouse(click(150, 0));
+    assert_eq!(app.view, View::Value);
+    app.on_mouse(MouseEvent {
+        kind: MouseEventKind::ScrollUp,
+        ..click(0, 0)
+    });
+    assert_eq!(app.speed, DEFAULT_SPEED + 1);
+}

@@ -1,0 +1,188 @@
+//! Every view rendered into ratatui's TestBackend at a fixed seed, compared
+//! with insta snapshots (tests/snapshots/). Step times are replaced by fixed
+//! values so the snapshots do not depend on the machine.
+//!
+//! The numbers come from the controllers themselves: a change there (or a new
+//! controller in `ControllerKind::ALL`) changes these snapshots; review them
+//! with `cargo insta review` (or `INSTA_UPDATE=always cargo test --test tui_render`).
+
+use ratatui::backend::TestBackend;
+use ratatui::Terminal;
+
+use mpclab::controller::ControllerKind;
+use mpclab::problem::{Plant, Problem};
+use mpclab::tui::app::{App, View};
+use mpclab::tui::{Report, Simulation, TuiOptions};
+
+/// A machine-independent stand-in for the wall time of one call: init 80 µs,
+/// the others by their thesis ratio where it exists.
+fn fixed_seconds(kind: ControllerKind) -> f64 {
+    80e-6 * kind.thesis_relative_time().unwrap_or(1.5)
+}
+
+fn deterministic(report: Report) -> Report {
+    match report {
+        Report::Step {
+            generation,
+            episode,
+            k,
+            mut results,
+        } => {
+            for r in &mut results {
+                r.seconds = fixed_seconds(r.kind);
+            }
+            Report::Step {
+                generation,
+                episode,
+                k,
+                results,
+            }
+        }
+        Report::Built {
+            generation, kind, ..
+        } => Report::Built {
+            generation,
+            kind,
+            seconds: if kind == ControllerKind::Static {
+                2e-3
+            } else {
+                20e-6
+            },
+        },
+        other => other,
+    }
+}
+
+/// The dashboard after `steps` closed-loop steps of `plant` at its default
+/// sigma, seed 1, every controller but those in `off`.
+fn app_after(plant: Plant, steps: usize, off: &[ControllerKind]) -> App {
+    let opts = TuiOptions {
+        problem: Problem::thesis(plant, plant.default_sigma()).unwrap(),
+        x0: plant.x0_grid()[0],
+        seed: 1,
+        controllers: ControllerKind::ALL
+            .into_iter()
+            .filter(|k| !off.contains(k))
+            .collect(),
+        steps: 10,
+    };
+    let mut app = App::new(&opts);
+    let mut sim = Simulation::new(app.sim_config());
+    let mut out = Vec::new();
+    sim.build_enabled(&mut out);
+    for _ in 0..steps {
+        sim.step(&mut out);
+    }
+    for r in out {
+        app.on_report(deterministic(r));
+    }
+    app
+}
+
+fn render(app: &App, w: u16, h: u16) -> String {
+    let mut terminal = Terminal::new(TestBackend::new(w, h)).unwrap();
+    terminal.draw(|f| f.render_widget(app, f.area())).unwrap();
+    terminal.backend().to_string()
+}
+
+#[test]
+fn live_view_80x24() {
+    let app = app_after(Plant::Sine, 37, &[]);
+    let screen = render(&app, 80, 24);
+    assert!(screen.contains("episode 4 k 7/10"), "{screen}");
+    assert!(screen.contains("Monte-Carlo cost (3 episodes)"), "{screen}");
+    assert!(
+        !screen.contains("NaN") && !screen.contains("inf"),
+        "{screen}"
+    );
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn live_view_160x48_has_tabs_and_charts() {
+    let app = app_after(Plant::Sine, 37, &[]);
+    let screen = render(&app, 160, 48);
+    assert!(screen.contains("Value function"), "{screen}");
+    assert!(screen.contains("State x_k, this episode"), "{screen}");
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn live_view_shifted_sine_paused_with_controllers_off() {
+    let mut app = app_after(
+        Plant::ShiftedSine,
+        24,
+        &[ControllerKind::Dp202, ControllerKind::Init],
+    );
+    app.paused = true;
+    let screen = render(&app, 100, 30);
+    assert!(screen.contains("paused"), "{screen}");
+    assert!(screen.contains("switch init on"), "{screen}");
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn value_view_80x24() {
+    let mut app = app_after(Plant::Sine, 13, &[]);
+    app.view = View::Value;
+    let screen = render(&app, 80, 24);
+    assert!(screen.contains("Adaptive grid G_k (Fig 4.6)"), "{screen}");
+    assert!(screen.contains("(Fig 4.7)"), "{screen}");
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn value_view_160x48_shifted_sine() {
+    let mut app = app_after(Plant::ShiftedSine, 13, &[]);
+    app.view = View::Value;
+    let screen = render(&app, 160, 48);
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn value_view_without_a_spline_controller_says_what_to_do() {
+    let off: Vec<ControllerKind> = ControllerKind::ALL
+        .into_iter()
+        .filter(|&k| k != ControllerKind::Init)
+        .collect();
+    let mut app = app_after(Plant::Sine, 3, &off);
+    app.view = View::Value;
+    let screen = render(&app, 80, 24);
+    assert!(screen.contains("No value function to show yet"), "{screen}");
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn help_overlay_lists_every_key() {
+    let mut app = app_after(Plant::Sine, 5, &[]);
+    app.help = true;
+    let screen = render(&app, 80, 24);
+    for (k, _) in mpclab::tui::ui::KEYS {
+        assert!(screen.contains(k), "{k} missing:\n{screen}");
+    }
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn too_small_terminal_says_so() {
+    let app = app_after(Plant::Sine, 5, &[]);
+    for (w, h) in [(79, 24), (80, 23), (40, 10)] {
+        let screen = render(&app, w, h);
+        assert!(screen.contains("Terminal too small"), "{w}x{h}:\n{screen}");
+        assert!(screen.contains(&format!("{w}x{h}")), "{screen}");
+    }
+    insta::assert_snapshot!(render(&app, 60, 20));
+}
+
+#[test]
+fn no_nan_on_screen_at_any_size() {
+    let app = app_after(Plant::ShiftedSine, 0, &[]);
+    for view in View::ALL {
+        let mut app = app.clone();
+        app.view = view;
+        for (w, h) in [(80, 24), (120, 40), (200, 60)] {
+            let screen = render(&app, w, h);
+            assert!(!screen.contains("NaN"), "{view:?} {w}x{h}:\n{screen}");
+        }
+    }
+}
