@@ -9,6 +9,7 @@ use crate::error::Result;
 use crate::problem::{Plant, Problem};
 use crate::report::Report;
 use crate::sim::montecarlo::{self, McConfig, McResult};
+use crate::sink::Sink;
 
 /// Calls per state in the relative-time measurement.
 pub const TIMING_REPEATS: usize = 3;
@@ -17,9 +18,10 @@ pub const TIMING_REPEATS: usize = 3;
 /// identical states (init always included for the ratio).
 pub fn run_case(
     config: &McConfig,
+    sink: &mut dyn Sink,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(Report, McResult)> {
-    let result = montecarlo::run(config, progress)?;
+    let result = montecarlo::run(config, sink, progress)?;
     let mut kinds = config.controllers.clone();
     if !kinds.contains(&ControllerKind::Init) {
         kinds.insert(0, ControllerKind::Init);

@@ -8,6 +8,7 @@ use mpclab::controller::ControllerKind;
 use mpclab::problem::{Cost, Plant, Problem};
 use mpclab::report::{self, Report};
 use mpclab::sim::montecarlo::{McConfig, McResult};
+use mpclab::sink::{NullSink, Sink};
 use mpclab::Error;
 use mpclab::{bench, plots};
 
@@ -281,6 +282,7 @@ pub fn bench_config(
         controllers,
         threads,
         limited_runs,
+        record_runs: 0,
     };
     config.validate()?;
     Ok(config)
@@ -320,10 +322,14 @@ fn progress_bar(quiet: bool, label: String) -> Option<indicatif::ProgressBar> {
 }
 
 /// Runs one Monte-Carlo case with a progress bar.
-fn run_case(config: &McConfig, quiet: bool) -> Result<(Report, McResult), Error> {
+fn run_case(
+    config: &McConfig,
+    sink: &mut dyn Sink,
+    quiet: bool,
+) -> Result<(Report, McResult), Error> {
     let label = format!("{}/{}", config.problem.plant, config.problem.sigma);
     let bar = progress_bar(quiet, label);
-    let out = bench::run_case(config, &mut |done, total| {
+    let out = bench::run_case(config, sink, &mut |done, total| {
         if let Some(b) = &bar {
             if done == 1 {
                 b.set_length(total as u64);
@@ -367,7 +373,7 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
     }
     let mut cases = Vec::new();
     for config in &configs {
-        let (report, result) = run_case(config, args.quiet)?;
+        let (report, result) = run_case(config, &mut NullSink, args.quiet)?;
         let stem = format!("{}-{}", config.problem.plant, config.problem.sigma);
         report::write_atomic(
             &args.out.join(format!("{stem}.json")),
@@ -423,7 +429,7 @@ pub fn bench(args: &BenchArgs) -> Result<(), Error> {
     for path in [&args.out, &args.csv].into_iter().flatten() {
         report::check_writable(path)?;
     }
-    let (report, _) = run_case(&config, args.quiet)?;
+    let (report, _) = run_case(&config, &mut NullSink, args.quiet)?;
     // Encode both before writing either, so a failure leaves no file behind.
     let json = report.to_json()?;
     let csv = report.to_csv()?;

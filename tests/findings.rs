@@ -14,6 +14,7 @@ use mpclab::bench::{thesis_findings, Claim, Evidence, Finding};
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Plant, Problem};
 use mpclab::sim::montecarlo::{self, McConfig};
+use mpclab::sink::NullSink;
 
 const RUNS: usize = 120;
 
@@ -27,8 +28,9 @@ fn evidence(f: &Finding, runs: usize) -> Evidence {
         controllers: vec![f.a, f.b],
         threads: 2,
         limited_runs: vec![],
+        record_runs: 0,
     };
-    let result = montecarlo::run(&config, &mut |_, _| {}).unwrap();
+    let result = montecarlo::run(&config, &mut NullSink, &mut |_, _| {}).unwrap();
     Evidence::of(f, &result).unwrap()
 }
 

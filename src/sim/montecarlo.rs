@@ -18,9 +18,10 @@ use crossbeam::channel;
 
 use super::noise;
 use super::stats::{TimeHistogram, Welford};
-use crate::controller::{Controller, ControllerKind, Fallbacks};
+use crate::controller::{Controller, ControllerKind, Fallbacks, StageView};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
+use crate::sink::{McSummary, Sink, StepEvent};
 
 /// What to simulate.
 #[derive(Clone, Debug, PartialEq)]
@@ -38,6 +39,9 @@ pub struct McConfig {
     pub threads: usize,
     /// Controllers that use fewer runs (the first ones of the M), e.g. dp202.
     pub limited_runs: Vec<(ControllerKind, usize)>,
+    /// The first `record_runs` runs of every x0 are also reported step by step
+    /// to the sink (0: only the summaries).
+    pub record_runs: usize,
 }
 
 impl McConfig {
@@ -134,16 +138,30 @@ impl McResult {
 }
 
 /// One finished work item: the run cost of each controller (NaN where the
-/// controller does not do this run).
+/// controller does not do this run), and for recorded runs what the sink sees.
 struct ItemResult {
     item: usize,
     costs: Vec<f64>,
+    recorded: Option<Recorded>,
+}
+
+/// A recorded run: every step of every controller, and the spline family's
+/// value functions at the initial state.
+#[derive(Default)]
+struct Recorded {
+    steps: Vec<StepEvent>,
+    stages: Vec<(ControllerKind, Vec<StageView>)>,
 }
 
 /// Runs the Monte-Carlo simulation. `progress` is called from the collecting
 /// thread with (items done, items total).
-pub fn run(config: &McConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<McResult> {
+pub fn run(
+    config: &McConfig,
+    sink: &mut dyn Sink,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<McResult> {
     config.validate()?;
+    sink.on_problem(&config.problem);
     let t0 = Instant::now();
     let nx = config.x0.len();
     let nc = config.controllers.len();
@@ -178,13 +196,13 @@ pub fn run(config: &McConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<
         }
         drop(tx);
         // Collect in item order.
-        let mut pending: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+        let mut pending: BTreeMap<usize, (Vec<f64>, Option<Recorded>)> = BTreeMap::new();
         let mut done = 0;
         let mut first_error = None;
         for msg in rx.iter() {
             match msg {
                 Ok(r) => {
-                    pending.insert(r.item, r.costs);
+                    pending.insert(r.item, (r.costs, r.recorded));
                 }
                 Err(e) => {
                     failed.store(true, Ordering::Relaxed);
@@ -192,8 +210,22 @@ pub fn run(config: &McConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<
                     continue;
                 }
             }
-            while let Some(costs) = pending.remove(&done) {
+            while let Some((costs, recorded)) = pending.remove(&done) {
                 let i = done % nx;
+                if let Some(rec) = recorded {
+                    let m = (done / nx) as u64;
+                    for (kind, stages) in &rec.stages {
+                        sink.on_stages(*kind, m, 0, stages);
+                    }
+                    for ev in &rec.steps {
+                        sink.on_step(ev);
+                    }
+                    for (a, &kind) in config.controllers.iter().enumerate() {
+                        if costs[a].is_finite() {
+                            sink.on_episode_end(kind, m, costs[a]);
+                        }
+                    }
+                }
                 let mut p = 0;
                 for a in 0..nc {
                     if costs[a].is_finite() {
@@ -224,7 +256,7 @@ pub fn run(config: &McConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<
     })
     .map_err(|_| Error::Numerical("a worker thread panicked".into()))??;
 
-    let mut controllers = Vec::with_capacity(nc);
+    let mut controllers: Vec<ControllerResult> = Vec::with_capacity(nc);
     for (a, &kind) in config.controllers.iter().enumerate() {
         let mut step_times = TimeHistogram::default();
         let mut fallbacks = Fallbacks::default();
@@ -239,6 +271,17 @@ pub fn run(config: &McConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<
             step_times,
             fallbacks,
             runs: runs_of[a],
+        });
+    }
+    for c in &controllers {
+        let mean: Vec<f64> = c.cost.iter().map(|w| w.mean()).collect();
+        let stderr: Vec<f64> = c.cost.iter().map(|w| w.stderr()).collect();
+        sink.on_summary(&McSummary {
+            problem: &config.problem,
+            controller: c.kind,
+            x0: &config.x0,
+            mean_cost: &mean,
+            stderr: &stderr,
         });
     }
     Ok(McResult {
@@ -287,15 +330,38 @@ fn worker(
             &mut noise_buf,
         );
         let mut costs = vec![f64::NAN; ctrls.len()];
+        let mut recorded = (m < config.record_runs).then(Recorded::default);
         let mut result = Ok(());
         for (a, c) in ctrls.iter_mut().enumerate() {
             if m >= runs_of[a] {
                 continue;
             }
+            let kind = config.controllers[a];
+            if let Some(rec) = recorded.as_mut() {
+                // The value functions at the initial state: one extra call.
+                c.decide(config.x0[i]);
+                if let Some(st) = c.stages() {
+                    rec.stages.push((kind, st.to_vec()));
+                }
+            }
             let h = &mut hists[a];
-            match super::run(c.as_mut(), config.x0[i], &noise_buf, |step| {
-                h.push(step.seconds)
-            }) {
+            let mut steps = recorded.as_mut().map(|r| &mut r.steps);
+            let on_step = |step: super::Step| {
+                h.push(step.seconds);
+                if let Some(steps) = steps.as_mut() {
+                    steps.push(StepEvent {
+                        controller: kind,
+                        episode: m as u64,
+                        x0_index: i,
+                        step: step.k,
+                        x: step.x,
+                        u: step.u,
+                        stage_cost: step.stage_cost,
+                        seconds: step.seconds,
+                    });
+                }
+            };
+            match super::run(c.as_mut(), config.x0[i], &noise_buf, on_step) {
                 Ok(cost) => costs[a] = cost,
                 Err(e) => {
                     result = Err(e);
@@ -303,7 +369,11 @@ fn worker(
                 }
             }
         }
-        let msg = result.map(|()| ItemResult { item, costs });
+        let msg = result.map(|()| ItemResult {
+            item,
+            costs,
+            recorded,
+        });
         if tx.send(msg).is_err() {
             break;
         }
