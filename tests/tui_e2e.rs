@@ -311,6 +311,20 @@ fn ctrl_c_quits_with_status_0_and_restores_the_terminal() {
 }
 
 #[test]
+fn sigterm_and_sigint_from_outside_quit_and_restore_the_terminal() {
+    for sig in ["-TERM", "-INT"] {
+        let mut t = Tui::spawn(&["--controllers", "init"], 80, 24);
+        t.wait_for("This episode");
+        let pid = t.session.get_process().pid().to_string();
+        let kill = Command::new("kill").args([sig, &pid]).status().unwrap();
+        assert!(kill.success());
+        let status = t.wait_exit();
+        assert!(exited_ok(status), "{sig}: {status:?}");
+        t.assert_restored();
+    }
+}
+
+#[test]
 fn without_a_terminal_it_points_at_bench() {
     let out = Command::new(BIN)
         .args(["--controllers", "init"])

@@ -18,7 +18,11 @@ pub mod ui;
 
 use std::collections::VecDeque;
 use std::io::IsTerminal;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 
 use crossterm::event::{self, DisableMouseCapture, EnableMouseCapture, Event};
 use crossterm::execute;
@@ -61,12 +65,20 @@ pub fn run(opts: TuiOptions) -> Result<()> {
     let mut app = App::new(&opts);
     let worker = Worker::spawn(app.sim_config(), app.speed_steps_per_second(), app.paused)
         .map_err(|e| io_error("cannot start the simulation thread", e))?;
+    // SIGINT, SIGTERM and SIGHUP from outside (kill, a closed terminal) end the
+    // loop like `q`, so the guard restores the terminal. In raw mode Ctrl-C
+    // arrives as a key instead.
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM, SIGHUP] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .map_err(|e| io_error("cannot install the signal handlers", e))?;
+    }
     let mut terminal = ratatui::try_init().map_err(|e| io_error("cannot open the terminal", e))?;
     install_panic_hook();
     let _guard = RestoreGuard;
     // Mouse is optional: without it the keys still do everything.
     let _ = execute!(std::io::stdout(), EnableMouseCapture);
-    let result = event_loop(&mut terminal, &mut app, &worker);
+    let result = event_loop(&mut terminal, &mut app, &worker, &stop);
     worker.stop();
     result
 }
@@ -158,6 +170,7 @@ fn event_loop(
     terminal: &mut ratatui::DefaultTerminal,
     app: &mut App,
     worker: &Worker,
+    stop: &AtomicBool,
 ) -> Result<()> {
     let draw_error = |e| io_error("cannot draw on the terminal", e);
     let read_error = |e| io_error("cannot read the terminal", e);
@@ -215,7 +228,7 @@ fn event_loop(
             // channel already tells.
             let _ = worker.commands.send(cmd);
         }
-        if app.should_quit {
+        if app.should_quit || stop.load(Ordering::Relaxed) {
             return Ok(());
         }
     }
