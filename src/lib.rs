@@ -27,6 +27,8 @@ pub mod math;
 pub mod plots;
 pub mod problem;
 pub mod report;
+#[cfg(feature = "rerun")]
+pub mod rerun_sink;
 pub mod sim;
 pub mod sink;
 pub mod tui;
