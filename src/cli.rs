@@ -40,6 +40,9 @@ pub struct TuiArgs {
     /// Closed-loop steps per episode.
     #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
     pub steps: usize,
+    /// Stream to the Rerun viewer: spawn | connect[=URL] | save=PATH.
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<String>,
 }
 
 impl TuiArgs {
@@ -210,6 +213,10 @@ pub struct BenchArgs {
     /// Write one CSV row per (controller, x0) here.
     #[arg(long)]
     pub csv: Option<std::path::PathBuf>,
+    /// Stream run 0 of every x0 and the Monte-Carlo curves to the Rerun viewer:
+    /// spawn | connect[=URL] | save=PATH.
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<String>,
     /// No progress bar and no summary table.
     #[arg(long)]
     pub quiet: bool,
@@ -423,13 +430,77 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
     Ok(())
 }
 
+/// The sink for `--rerun TARGET`: validated before any work (an unwritable
+/// save path is a usage error); spawn/connect failures only warn.
+pub fn rerun_target(target: Option<&str>) -> Result<Option<RerunChoice>, Error> {
+    let Some(t) = target else {
+        return Ok(None);
+    };
+    #[cfg(feature = "rerun")]
+    {
+        let target: mpclab::rerun_sink::RerunTarget = t
+            .parse()
+            .map_err(|e: mpclab::Error| Error::invalid("rerun", e.to_string()))?;
+        target.check()?;
+        Ok(Some(RerunChoice(target)))
+    }
+    #[cfg(not(feature = "rerun"))]
+    {
+        Err(Error::invalid(
+            "rerun",
+            format!(
+                "'{t}': this mpclab was built without Rerun support (--no-default-features); \
+                 rebuild with the default features to stream"
+            ),
+        ))
+    }
+}
+
+/// A validated `--rerun` target.
+#[derive(Debug)]
+pub struct RerunChoice(#[cfg(feature = "rerun")] mpclab::rerun_sink::RerunTarget);
+
+impl RerunChoice {
+    /// Opens the stream (never fails the run: a missing viewer only warns).
+    pub fn open(&self, app_id: &str) -> Box<dyn Sink> {
+        #[cfg(feature = "rerun")]
+        {
+            Box::new(mpclab::rerun_sink::open(&self.0, app_id))
+        }
+        #[cfg(not(feature = "rerun"))]
+        {
+            let _ = app_id;
+            Box::new(NullSink)
+        }
+    }
+}
+
+/// `mpclab` with no command: the dashboard.
+pub fn dashboard(args: &TuiArgs) -> Result<(), Error> {
+    let opts = args.options()?;
+    match rerun_target(args.rerun.as_deref())? {
+        Some(target) => mpclab::tui::run_with_sink(opts, target.open("mpclab")),
+        None => mpclab::tui::run(opts),
+    }
+}
+
 /// `mpclab bench`.
 pub fn bench(args: &BenchArgs) -> Result<(), Error> {
-    let config = args.config()?;
+    let mut config = args.config()?;
     for path in [&args.out, &args.csv].into_iter().flatten() {
         report::check_writable(path)?;
     }
-    let (report, _) = run_case(&config, &mut NullSink, args.quiet)?;
+    let rerun = rerun_target(args.rerun.as_deref())?;
+    let mut sink: Box<dyn Sink> = match &rerun {
+        Some(target) => {
+            config.record_runs = 1;
+            target.open("mpclab-bench")
+        }
+        None => Box::new(NullSink),
+    };
+    let outcome = run_case(&config, sink.as_mut(), args.quiet);
+    sink.finish();
+    let (report, _) = outcome?;
     // Encode both before writing either, so a failure leaves no file behind.
     let json = report.to_json()?;
     let csv = report.to_csv()?;

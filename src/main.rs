@@ -14,7 +14,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Control(c)) => cli::control(c),
         Some(cli::Command::Bench(b)) => cli::bench(b),
         Some(cli::Command::Reproduce(r)) => cli::reproduce(r),
-        None => args.tui.options().and_then(mpclab::tui::run),
+        None => cli::dashboard(&args.tui),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -34,6 +34,7 @@ pub use sim::{Command, Report, SimConfig, Simulation, Worker};
 use crate::controller::ControllerKind;
 use crate::error::{Error, Result};
 use crate::problem::Problem;
+use crate::sink::{NullSink, Sink};
 
 /// What the dashboard starts with (validated by the command line).
 #[derive(Clone, Debug, PartialEq)]
@@ -55,6 +56,12 @@ pub const FRAME: Duration = Duration::from_micros(16_667);
 
 /// Runs the dashboard until the user quits.
 pub fn run(opts: TuiOptions) -> Result<()> {
+    run_with_sink(opts, Box::new(NullSink))
+}
+
+/// Runs the dashboard, streaming everything the simulation does to `sink`
+/// (e.g. the Rerun viewer).
+pub fn run_with_sink(opts: TuiOptions, sink: Box<dyn Sink>) -> Result<()> {
     if !std::io::stdout().is_terminal() {
         return Err(Error::invalid(
             "output",
@@ -63,8 +70,13 @@ pub fn run(opts: TuiOptions) -> Result<()> {
         ));
     }
     let mut app = App::new(&opts);
-    let worker = Worker::spawn(app.sim_config(), app.speed_steps_per_second(), app.paused)
-        .map_err(|e| io_error("cannot start the simulation thread", e))?;
+    let worker = Worker::spawn(
+        app.sim_config(),
+        app.speed_steps_per_second(),
+        app.paused,
+        sink,
+    )
+    .map_err(|e| io_error("cannot start the simulation thread", e))?;
     // SIGINT, SIGTERM and SIGHUP from outside (kill, a closed terminal) end the
     // loop like `q`, so the guard restores the terminal. In raw mode Ctrl-C
     // arrives as a key instead.

@@ -16,6 +16,7 @@ use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError}
 use crate::controller::{Controller, ControllerKind, StageView};
 use crate::problem::Problem;
 use crate::sim::noise;
+use crate::sink::{Sink, StepEvent};
 
 /// Name of the worker thread (the panic hook keeps its panics off the screen;
 /// they are reported as a failed controller instead).
@@ -381,12 +382,22 @@ const REPORT_CAPACITY: usize = 4096;
 impl Worker {
     /// Starts the worker on `config` at `speed` steps per second (`None`: as
     /// fast as possible), paused or not.
-    pub fn spawn(config: SimConfig, speed: Option<f64>, paused: bool) -> std::io::Result<Worker> {
+    /// Everything the worker does also goes to `sink` (on the worker thread),
+    /// which is finished when the worker stops.
+    pub fn spawn(
+        config: SimConfig,
+        speed: Option<f64>,
+        paused: bool,
+        mut sink: Box<dyn Sink>,
+    ) -> std::io::Result<Worker> {
         let (cmd_tx, cmd_rx) = channel::unbounded();
         let (rep_tx, rep_rx) = channel::bounded(REPORT_CAPACITY);
         let handle = std::thread::Builder::new()
             .name(WORKER_THREAD.to_string())
-            .spawn(move || worker_loop(config, speed, paused, &cmd_rx, &rep_tx))?;
+            .spawn(move || {
+                worker_loop(config, speed, paused, &cmd_rx, &rep_tx, sink.as_mut());
+                sink.finish();
+            })?;
         Ok(Worker {
             commands: cmd_tx,
             reports: rep_rx,
@@ -424,7 +435,9 @@ fn worker_loop(
     paused: bool,
     commands: &Receiver<Command>,
     reports: &Sender<Report>,
+    sink: &mut dyn Sink,
 ) {
+    sink.on_problem(&config.problem);
     let mut sim = Simulation::new(config);
     let mut out = Vec::new();
     let mut pace = Pace {
@@ -433,7 +446,7 @@ fn worker_loop(
         next: Instant::now(),
     };
     sim.build_enabled(&mut out);
-    if !flush(&mut out, reports) {
+    if !flush(&mut out, reports, sink) {
         return;
     }
     loop {
@@ -461,6 +474,7 @@ fn worker_loop(
                 for (i, cmd) in queue.into_iter().enumerate() {
                     match cmd {
                         Command::Reset(cfg) if Some(i) == last_reset => {
+                            sink.on_problem(&cfg.problem);
                             sim = Simulation::new(cfg);
                             steps = 0;
                             pace.next = Instant::now();
@@ -503,14 +517,45 @@ fn worker_loop(
             }
             Err(RecvTimeoutError::Disconnected) => return,
         }
-        if !flush(&mut out, reports) {
+        if !flush(&mut out, reports, sink) {
             return;
         }
     }
 }
 
-fn flush(out: &mut Vec<Report>, reports: &Sender<Report>) -> bool {
+/// Sends the reports to the UI, and what they say to the sink.
+fn flush(out: &mut Vec<Report>, reports: &Sender<Report>, sink: &mut dyn Sink) -> bool {
     for r in out.drain(..) {
+        match &r {
+            Report::Step {
+                episode,
+                k,
+                results,
+                ..
+            } => {
+                for s in results {
+                    sink.on_step(&StepEvent {
+                        controller: s.kind,
+                        episode: *episode,
+                        x0_index: 0,
+                        step: *k,
+                        x: s.x,
+                        u: s.u,
+                        stage_cost: s.stage_cost,
+                        seconds: s.seconds,
+                    });
+                    if let Some(stages) = &s.stages {
+                        sink.on_stages(s.kind, *episode, *k, stages);
+                    }
+                }
+            }
+            Report::EpisodeDone { episode, costs, .. } => {
+                for &(kind, cost) in costs {
+                    sink.on_episode_end(kind, *episode, cost);
+                }
+            }
+            _ => {}
+        }
         if reports.send(r).is_err() {
             return false;
         }
