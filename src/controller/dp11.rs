@@ -6,8 +6,7 @@
 //! the outer cells to +-inf), centred at the successor mean. Minimum over the
 //! candidates, no interpolation.
 
-use super::grid::{AdaptiveGrid, EXT_POINTS, INIT_POINTS};
-use super::init::Init;
+use super::grid::{AdaptiveFront, EXT_POINTS, INIT_POINTS};
 use super::{better, Controller, Decision, Fallbacks};
 use crate::math::gauss;
 use crate::problem::Problem;
@@ -15,12 +14,9 @@ use crate::problem::Problem;
 /// The `dp11` controller and its workspace.
 #[derive(Clone, Debug)]
 pub struct Dp11 {
-    init: Init,
-    grid: AdaptiveGrid,
-    plan: Vec<f64>,
+    front: AdaptiveFront,
     /// `J_k` at `G_k^ext`, per stage.
     values: Vec<[f64; EXT_POINTS]>,
-    fallbacks: u64,
 }
 
 impl Dp11 {
@@ -28,25 +24,22 @@ impl Dp11 {
     pub fn new(problem: &Problem) -> Dp11 {
         let n = problem.horizon;
         Dp11 {
-            init: Init::new(problem),
-            grid: AdaptiveGrid::new(n),
-            plan: vec![0.0; n],
+            front: AdaptiveFront::new(problem),
             values: vec![[0.0; EXT_POINTS]; n + 1],
-            fallbacks: 0,
         }
     }
 
     fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = *self.init.problem();
+        let problem = *self.front.problem();
         let (n, cost, plant, sigma) = (problem.horizon, problem.cost, problem.plant, problem.sigma);
-        for (v, &x) in self.values[n].iter_mut().zip(self.grid.ext(n)) {
+        for (v, &x) in self.values[n].iter_mut().zip(self.front.grid().ext(n)) {
             *v = cost.terminal(x);
         }
         let mut masses = [0.0; EXT_POINTS];
         let mut e = [0.0; INIT_POINTS];
         for k in (0..n).rev() {
-            let next_init = *self.grid.init(k + 1);
-            let next_ext = self.grid.ext(k + 1);
+            let next_init = *self.front.grid().init(k + 1);
+            let next_ext = self.front.grid().ext(k + 1);
             for (ej, &xj) in e.iter_mut().zip(&next_init) {
                 gauss::cell_masses(next_ext, xj, sigma, &mut masses);
                 *ej = masses
@@ -58,7 +51,7 @@ impl Dp11 {
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
             } else {
-                self.grid.ext(k)
+                self.front.grid().ext(k)
             };
             for (i, &xi) in states.iter().enumerate() {
                 let drift = plant.f0(xi);
@@ -89,32 +82,20 @@ impl Controller for Dp11 {
     }
 
     fn problem(&self) -> &Problem {
-        self.init.problem()
+        self.front.problem()
     }
 
     fn decide(&mut self, x: f64) -> Decision {
-        let problem = *self.init.problem();
-        self.plan.copy_from_slice(self.init.solve(x));
-        self.grid.build(&problem, x, &self.plan);
-        match self.dynamic_programming(x) {
-            Some((u, v)) => Decision { u, value: Some(v) },
-            None => {
-                self.fallbacks += 1;
-                Decision {
-                    u: self.plan[0],
-                    value: self.init.value(),
-                }
-            }
-        }
+        self.front.prepare(x);
+        let dp = self.dynamic_programming(x);
+        self.front.decision(dp)
     }
 
     fn plan(&self) -> Option<&[f64]> {
-        Some(&self.plan)
+        Some(self.front.plan())
     }
 
     fn fallbacks(&self) -> Fallbacks {
-        let mut f = self.init.fallbacks();
-        f.dp_to_init = self.fallbacks;
-        f
+        self.front.fallbacks()
     }
 }

@@ -17,8 +17,7 @@
 //! 202 x 202 mass matrix is Toeplitz plus two tail columns, built from 404
 //! normal-tail evaluations per stage instead of 40 000.
 
-use super::grid::{AdaptiveGrid, EXT_POINTS, INIT_POINTS};
-use super::init::Init;
+use super::grid::{AdaptiveFront, AdaptiveGrid, EXT_POINTS, INIT_POINTS};
 use super::{better, Controller, Decision, Fallbacks};
 use crate::math::{gauss, linalg};
 use crate::problem::Problem;
@@ -29,9 +28,7 @@ pub const POINTS: usize = 202;
 /// The `dp202` controller and its workspace.
 #[derive(Clone, Debug)]
 pub struct Dp202 {
-    init: Init,
-    grid: AdaptiveGrid,
-    plan: Vec<f64>,
+    front: AdaptiveFront,
     /// Stage-(k+1) points and `J_{k+1}` there; stage-k values being built.
     next_pts: Vec<f64>,
     cur_pts: Vec<f64>,
@@ -45,17 +42,13 @@ pub struct Dp202 {
     vals: Vec<f64>,
     /// `E[J_{k+1}]` per candidate successor.
     expect: Vec<f64>,
-    fallbacks: u64,
 }
 
 impl Dp202 {
     /// The controller for `problem`.
     pub fn new(problem: &Problem) -> Dp202 {
-        let n = problem.horizon;
         Dp202 {
-            init: Init::new(problem),
-            grid: AdaptiveGrid::new(n),
-            plan: vec![0.0; n],
+            front: AdaptiveFront::new(problem),
             next_pts: vec![0.0; POINTS],
             cur_pts: vec![0.0; POINTS],
             next_val: vec![0.0; POINTS],
@@ -64,14 +57,13 @@ impl Dp202 {
             tail: vec![0.0; POINTS],
             vals: vec![0.0; POINTS],
             expect: vec![0.0; POINTS],
-            fallbacks: 0,
         }
     }
 
     fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = *self.init.problem();
+        let problem = *self.front.problem();
         let (n, cost, plant, sigma) = (problem.horizon, problem.cost, problem.plant, problem.sigma);
-        let mut h = stage_points(&self.grid, n, &mut self.next_pts);
+        let mut h = stage_points(self.front.grid(), n, &mut self.next_pts);
         for (v, &x) in self.next_val.iter_mut().zip(&self.next_pts) {
             *v = cost.terminal(x);
         }
@@ -84,7 +76,7 @@ impl Dp202 {
             for d in 1..POINTS {
                 self.kernel[last - d] = self.kernel[last + d];
             }
-            let init = self.grid.init(k + 1);
+            let init = self.front.grid().init(k + 1);
             let (slo, shi) = (init[0], init[INIT_POINTS - 1]);
             // Inside up to rounding: at stage 1 the variance is exactly sigma^2 and the
             // G^init bounds fall exactly on points 67 and 134 in exact arithmetic.
@@ -105,7 +97,7 @@ impl Dp202 {
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
             } else {
-                h = stage_points(&self.grid, k, &mut self.cur_pts);
+                h = stage_points(self.front.grid(), k, &mut self.cur_pts);
                 &self.cur_pts
             };
             let succ = &self.next_pts[jlo..=jhi];
@@ -165,32 +157,20 @@ impl Controller for Dp202 {
     }
 
     fn problem(&self) -> &Problem {
-        self.init.problem()
+        self.front.problem()
     }
 
     fn decide(&mut self, x: f64) -> Decision {
-        let problem = *self.init.problem();
-        self.plan.copy_from_slice(self.init.solve(x));
-        self.grid.build(&problem, x, &self.plan);
-        match self.dynamic_programming(x) {
-            Some((u, v)) => Decision { u, value: Some(v) },
-            None => {
-                self.fallbacks += 1;
-                Decision {
-                    u: self.plan[0],
-                    value: self.init.value(),
-                }
-            }
-        }
+        self.front.prepare(x);
+        let dp = self.dynamic_programming(x);
+        self.front.decision(dp)
     }
 
     fn plan(&self) -> Option<&[f64]> {
-        Some(&self.plan)
+        Some(self.front.plan())
     }
 
     fn fallbacks(&self) -> Fallbacks {
-        let mut f = self.init.fallbacks();
-        f.dp_to_init = self.fallbacks;
-        f
+        self.front.fallbacks()
     }
 }

@@ -4,6 +4,8 @@
 //! around each mean (F.1), the target substitution that makes `G_k^init`
 //! (3.54), and the buffer of four dummy points that makes `G_k^ext` (F.2).
 
+use super::init::Init;
+use super::{Controller, Decision, Fallbacks};
 use crate::math::unscented;
 use crate::problem::Problem;
 
@@ -125,6 +127,75 @@ impl AdaptiveGrid {
     /// `G_k^ext`, ascending.
     pub fn ext(&self, k: usize) -> &[f64; EXT_POINTS] {
         &self.ext[k]
+    }
+}
+
+/// What `spline`, `dp11` and `dp202` share: `init` and its control sequence,
+/// the adaptive grid built around it, and the count of DP failures that fell
+/// back to init's control.
+#[derive(Clone, Debug)]
+pub struct AdaptiveFront {
+    init: Init,
+    grid: AdaptiveGrid,
+    plan: Vec<f64>,
+    dp_failures: u64,
+}
+
+impl AdaptiveFront {
+    /// Workspaces for `problem`.
+    pub fn new(problem: &Problem) -> AdaptiveFront {
+        let n = problem.horizon;
+        AdaptiveFront {
+            init: Init::new(problem),
+            grid: AdaptiveGrid::new(n),
+            plan: vec![0.0; n],
+            dp_failures: 0,
+        }
+    }
+
+    /// The problem.
+    pub fn problem(&self) -> &Problem {
+        self.init.problem()
+    }
+
+    /// Steps 1-5 of SPEC §2 `spline`: init from the measured state `x`, then
+    /// the grids around its control sequence.
+    pub fn prepare(&mut self, x: f64) {
+        let problem = *self.init.problem();
+        self.plan.copy_from_slice(self.init.solve(x));
+        self.grid.build(&problem, x, &self.plan);
+    }
+
+    /// The grids of the last [`AdaptiveFront::prepare`].
+    pub fn grid(&self) -> &AdaptiveGrid {
+        &self.grid
+    }
+
+    /// init's control sequence of the last call.
+    pub fn plan(&self) -> &[f64] {
+        &self.plan
+    }
+
+    /// The decision from the DP's `(u, value)`; where the DP failed
+    /// numerically, init's control, counted as a fallback.
+    pub fn decision(&mut self, dp: Option<(f64, f64)>) -> Decision {
+        match dp {
+            Some((u, v)) => Decision { u, value: Some(v) },
+            None => {
+                self.dp_failures += 1;
+                Decision {
+                    u: self.plan[0],
+                    value: self.init.value(),
+                }
+            }
+        }
+    }
+
+    /// init's counters plus the DP failures.
+    pub fn fallbacks(&self) -> Fallbacks {
+        let mut f = self.init.fallbacks();
+        f.dp_to_init = self.dp_failures;
+        f
     }
 }
 

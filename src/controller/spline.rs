@@ -18,8 +18,7 @@
 //! with alpha = 0.01 and the weights of (D.15). The UT variants evaluate the
 //! spline at their sigma points, extrapolating with the end pieces there.
 
-use super::grid::{AdaptiveGrid, EXT_POINTS, INIT_POINTS};
-use super::init::Init;
+use super::grid::{AdaptiveFront, AdaptiveGrid, EXT_POINTS, INIT_POINTS};
 use super::{Controller, Decision, Fallbacks};
 use crate::math::spline::CubicSpline;
 use crate::math::unscented;
@@ -66,15 +65,12 @@ impl StageView {
 #[derive(Clone, Debug)]
 pub struct SplineDp {
     rule: ExpectationRule,
-    init: Init,
-    grid: AdaptiveGrid,
-    plan: Vec<f64>,
+    front: AdaptiveFront,
     stages: Vec<StageView>,
     vfit: CubicSpline,
     /// Sigma-point offsets (in units of sigma) and weights of the UT rules.
     ut_offsets: [f64; 3],
     ut_weights: [f64; 3],
-    fallbacks: u64,
 }
 
 impl SplineDp {
@@ -99,24 +95,21 @@ impl SplineDp {
             .collect();
         SplineDp {
             rule,
-            init: Init::new(problem),
-            grid: AdaptiveGrid::new(n),
-            plan: vec![0.0; n],
+            front: AdaptiveFront::new(problem),
             stages,
             vfit: CubicSpline::with_capacity(INIT_POINTS),
             ut_offsets: sp.points,
             ut_weights: sp.weights_mean,
-            fallbacks: 0,
         }
     }
 
     /// The adaptive grid of the last call.
     pub fn grid(&self) -> &AdaptiveGrid {
-        &self.grid
+        self.front.grid()
     }
 
     fn expectation(&self, j_next: &CubicSpline, mean: f64, lo: f64, hi: f64) -> f64 {
-        let sigma = self.init.problem().sigma;
+        let sigma = self.front.problem().sigma;
         match self.rule {
             ExpectationRule::Exact => j_next.gaussian_integral(mean, sigma, lo, hi),
             _ => self
@@ -128,21 +121,22 @@ impl SplineDp {
         }
     }
 
-    /// Algorithm 8 from the measured state `x0`; `None` on numerical failure.
-    fn dynamic_programming(&mut self, x0: f64) -> Option<f64> {
-        let problem = *self.init.problem();
+    /// Algorithm 8 from the measured state `x0`: the control and `J_0(x0)`;
+    /// `None` on numerical failure.
+    fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
+        let problem = *self.front.problem();
         let n = problem.horizon;
         let cost = problem.cost;
         let plant = problem.plant;
         for (k, st) in self.stages.iter_mut().enumerate() {
             st.init.clear();
-            st.init.extend_from_slice(self.grid.init(k));
+            st.init.extend_from_slice(self.front.grid().init(k));
             st.points.clear();
             st.values.clear();
         }
         {
             let last = &mut self.stages[n];
-            last.points.extend_from_slice(self.grid.ext(n));
+            last.points.extend_from_slice(self.front.grid().ext(n));
             last.values
                 .extend(last.points.iter().map(|&x| cost.terminal(x)));
             last.spline.fit(&last.points, &last.values).ok()?;
@@ -151,8 +145,8 @@ impl SplineDp {
         let mut us = [0.0; INIT_POINTS];
         let mut vs = [0.0; INIT_POINTS];
         for k in (0..n).rev() {
-            let next_init = *self.grid.init(k + 1);
-            let next_ext = self.grid.ext(k + 1);
+            let next_init = *self.front.grid().init(k + 1);
+            let next_ext = self.front.grid().ext(k + 1);
             let (lo, hi) = (next_ext[0], next_ext[EXT_POINTS - 1]);
             for (ej, &xj) in e.iter_mut().zip(&next_init) {
                 *ej = self.expectation(&self.stages[k + 1].spline, xj, lo, hi);
@@ -163,9 +157,9 @@ impl SplineDp {
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
             } else {
-                self.grid.ext(k)
+                self.front.grid().ext(k)
             };
-            let mut u0 = f64::NAN;
+            let mut u0 = (f64::NAN, f64::NAN);
             let st = &mut self.stages[k];
             for &xi in states {
                 let drift = plant.f0(xi);
@@ -180,7 +174,7 @@ impl SplineDp {
                 }
                 st.points.push(xi);
                 st.values.push(vstar);
-                u0 = ustar;
+                u0 = (ustar, vstar);
             }
             if k == 0 {
                 return Some(u0);
@@ -201,36 +195,21 @@ impl Controller for SplineDp {
     }
 
     fn problem(&self) -> &Problem {
-        self.init.problem()
+        self.front.problem()
     }
 
     fn decide(&mut self, x: f64) -> Decision {
-        let problem = *self.init.problem();
-        self.plan.copy_from_slice(self.init.solve(x));
-        self.grid.build(&problem, x, &self.plan);
-        match self.dynamic_programming(x) {
-            Some(u) => Decision {
-                u,
-                value: self.stages[0].values.first().copied(),
-            },
-            None => {
-                self.fallbacks += 1;
-                Decision {
-                    u: self.plan[0],
-                    value: self.init.value(),
-                }
-            }
-        }
+        self.front.prepare(x);
+        let dp = self.dynamic_programming(x);
+        self.front.decision(dp)
     }
 
     fn plan(&self) -> Option<&[f64]> {
-        Some(&self.plan)
+        Some(self.front.plan())
     }
 
     fn fallbacks(&self) -> Fallbacks {
-        let mut f = self.init.fallbacks();
-        f.dp_to_init = self.fallbacks;
-        f
+        self.front.fallbacks()
     }
 
     fn stages(&self) -> Option<&[StageView]> {
