@@ -5,6 +5,7 @@
 //! the measured state and returns the first control). Each holds its own
 //! workspace, so a call allocates nothing after the first.
 
+mod cache;
 mod dp11;
 mod dp202;
 pub mod grid;

@@ -148,10 +148,10 @@
 //! stages; 2 cores shared with other work). One `decide` call: 0.1-0.25
 //! microseconds on closed-loop states.
 
-use std::collections::HashMap;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::Arc;
 use std::time::Instant;
 
+use super::cache::TableCache;
 use super::{Controller, Decision, Fallbacks};
 use crate::error::{Error, Result};
 use crate::math::spline::CubicSpline;
@@ -857,15 +857,6 @@ impl OptTable {
     }
 }
 
-#[derive(Clone, Copy, PartialEq, Eq, Hash)]
-struct TableKey {
-    plant: Plant,
-    sigma: u64,
-    a: u64,
-    c: u64,
-    horizon: usize,
-}
-
 /// The default-configuration table for `problem`, built on first use and
 /// cached for the process.
 ///
@@ -873,23 +864,11 @@ struct TableKey {
 /// If the build fails (only for non-finite problem data, which
 /// [`Problem::new`] rejects).
 pub fn table_for(problem: &Problem) -> Arc<OptTable> {
-    static CACHE: OnceLock<Mutex<HashMap<TableKey, Arc<OptTable>>>> = OnceLock::new();
-    let key = TableKey {
-        plant: problem.plant,
-        sigma: problem.sigma.to_bits(),
-        a: problem.cost.a.to_bits(),
-        c: problem.cost.c.to_bits(),
-        horizon: problem.horizon,
-    };
-    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-    if let Some(t) = cache.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
-        return Arc::clone(t);
-    }
-    // Built outside the lock; a race only builds the same table twice.
-    let table = OptTable::build(problem, &OptConfig::default())
-        .unwrap_or_else(|e| panic!("opt: building the table for {problem:?} failed: {e}"));
-    let mut guard = cache.lock().unwrap_or_else(|e| e.into_inner());
-    Arc::clone(guard.entry(key).or_insert_with(|| Arc::new(table)))
+    static CACHE: TableCache<OptTable> = TableCache::new();
+    CACHE.get_or_build(problem, || {
+        OptTable::build(problem, &OptConfig::default())
+            .unwrap_or_else(|e| panic!("opt: building the table for {problem:?} failed: {e}"))
+    })
 }
 
 /// The exact stochastic N-step MPC policy, computed offline.

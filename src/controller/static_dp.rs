@@ -14,9 +14,9 @@
 //! Tables are built once per (plant, sigma, a, c, N) and shared through a
 //! process-wide cache.
 
-use std::collections::HashMap;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::Arc;
 
+use super::cache::TableCache;
 use super::{Controller, Decision, Fallbacks};
 use crate::math::gauss;
 use crate::problem::{Plant, Problem};
@@ -157,34 +157,10 @@ impl StaticTable {
     }
 }
 
-#[derive(Clone, Copy, PartialEq, Eq, Hash)]
-struct TableKey {
-    plant: Plant,
-    sigma: u64,
-    a: u64,
-    c: u64,
-    horizon: usize,
-}
-
 /// The table for `problem`, built on first use and cached for the process.
 pub fn table_for(problem: &Problem) -> Arc<StaticTable> {
-    static CACHE: OnceLock<Mutex<HashMap<TableKey, Arc<StaticTable>>>> = OnceLock::new();
-    let key = TableKey {
-        plant: problem.plant,
-        sigma: problem.sigma.to_bits(),
-        a: problem.cost.a.to_bits(),
-        c: problem.cost.c.to_bits(),
-        horizon: problem.horizon,
-    };
-    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-    if let Some(t) = cache.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
-        return Arc::clone(t);
-    }
-    // Built outside the lock so other problems are not held up; a race only
-    // builds the same table twice.
-    let table = Arc::new(StaticTable::build(problem));
-    let mut guard = cache.lock().unwrap_or_else(|e| e.into_inner());
-    Arc::clone(guard.entry(key).or_insert(table))
+    static CACHE: TableCache<StaticTable> = TableCache::new();
+    CACHE.get_or_build(problem, || StaticTable::build(problem))
 }
 
 /// The `static` controller: a look-up in its problem's table.

@@ -1,0 +1,57 @@
+//! A process-wide cache of offline tables (`static`, `opt`), one per problem,
+//! shared by every controller instance and thread.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use crate::problem::{Plant, Problem};
+
+/// A problem as a hash key (floats by their bits).
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+struct ProblemKey {
+    plant: Plant,
+    sigma: u64,
+    a: u64,
+    c: u64,
+    horizon: usize,
+}
+
+impl From<&Problem> for ProblemKey {
+    fn from(p: &Problem) -> Self {
+        ProblemKey {
+            plant: p.plant,
+            sigma: p.sigma.to_bits(),
+            a: p.cost.a.to_bits(),
+            c: p.cost.c.to_bits(),
+            horizon: p.horizon,
+        }
+    }
+}
+
+/// Tables of type `T` by problem, built on first use.
+pub(crate) struct TableCache<T> {
+    map: OnceLock<Mutex<HashMap<ProblemKey, Arc<T>>>>,
+}
+
+impl<T> TableCache<T> {
+    /// An empty cache (usable in a `static`).
+    pub(crate) const fn new() -> Self {
+        TableCache {
+            map: OnceLock::new(),
+        }
+    }
+
+    /// The table for `problem`, from the cache or from `build`.
+    pub(crate) fn get_or_build(&self, problem: &Problem, build: impl FnOnce() -> T) -> Arc<T> {
+        let key = ProblemKey::from(problem);
+        let map = self.map.get_or_init(|| Mutex::new(HashMap::new()));
+        if let Some(t) = map.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+            return Arc::clone(t);
+        }
+        // Built outside the lock so other problems are not held up; a race
+        // only builds the same table twice.
+        let table = Arc::new(build());
+        let mut guard = map.lock().unwrap_or_else(|e| e.into_inner());
+        Arc::clone(guard.entry(key).or_insert(table))
+    }
+}
