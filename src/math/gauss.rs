@@ -54,6 +54,17 @@ impl StdPoint {
         }
     }
 
+    /// The tail only (the density left at 0): for masses, which need no density,
+    /// at the price of one `erfc` instead of an `erfc` and an `exp`.
+    #[inline]
+    pub fn tail_only(z: f64) -> Self {
+        StdPoint {
+            z,
+            tail: 0.5 * libm::erfc(z.abs() * std::f64::consts::FRAC_1_SQRT_2),
+            pdf: 0.0,
+        }
+    }
+
     /// `Phi(b) - Phi(a)` for `a = self.z <= b = other.z`, from the two smaller tails:
     /// both below 0: `tail_b - tail_a`; both above 0: `tail_a - tail_b` (the survival form);
     /// straddling 0: `1 - tail_a - tail_b`. No difference of two numbers near one is formed,
@@ -86,8 +97,8 @@ pub fn interval_mass(mean: f64, sd: f64, a: f64, b: f64) -> f64 {
     if b <= a {
         return 0.0;
     }
-    let pa = StdPoint::new((a - mean) / sd);
-    let pb = StdPoint::new((b - mean) / sd);
+    let pa = StdPoint::tail_only((a - mean) / sd);
+    let pb = StdPoint::tail_only((b - mean) / sd);
     pa.mass_to(&pb)
 }
 
@@ -146,7 +157,7 @@ pub fn cell_masses(points: &[f64], mean: f64, sd: f64, out: &mut [f64]) {
     };
     for i in 0..n {
         let right = if i + 1 < n {
-            StdPoint::new((0.5 * (points[i] + points[i + 1]) - mean) / sd)
+            StdPoint::tail_only((0.5 * (points[i] + points[i + 1]) - mean) / sd)
         } else {
             StdPoint {
                 z: f64::INFINITY,
