@@ -131,15 +131,21 @@ impl QrSolver {
 /// `cols` with the factors and `b` with the solution; `false` under the same conditions.
 #[inline]
 pub fn solve_fixed<const N: usize>(cols: &mut [[f64; N]; N], b: &mut [f64; N]) -> bool {
+    // Every loop runs over the whole 0..N, with the Householder vector zero
+    // above the diagonal: the bounds are compile-time constants, so the loops
+    // unroll, and adding the zeros changes no bit of the sums (same order).
     let mut rdiag = [0.0; N];
     for k in 0..N {
-        let (done, rest) = cols.split_at_mut(k + 1);
-        let v = &mut done[k];
+        let mut h = [0.0; N];
         let mut scale = 0.0_f64;
         let mut ss = 0.0;
-        for &x in &v[k..] {
-            scale = scale.max(x.abs());
-            ss += x * x;
+        for i in 0..N {
+            if i >= k {
+                let x = cols[k][i];
+                h[i] = x;
+                scale = scale.max(x.abs());
+                ss += x * x;
+            }
         }
         if !scale.is_finite() {
             return false;
@@ -149,31 +155,33 @@ pub fn solve_fixed<const N: usize>(cols: &mut [[f64; N]; N], b: &mut [f64; N]) -
         }
         if !ss.is_normal() || !ss.is_finite() {
             let inv = 1.0 / scale;
-            ss = v[k..].iter().map(|x| (x * inv) * (x * inv)).sum::<f64>() * scale * scale;
+            ss = h.iter().map(|x| (x * inv) * (x * inv)).sum::<f64>() * scale * scale;
         }
         let norm = ss.sqrt();
-        let x0 = v[k];
+        let x0 = h[k];
         let alpha = -norm.copysign(x0);
-        v[k] = x0 - alpha;
+        h[k] = x0 - alpha;
         let inv_beta = 1.0 / (norm * (norm + x0.abs()));
         rdiag[k] = alpha;
-        for col in rest.iter_mut() {
-            let mut w = 0.0;
-            for i in k..N {
-                w += v[i] * col[i];
-            }
-            w *= inv_beta;
-            for i in k..N {
-                col[i] -= v[i] * w;
+        for (j, col) in cols.iter_mut().enumerate() {
+            if j > k {
+                let mut w = 0.0;
+                for i in 0..N {
+                    w += h[i] * col[i];
+                }
+                w *= inv_beta;
+                for i in 0..N {
+                    col[i] -= h[i] * w;
+                }
             }
         }
         let mut w = 0.0;
-        for i in k..N {
-            w += v[i] * b[i];
+        for i in 0..N {
+            w += h[i] * b[i];
         }
         w *= inv_beta;
-        for i in k..N {
-            b[i] -= v[i] * w;
+        for i in 0..N {
+            b[i] -= h[i] * w;
         }
     }
     let rmax = rdiag.iter().fold(0.0_f64, |m, r| m.max(r.abs()));
