@@ -438,9 +438,7 @@ pub fn rerun_target(target: Option<&str>) -> Result<Option<RerunChoice>, Error> 
     };
     #[cfg(feature = "rerun")]
     {
-        let target: mpclab::rerun_sink::RerunTarget = t
-            .parse()
-            .map_err(|e: mpclab::Error| Error::invalid("rerun", e.to_string()))?;
+        let target: mpclab::rerun_sink::RerunTarget = t.parse()?;
         target.check()?;
         Ok(Some(RerunChoice(target)))
     }
@@ -461,25 +459,40 @@ pub fn rerun_target(target: Option<&str>) -> Result<Option<RerunChoice>, Error> 
 pub struct RerunChoice(#[cfg(feature = "rerun")] mpclab::rerun_sink::RerunTarget);
 
 impl RerunChoice {
-    /// Opens the stream (never fails the run: a missing viewer only warns).
-    pub fn open(&self, app_id: &str) -> Box<dyn Sink> {
+    /// Opens the stream (never fails the run: a missing viewer only warns,
+    /// once, through `warn`).
+    pub fn open(&self, app_id: &str, warn: Box<dyn FnMut(&str) + Send>) -> Box<dyn Sink> {
         #[cfg(feature = "rerun")]
         {
-            Box::new(mpclab::rerun_sink::open(&self.0, app_id))
+            Box::new(mpclab::rerun_sink::open_with_warnings(
+                &self.0, app_id, warn,
+            ))
         }
         #[cfg(not(feature = "rerun"))]
         {
-            let _ = app_id;
+            let _ = (app_id, warn);
             Box::new(NullSink)
         }
     }
+}
+
+/// Warnings straight to stderr (the headless commands).
+fn warn_to_stderr() -> Box<dyn FnMut(&str) + Send> {
+    Box::new(|w: &str| eprintln!("warning: {w}"))
 }
 
 /// `mpclab` with no command: the dashboard.
 pub fn dashboard(args: &TuiArgs) -> Result<(), Error> {
     let opts = args.options()?;
     match rerun_target(args.rerun.as_deref())? {
-        Some(target) => mpclab::tui::run_with_sink(opts, target.open("mpclab")),
+        Some(target) => {
+            // The sink's warnings go to the dashboard's hint bar, not over the screen.
+            let (tx, rx) = crossbeam::channel::unbounded();
+            let warn = Box::new(move |w: &str| {
+                let _ = tx.send(w.to_string());
+            });
+            mpclab::tui::run_with_sink(opts, target.open("mpclab", warn), rx)
+        }
         None => mpclab::tui::run(opts),
     }
 }
@@ -494,13 +507,14 @@ pub fn bench(args: &BenchArgs) -> Result<(), Error> {
     let mut sink: Box<dyn Sink> = match &rerun {
         Some(target) => {
             config.record_runs = 1;
-            target.open("mpclab-bench")
+            target.open("mpclab-bench", warn_to_stderr())
         }
         None => Box::new(NullSink),
     };
-    let outcome = run_case(&config, sink.as_mut(), args.quiet);
+    // On an error the sink is dropped unfinished: a saved recording is then
+    // discarded instead of left half-written.
+    let (report, _) = run_case(&config, sink.as_mut(), args.quiet)?;
     sink.finish();
-    let (report, _) = outcome?;
     // Encode both before writing either, so a failure leaves no file behind.
     let json = report.to_json()?;
     let csv = report.to_csv()?;

@@ -316,6 +316,14 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
         source,
     };
     let mut tmp = tempfile::NamedTempFile::new_in(parent_dir(path)).map_err(io)?;
+    // A temporary file is private (0600); the report is an ordinary file.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .map_err(io)?;
+    }
     tmp.write_all(contents).map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;
     tmp.persist(path).map_err(|e| io(e.error))?;

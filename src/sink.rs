@@ -44,7 +44,14 @@ pub trait Sink: Send {
     fn on_step(&mut self, _event: &StepEvent) {}
     /// The per-stage grids and value functions of a spline-family call at
     /// closed-loop step `step`.
-    fn on_stages(&mut self, _controller: ControllerKind, _episode: u64, _step: usize, _stages: &[StageView]) {}
+    fn on_stages(
+        &mut self,
+        _controller: ControllerKind,
+        _episode: u64,
+        _step: usize,
+        _stages: &[StageView],
+    ) {
+    }
     /// A finished episode's cost (dashboard) or run cost (benchmark).
     fn on_episode_end(&mut self, _controller: ControllerKind, _episode: u64, _cost: f64) {}
     /// Monte-Carlo estimates over x0 (benchmark).

@@ -56,12 +56,18 @@ pub const FRAME: Duration = Duration::from_micros(16_667);
 
 /// Runs the dashboard until the user quits.
 pub fn run(opts: TuiOptions) -> Result<()> {
-    run_with_sink(opts, Box::new(NullSink))
+    run_with_sink(opts, Box::new(NullSink), crossbeam::channel::never())
 }
 
 /// Runs the dashboard, streaming everything the simulation does to `sink`
-/// (e.g. the Rerun viewer).
-pub fn run_with_sink(opts: TuiOptions, sink: Box<dyn Sink>) -> Result<()> {
+/// (e.g. the Rerun viewer; it is finished when the dashboard closes).
+/// Messages arriving on `notices` (the sink's warnings) are shown in the
+/// hint bar instead of being printed over the screen.
+pub fn run_with_sink(
+    opts: TuiOptions,
+    sink: Box<dyn Sink>,
+    notices: crossbeam::channel::Receiver<String>,
+) -> Result<()> {
     if !std::io::stdout().is_terminal() {
         return Err(Error::invalid(
             "output",
@@ -90,7 +96,7 @@ pub fn run_with_sink(opts: TuiOptions, sink: Box<dyn Sink>) -> Result<()> {
     let _guard = RestoreGuard;
     // Mouse is optional: without it the keys still do everything.
     let _ = execute!(std::io::stdout(), EnableMouseCapture);
-    let result = event_loop(&mut terminal, &mut app, &worker, &stop);
+    let result = event_loop(&mut terminal, &mut app, &worker, &stop, &notices);
     worker.stop();
     result
 }
@@ -183,6 +189,7 @@ fn event_loop(
     app: &mut App,
     worker: &Worker,
     stop: &AtomicBool,
+    notices: &crossbeam::channel::Receiver<String>,
 ) -> Result<()> {
     let draw_error = |e| io_error("cannot draw on the terminal", e);
     let read_error = |e| io_error("cannot read the terminal", e);
@@ -203,6 +210,9 @@ fn event_loop(
                     break;
                 }
             }
+        }
+        for notice in notices.try_iter() {
+            app.say(notice);
         }
         let now = Instant::now();
         app.on_tick(now);

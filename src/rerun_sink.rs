@@ -1,0 +1,889 @@
+//! The Rerun viewer as a [`Sink`]: streams what the simulation does to a
+//! viewer it spawns or connects to, or records it to an `.rrd` file. The core
+//! knows nothing about it; `mpclab` (the dashboard) and `mpclab bench` build
+//! one from `--rerun spawn | connect[=URL] | save=PATH`.
+//!
+//! Built with the `rerun` crate [`RERUN_SDK_VERSION`]; the viewer and the
+//! `rerun` command-line tool must be the same version
+//! (`pip install rerun-sdk==0.36.3` or `cargo install rerun-cli --version 0.36.3 --locked`).
+//!
+//! # Entity layout
+//!
+//! Quantity first, then controller, then initial state, so that one view
+//! shows one quantity for every controller (a view's contents are entity
+//! subtrees) and every recorded trajectory is its own series. `<name>` is
+//! [`ControllerKind::name`]; `<i>` indexes the benchmark's x0 list (always 0
+//! in the dashboard).
+//!
+//! | entity | archetype |
+//! | --- | --- |
+//! | `/problem` | `TextDocument`: plant, sigma, N, a, c (static, the latest problem) |
+//! | `/state/<name>/x0_<i>` | `Scalars` x_k; static `SeriesLines` in the controller's colour |
+//! | `/control/<name>/x0_<i>` | `Scalars` u_k |
+//! | `/stage_cost/<name>/x0_<i>` | `Scalars` g(x_k, u_k) |
+//! | `/step_time_us/<name>/x0_<i>` | `Scalars` wall time of the controller call, µs |
+//! | `/episode_cost/<name>` | `Scalars` cost of a finished episode (dashboard) or recorded run (bench) |
+//! | `/value_function/<name>/x0_<i>/stage_<k>/grid` | `Points2D` (x, J_k(x)) on the adaptive grid `G_k^ext` |
+//! | `/value_function/<name>/x0_<i>/stage_<k>/init` | `Points2D` (x, J_k(x)) on `G_k^init` |
+//! | `/value_function/<name>/x0_<i>/stage_<k>/spline` | `LineStrips2D`: the spline J_k, sampled |
+//! | `/montecarlo/<name>/mean_cost` | `LineStrips2D` (x0, mean cost), static; `/montecarlo/<name>/points` the same as `Points2D` |
+//! | `/montecarlo/<name>/stderr_band` | `LineStrips2D`: mean ± one standard error (two strips), static |
+//! | `/montecarlo/<name>/error_bars` | `LineStrips2D`: one vertical segment mean ± se per x0, static |
+//!
+//! Timelines (sequences), set on every step and stage entity:
+//! - `step`: the closed-loop step k;
+//! - `episode`: the dashboard's episode, or the benchmark's run index m;
+//! - `tick`: runs on across episodes (episode e starts one past the last
+//!   tick of e - 1), so a live time series does not fold every episode onto
+//!   the same k; in the benchmark, which records run 0 only, `tick` = `step`;
+//! - `x0_index`: the benchmark's initial state i.
+//!
+//! `/episode_cost` has `episode`, `tick` (the episode's last) and
+//! `x0_index`. The Monte-Carlo curves and `/problem` are static: they show on
+//! every timeline.
+//!
+//! The 2-D entities `/value_function/<name>` and `/montecarlo/<name>` carry a
+//! static `Transform3D` that flips y, because a 2-D view draws y downwards
+//! (image convention) and a cost plot wants it upwards.
+//!
+//! # Blueprint
+//!
+//! Sent once when the stream opens (also into a saved file): a grid of
+//! time-series views (state, control, stage cost, controller time), below it
+//! a 2-D view of the value functions, a 2-D view of the Monte-Carlo curves,
+//! and the episode costs with the problem text; the time panel on `tick`.
+//!
+//! # Failure handling
+//!
+//! Streaming never stops a run. [`open`] warns once and returns a disabled
+//! sink when no viewer can be spawned or reached; a viewer that goes away
+//! mid-stream gives one warning and later events are dropped. A save path is
+//! checked by [`RerunTarget::check`] before any work; the recording goes to
+//! a temporary file next to it that [`Sink::finish`] flushes, syncs and
+//! renames, so the path holds a complete file or nothing.
+
+use std::collections::{HashMap, HashSet};
+use std::fmt;
+use std::io::ErrorKind;
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
+use std::os::unix::fs::PermissionsExt as _;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::str::FromStr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use rerun::blueprint::{
+    Blueprint, BlueprintActivation, ContainerLike, Grid, Horizontal, Spatial2DView,
+    TextDocumentView, TimePanel, TimeSeriesView, Vertical,
+};
+use rerun::external::re_uri::{ProxyUri, RedapUri};
+use rerun::log::LogMsg;
+use rerun::sink::{FileSink, GrpcSink, GrpcSinkConnectionState, LogSink, SinkFlushError};
+use rerun::{
+    Color, LineStrips2D, Points2D, RecordingStream, RecordingStreamBuilder, Scalars, SeriesLines,
+    TextDocument, Transform3D,
+};
+
+use crate::controller::{ControllerKind, StageView};
+use crate::error::{Error, Result};
+use crate::plots::rgb;
+use crate::problem::Problem;
+use crate::sink::{McSummary, Sink, StepEvent};
+
+/// The `rerun` crate this module is built with; the viewer and the CLI that
+/// read its streams and files must be the same version.
+pub const RERUN_SDK_VERSION: &str = "0.36.3";
+
+/// Rerun's default gRPC address (what `rerun` listens on, and `connect` uses).
+pub const DEFAULT_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+/// The port of [`DEFAULT_URL`].
+const DEFAULT_PORT: u16 = 9876;
+
+/// How long a probe of the viewer's port may take.
+const PROBE_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// How long a spawned viewer may take to start listening.
+const SPAWN_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How long the gRPC client may stay in "connecting" before its data is dropped.
+const CONNECT_GRACE: Duration = Duration::from_secs(5);
+
+/// How long [`Sink::finish`] waits for a viewer to take the rest of the stream.
+const FLUSH_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Samples per spline strip.
+const SPLINE_SAMPLES: usize = 96;
+
+/// Where `--rerun` sends the stream.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RerunTarget {
+    /// Start a viewer (`rerun` on PATH), or reuse one on the default port.
+    Spawn,
+    /// Stream to a running viewer or server at this gRPC URL
+    /// (`rerun+http://HOST:PORT/proxy`, default [`DEFAULT_URL`]).
+    Connect(String),
+    /// Record to an `.rrd` file, written atomically.
+    Save(PathBuf),
+}
+
+impl FromStr for RerunTarget {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        const EXPECTED: &str = "expected spawn, connect, connect=URL or save=PATH";
+        let (head, value) = match s.split_once('=') {
+            Some((h, v)) => (h, Some(v)),
+            None => (s, None),
+        };
+        match (head, value) {
+            ("spawn", None) => Ok(RerunTarget::Spawn),
+            ("spawn", Some(_)) => Err(Error::invalid("--rerun", "spawn takes no value")),
+            ("connect", None) => Ok(RerunTarget::Connect(DEFAULT_URL.to_string())),
+            ("connect", Some(url)) => {
+                proxy_uri(url)?;
+                Ok(RerunTarget::Connect(url.to_string()))
+            }
+            ("save", Some(path)) if !path.is_empty() => Ok(RerunTarget::Save(PathBuf::from(path))),
+            ("save", _) => Err(Error::invalid("--rerun", "save needs a path: save=PATH")),
+            _ => Err(Error::invalid("--rerun", format!("'{s}': {EXPECTED}"))),
+        }
+    }
+}
+
+impl fmt::Display for RerunTarget {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RerunTarget::Spawn => write!(f, "spawn"),
+            RerunTarget::Connect(url) => write!(f, "connect={url}"),
+            RerunTarget::Save(path) => write!(f, "save={}", path.display()),
+        }
+    }
+}
+
+impl RerunTarget {
+    /// Fails early, before any work, if the stream could not be delivered for
+    /// a reason the user must fix: a save path that is a directory, or whose
+    /// directory does not exist or does not accept a new file. (A viewer that
+    /// is not there is only warned about, by [`open`].)
+    pub fn check(&self) -> Result<()> {
+        let RerunTarget::Save(path) = self else {
+            return Ok(());
+        };
+        if path.is_dir() || path.as_os_str().to_string_lossy().ends_with('/') {
+            return Err(Error::invalid(
+                "--rerun save path",
+                format!("{} is a directory", path.display()),
+            ));
+        }
+        let dir = parent_dir(path);
+        if !dir.is_dir() {
+            return Err(Error::invalid(
+                "--rerun save path",
+                format!(
+                    "{}: the directory {} does not exist",
+                    path.display(),
+                    dir.display()
+                ),
+            ));
+        }
+        reserve_temp(path).map(drop).map_err(|e| {
+            Error::invalid(
+                "--rerun save path",
+                format!("{}: cannot write there: {e}", path.display()),
+            )
+        })
+    }
+}
+
+/// Opens the stream; never fails. When no viewer can be spawned or reached
+/// (or the save file cannot be created) it prints one warning to stderr and
+/// returns a disabled sink that drops everything.
+pub fn open(target: &RerunTarget, app_id: &str) -> RerunSink {
+    open_with_warnings(target, app_id, Box::new(|msg| eprintln!("warning: {msg}")))
+}
+
+/// [`open`] with the warnings (at most one per sink) sent to `warn` instead
+/// of stderr, e.g. to the dashboard's status line.
+pub fn open_with_warnings(
+    target: &RerunTarget,
+    app_id: &str,
+    mut warn: Box<dyn FnMut(&str) + Send>,
+) -> RerunSink {
+    match connect(target, app_id) {
+        Ok((rec, link)) => {
+            let mut sink = RerunSink::disabled();
+            sink.warn = warn;
+            sink.rec = Some(rec);
+            sink.link = link;
+            if let Err(e) = sink.send_blueprint() {
+                (sink.warn)(&format!("rerun: could not send the blueprint: {e}"));
+                sink.warned = true;
+            }
+            sink
+        }
+        Err(msg) => {
+            warn(&format!("rerun: {msg}; the run goes on without streaming"));
+            let mut sink = RerunSink::disabled();
+            sink.warn = warn;
+            sink.warned = true;
+            sink
+        }
+    }
+}
+
+/// How the stream reaches its destination.
+enum Link {
+    /// A gRPC client; its state tells whether the viewer is still there.
+    Grpc(Arc<GrpcSink>),
+    /// A recording to `temp`, renamed to `path` by `finish`.
+    File {
+        temp: tempfile::TempPath,
+        path: PathBuf,
+    },
+}
+
+fn connect(
+    target: &RerunTarget,
+    app_id: &str,
+) -> std::result::Result<(RecordingStream, Option<Link>), String> {
+    let builder = RecordingStreamBuilder::new(rerun::ApplicationId::new_or_unknown(app_id))
+        .recording_name(app_id.to_string());
+    match target {
+        RerunTarget::Save(path) => {
+            let temp =
+                reserve_temp(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            let file = FileSink::new(temp.to_path_buf())
+                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            let rec = stream_with_sink(builder, Box::new(file))?;
+            let link = Link::File {
+                temp,
+                path: path.clone(),
+            };
+            Ok((rec, Some(link)))
+        }
+        RerunTarget::Connect(url) => {
+            let uri = proxy_uri(url).map_err(|e| e.to_string())?;
+            probe(&uri).map_err(|e| format!("no Rerun viewer at {url} ({e})"))?;
+            grpc_stream(builder, uri)
+        }
+        RerunTarget::Spawn => {
+            let uri = proxy_uri(DEFAULT_URL).map_err(|e| e.to_string())?;
+            if probe(&uri).is_err() {
+                spawn_viewer()?;
+            }
+            grpc_stream(builder, uri)
+        }
+    }
+}
+
+fn grpc_stream(
+    builder: RecordingStreamBuilder,
+    uri: ProxyUri,
+) -> std::result::Result<(RecordingStream, Option<Link>), String> {
+    let grpc = Arc::new(GrpcSink::new(uri));
+    let rec = stream_with_sink(
+        builder,
+        Box::new(WatchedGrpc {
+            inner: Arc::clone(&grpc),
+        }),
+    )?;
+    Ok((rec, Some(Link::Grpc(grpc))))
+}
+
+fn stream_with_sink(
+    builder: RecordingStreamBuilder,
+    sink: Box<dyn LogSink>,
+) -> std::result::Result<RecordingStream, String> {
+    let (_enabled, store_info, properties, batcher, hooks, _blueprint) = builder.into_args();
+    RecordingStream::new(store_info, properties, batcher, hooks, sink)
+        .map_err(|e| format!("cannot start the recording: {e}"))
+}
+
+/// Parses a gRPC proxy URL the way the SDK does.
+fn proxy_uri(url: &str) -> Result<ProxyUri> {
+    match url.parse::<RedapUri>() {
+        Ok(RedapUri::Proxy(uri)) => Ok(uri),
+        Ok(_) => Err(Error::invalid(
+            "--rerun connect URL",
+            format!("'{url}' is not a viewer's address (expected rerun+http://HOST:PORT/proxy)"),
+        )),
+        Err(e) => Err(Error::invalid(
+            "--rerun connect URL",
+            format!("'{url}': {e}"),
+        )),
+    }
+}
+
+/// Is something listening at the URL's address? The SDK's client retries
+/// for ever and blocks once its queue is full, so a refused connection is
+/// caught here, before any data is queued.
+fn probe(uri: &ProxyUri) -> std::io::Result<()> {
+    let host = uri.origin.host.to_string();
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    let addrs: Vec<SocketAddr> = (host, uri.origin.port).to_socket_addrs()?.collect();
+    let mut last = std::io::Error::new(ErrorKind::NotFound, "the host has no address");
+    for addr in addrs {
+        match TcpStream::connect_timeout(&addr, PROBE_TIMEOUT) {
+            Ok(_) => return Ok(()),
+            Err(e) => last = e,
+        }
+    }
+    Err(last)
+}
+
+/// Starts `rerun` from PATH on the default port, its output discarded (it
+/// would garble the dashboard), in its own process group (so Ctrl-C in the
+/// terminal leaves it open), and waits until it listens.
+fn spawn_viewer() -> std::result::Result<(), String> {
+    use std::os::unix::process::CommandExt as _;
+    let mut child = Command::new("rerun")
+        .arg(format!("--port={DEFAULT_PORT}"))
+        .arg("--memory-limit=75%")
+        .arg("--expect-data-soon")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .process_group(0)
+        .spawn()
+        .map_err(|e| match e.kind() {
+            ErrorKind::NotFound => format!(
+                "no `rerun` viewer on PATH (install it: pip install rerun-sdk=={RERUN_SDK_VERSION})"
+            ),
+            _ => format!("cannot start the `rerun` viewer: {e}"),
+        })?;
+    let addr = SocketAddr::from(([127, 0, 0, 1], DEFAULT_PORT));
+    let t0 = Instant::now();
+    while t0.elapsed() < SPAWN_TIMEOUT {
+        if let Ok(Some(status)) = child.try_wait() {
+            // The launcher may fork the viewer and exit; only a failure counts.
+            if !status.success() {
+                return Err(format!(
+                    "the `rerun` viewer exited at start ({status}; no display?)"
+                ));
+            }
+        }
+        if TcpStream::connect_timeout(&addr, PROBE_TIMEOUT).is_ok() {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Err(format!(
+        "the `rerun` viewer did not listen on port {DEFAULT_PORT} within {} s",
+        SPAWN_TIMEOUT.as_secs()
+    ))
+}
+
+/// A temporary file next to `path`, deleted unless persisted.
+fn reserve_temp(path: &Path) -> std::io::Result<tempfile::TempPath> {
+    let dir = parent_dir(path);
+    let stem = path
+        .file_name()
+        .map_or_else(|| "recording".into(), |n| n.to_string_lossy());
+    Ok(tempfile::Builder::new()
+        .prefix(&format!(".{stem}."))
+        .suffix(".part")
+        .tempfile_in(dir)?
+        .into_temp_path())
+}
+
+fn parent_dir(path: &Path) -> &Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
+}
+
+/// Forwards to the gRPC client while its connection is usable and drops
+/// messages once it is not, so a vanished viewer never blocks the stream.
+struct WatchedGrpc {
+    inner: Arc<GrpcSink>,
+}
+
+impl WatchedGrpc {
+    fn usable(&self) -> bool {
+        connection_usable(self.inner.status())
+    }
+}
+
+fn connection_usable(state: GrpcSinkConnectionState) -> bool {
+    match state {
+        GrpcSinkConnectionState::Connected => true,
+        GrpcSinkConnectionState::Connecting { started } => started.elapsed() < CONNECT_GRACE,
+        GrpcSinkConnectionState::Disconnected(_) => false,
+    }
+}
+
+impl LogSink for WatchedGrpc {
+    fn send(&self, msg: LogMsg) {
+        if self.usable() {
+            self.inner.send(msg);
+        }
+    }
+
+    fn flush_blocking(&self, timeout: Duration) -> std::result::Result<(), SinkFlushError> {
+        if self.usable() {
+            self.inner.flush_blocking(timeout)
+        } else {
+            Err(SinkFlushError::failed("the viewer is gone"))
+        }
+    }
+
+    fn default_batcher_config(&self) -> rerun::log::ChunkBatcherConfig {
+        self.inner.default_batcher_config()
+    }
+}
+
+/// One stage of a spline-family call, ready to log.
+struct StageDraw {
+    k: usize,
+    grid: Vec<[f32; 2]>,
+    init: Vec<[f32; 2]>,
+    spline: Vec<[f32; 2]>,
+}
+
+/// The stages of one call, waiting for the step that tells their x0 (the
+/// benchmark reports a call's stages before its step).
+struct PendingStages {
+    episode: u64,
+    step: usize,
+    stages: Vec<StageDraw>,
+}
+
+/// The latest step of a controller: (episode, step, x0 index).
+type LastStep = (u64, usize, usize);
+
+/// The Rerun sink: see the module docs for what it logs where.
+pub struct RerunSink {
+    rec: Option<RecordingStream>,
+    link: Option<Link>,
+    warn: Box<dyn FnMut(&str) + Send>,
+    warned: bool,
+    /// Series whose style (colour, name) is logged.
+    styled: HashSet<String>,
+    /// The `tick` where each episode starts, and the highest tick so far.
+    episode_start: HashMap<u64, i64>,
+    last_tick: i64,
+    last_step: HashMap<ControllerKind, LastStep>,
+    pending: HashMap<ControllerKind, PendingStages>,
+    /// Stage count last logged per value-function entity, to clear stale stages.
+    stage_count: HashMap<String, usize>,
+}
+
+impl RerunSink {
+    /// A sink that drops everything (what [`open`] returns on failure).
+    pub fn disabled() -> RerunSink {
+        RerunSink {
+            rec: None,
+            link: None,
+            warn: Box::new(|msg| eprintln!("warning: {msg}")),
+            warned: false,
+            styled: HashSet::new(),
+            episode_start: HashMap::new(),
+            last_tick: -1,
+            last_step: HashMap::new(),
+            pending: HashMap::new(),
+            stage_count: HashMap::new(),
+        }
+    }
+
+    /// Whether events still reach the viewer or file.
+    pub fn is_active(&mut self) -> bool {
+        self.live().is_some()
+    }
+
+    /// The recording, unless the viewer is gone: then one warning, and the
+    /// stream is dropped so that later events cost nothing.
+    fn live(&mut self) -> Option<&RecordingStream> {
+        if let Some(Link::Grpc(grpc)) = &self.link {
+            if self.rec.is_some() && !connection_usable(grpc.status()) {
+                self.lose("the Rerun viewer went away; streaming stopped, the run goes on");
+            }
+        }
+        self.rec.as_ref()
+    }
+
+    fn lose(&mut self, msg: &str) {
+        if !self.warned {
+            (self.warn)(&format!("rerun: {msg}"));
+            self.warned = true;
+        }
+        // Dropping the stream flushes into a sink that now discards.
+        self.rec = None;
+        if let Some(Link::Grpc(_)) = self.link {
+            self.link = None;
+        }
+    }
+
+    fn send_blueprint(&mut self) -> std::result::Result<(), String> {
+        let Some(rec) = self.live() else {
+            return Ok(());
+        };
+        let series = |title: &str, origin: &str| -> ContainerLike {
+            TimeSeriesView::new(title).with_origin(origin).into()
+        };
+        let time_series = Grid::new([
+            series("state x", "/state"),
+            series("control u", "/control"),
+            series("stage cost g(x, u)", "/stage_cost"),
+            series("controller time (µs)", "/step_time_us"),
+        ]);
+        let second_row: Vec<ContainerLike> = vec![
+            Spatial2DView::new("value functions J_k(x)")
+                .with_origin("/value_function")
+                .into(),
+            Spatial2DView::new("Monte-Carlo mean cost over x0 (± 1 se)")
+                .with_origin("/montecarlo")
+                .into(),
+            Vertical::new([
+                series("episode cost", "/episode_cost"),
+                TextDocumentView::new("problem")
+                    .with_origin("/problem")
+                    .into(),
+            ])
+            .into(),
+        ];
+        let root = Vertical::new([time_series.into(), Horizontal::new(second_row).into()]);
+        Blueprint::new(root)
+            .with_auto_views(false)
+            .with_time_panel(TimePanel::new().with_timeline("tick"))
+            .send(rec, BlueprintActivation::default())
+            .map_err(|e| e.to_string())?;
+        for kind in ControllerKind::ALL {
+            for root in ["/value_function", "/montecarlo"] {
+                rec.log_static(
+                    format!("{root}/{}", kind.name()),
+                    &Transform3D::from_scale((1.0, -1.0, 1.0)),
+                )
+                .map_err(|e| e.to_string())?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The `tick` of step `step` of `episode`: episode e starts one past the
+    /// highest tick before it.
+    fn tick(&mut self, episode: u64, step: usize) -> i64 {
+        let next = self.last_tick + 1;
+        let start = *self.episode_start.entry(episode).or_insert(next);
+        let tick = start + step as i64;
+        self.last_tick = self.last_tick.max(tick);
+        tick
+    }
+
+    fn set_time(&mut self, episode: u64, step: usize, x0_index: usize) {
+        let tick = self.tick(episode, step);
+        let Some(rec) = self.live() else { return };
+        rec.set_time_sequence("tick", tick);
+        rec.set_time_sequence("episode", episode as i64);
+        rec.set_time_sequence("step", step as i64);
+        rec.set_time_sequence("x0_index", x0_index as i64);
+    }
+
+    fn style_series(&mut self, path: &str, label: &str, kind: ControllerKind) {
+        if self.styled.contains(path) {
+            return;
+        }
+        let (r, g, b) = rgb(kind);
+        let style = SeriesLines::new()
+            .with_colors([Color::from_rgb(r, g, b)])
+            .with_names([label.to_string()])
+            .with_widths([1.5]);
+        if let Some(rec) = self.live() {
+            let _ = rec.log_static(path.to_string(), &style);
+        }
+        self.styled.insert(path.to_string());
+    }
+
+    fn log_stages(&mut self, kind: ControllerKind, x0_index: usize, p: &PendingStages) {
+        self.set_time(p.episode, p.step, x0_index);
+        let base = format!("/value_function/{}/x0_{x0_index}", kind.name());
+        let (r, g, b) = rgb(kind);
+        let color = Color::from_rgb(r, g, b);
+        let faint = Color::from_unmultiplied_rgba(r, g, b, 110);
+        let previous = self.stage_count.insert(base.clone(), p.stages.len());
+        let Some(rec) = self.live() else { return };
+        for s in &p.stages {
+            let path = format!("{base}/stage_{}", s.k);
+            let _ = rec.log(
+                format!("{path}/grid"),
+                &Points2D::new(s.grid.iter().copied())
+                    .with_colors([color])
+                    .with_radii([0.04]),
+            );
+            let _ = rec.log(
+                format!("{path}/init"),
+                &Points2D::new(s.init.iter().copied())
+                    .with_colors([faint])
+                    .with_radii([0.025]),
+            );
+            let _ = rec.log(
+                format!("{path}/spline"),
+                &LineStrips2D::new([s.spline.iter().copied()])
+                    .with_colors([color])
+                    .with_radii([0.01]),
+            );
+        }
+        for k in p.stages.len()..previous.unwrap_or(0) {
+            let _ = rec.log(format!("{base}/stage_{k}"), &rerun::Clear::recursive());
+        }
+    }
+
+    /// Logs the stages held for `kind`, with the x0 of its latest step.
+    fn flush_pending(&mut self, kind: ControllerKind) {
+        if let Some(p) = self.pending.remove(&kind) {
+            let x0 = self.last_step.get(&kind).map_or(0, |s| s.2);
+            self.log_stages(kind, x0, &p);
+        }
+    }
+
+    fn flush_all_pending(&mut self) {
+        let kinds: Vec<ControllerKind> = self.pending.keys().copied().collect();
+        for kind in kinds {
+            self.flush_pending(kind);
+        }
+    }
+
+    fn close(&mut self) -> std::result::Result<(), String> {
+        let rec = self.rec.take();
+        let link = self.link.take();
+        match (rec, link) {
+            (Some(rec), Some(Link::File { temp, path })) => {
+                rec.flush_blocking()
+                    .map_err(|e| format!("cannot finish {}: {e}", path.display()))?;
+                // The file sink writes its footer when the stream is dropped.
+                drop(rec);
+                // A temporary file is private (0600); the recording is not.
+                std::fs::set_permissions(&temp, std::fs::Permissions::from_mode(0o644))
+                    .and_then(|()| std::fs::File::open(&temp))
+                    .and_then(|f| f.sync_all())
+                    .map_err(|e| format!("cannot finish {}: {e}", path.display()))?;
+                temp.persist(&path)
+                    .map_err(|e| format!("cannot write {}: {}", path.display(), e.error))?;
+                Ok(())
+            }
+            (Some(rec), Some(Link::Grpc(grpc))) => {
+                let flushed = if connection_usable(grpc.status()) {
+                    rec.flush_with_timeout(FLUSH_TIMEOUT)
+                        .map_err(|e| format!("the viewer did not take the whole stream: {e}"))
+                } else {
+                    Err("the Rerun viewer went away; streaming stopped".to_string())
+                };
+                drop(rec);
+                flushed
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+impl Drop for RerunSink {
+    fn drop(&mut self) {
+        // Unfinished: the stream stops and the temporary file is removed, so
+        // a save path never holds a partial recording.
+        self.rec = None;
+        self.link = None;
+    }
+}
+
+impl fmt::Debug for RerunSink {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("RerunSink")
+            .field("active", &self.rec.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+fn problem_markdown(p: &Problem) -> String {
+    format!(
+        "# Problem\n\n| | |\n|---|---|\n| plant | {} |\n| sigma | {} |\n| horizon N | {} |\n| a | {} |\n| c | {} |\n",
+        p.plant.name(),
+        p.sigma,
+        p.horizon,
+        p.cost.a,
+        p.cost.c
+    )
+}
+
+fn stage_draw(s: &StageView) -> StageDraw {
+    let pt = |x: f64, y: f64| [x as f32, y as f32];
+    let grid = s
+        .points
+        .iter()
+        .zip(&s.values)
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .map(|(&x, &y)| pt(x, y))
+        .collect();
+    let (init, spline) = if s.has_spline() {
+        let (lo, hi) = s.spline.domain();
+        let init = s
+            .init
+            .iter()
+            .filter(|x| (lo..=hi).contains(*x))
+            .map(|&x| pt(x, s.spline.eval(x)))
+            .filter(|p| p[1].is_finite())
+            .collect();
+        let spline = (0..SPLINE_SAMPLES)
+            .map(|i| lo + (hi - lo) * i as f64 / (SPLINE_SAMPLES - 1) as f64)
+            .map(|x| pt(x, s.spline.eval(x)))
+            .filter(|p| p[1].is_finite())
+            .collect();
+        (init, spline)
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    StageDraw {
+        k: s.k,
+        grid,
+        init,
+        spline,
+    }
+}
+
+impl Sink for RerunSink {
+    fn on_problem(&mut self, problem: &Problem) {
+        if let Some(rec) = self.live() {
+            let text = TextDocument::from_markdown(problem_markdown(problem));
+            let _ = rec.log_static("/problem", &text);
+        }
+    }
+
+    fn on_step(&mut self, ev: &StepEvent) {
+        if self.live().is_none() {
+            return;
+        }
+        let kind = ev.controller;
+        self.last_step
+            .insert(kind, (ev.episode, ev.step, ev.x0_index));
+        if self.pending.contains_key(&kind) {
+            // Stages reported for this very step take its x0; older ones
+            // the x0 of their own step (the latest before this one).
+            self.flush_pending(kind);
+        }
+        self.set_time(ev.episode, ev.step, ev.x0_index);
+        let label = format!("{} x0[{}]", kind.name(), ev.x0_index);
+        let values = [
+            ("state", ev.x),
+            ("control", ev.u),
+            ("stage_cost", ev.stage_cost),
+            ("step_time_us", ev.seconds * 1e6),
+        ];
+        for (quantity, value) in values {
+            let path = format!("/{quantity}/{}/x0_{}", kind.name(), ev.x0_index);
+            self.style_series(&path, &label, kind);
+            if let Some(rec) = self.live() {
+                let _ = rec.log(path, &Scalars::single(value));
+            }
+        }
+    }
+
+    fn on_stages(
+        &mut self,
+        controller: ControllerKind,
+        episode: u64,
+        step: usize,
+        stages: &[StageView],
+    ) {
+        if self.live().is_none() {
+            return;
+        }
+        self.flush_pending(controller);
+        let p = PendingStages {
+            episode,
+            step,
+            stages: stages.iter().map(stage_draw).collect(),
+        };
+        match self.last_step.get(&controller) {
+            // Reported after its step: that step's x0.
+            Some(&(e, k, x0)) if (e, k) == (episode, step) => self.log_stages(controller, x0, &p),
+            // Reported before its step: wait for the step's x0.
+            _ => {
+                self.pending.insert(controller, p);
+            }
+        }
+    }
+
+    fn on_episode_end(&mut self, controller: ControllerKind, episode: u64, cost: f64) {
+        if self.live().is_none() {
+            return;
+        }
+        self.flush_pending(controller);
+        let x0 = self.last_step.get(&controller).map_or(0, |s| s.2);
+        let path = format!("/episode_cost/{}", controller.name());
+        self.style_series(&path, controller.name(), controller);
+        let tick = self.last_tick.max(0);
+        let Some(rec) = self.live() else { return };
+        rec.reset_time();
+        rec.set_time_sequence("tick", tick);
+        rec.set_time_sequence("episode", episode as i64);
+        rec.set_time_sequence("x0_index", x0 as i64);
+        let _ = rec.log(path, &Scalars::single(cost));
+    }
+
+    fn on_summary(&mut self, s: &McSummary<'_>) {
+        self.flush_all_pending();
+        let Some(rec) = self.live() else { return };
+        let (r, g, b) = rgb(s.controller);
+        let color = Color::from_rgb(r, g, b);
+        let faint = Color::from_unmultiplied_rgba(r, g, b, 120);
+        let rows: Vec<(f32, f32, f32)> =
+            s.x0.iter()
+                .zip(s.mean_cost)
+                .zip(s.stderr)
+                .filter(|((x, m), _)| x.is_finite() && m.is_finite())
+                .map(|((&x, &m), &se)| {
+                    (
+                        x as f32,
+                        m as f32,
+                        if se.is_finite() { se as f32 } else { 0.0 },
+                    )
+                })
+                .collect();
+        let base = format!("/montecarlo/{}", s.controller.name());
+        let mean: Vec<[f32; 2]> = rows.iter().map(|&(x, m, _)| [x, m]).collect();
+        let upper: Vec<[f32; 2]> = rows.iter().map(|&(x, m, se)| [x, m + se]).collect();
+        let lower: Vec<[f32; 2]> = rows.iter().map(|&(x, m, se)| [x, m - se]).collect();
+        let bars: Vec<Vec<[f32; 2]>> = rows
+            .iter()
+            .map(|&(x, m, se)| vec![[x, m - se], [x, m + se]])
+            .collect();
+        let label = s.controller.name().to_string();
+        let _ = rec.log_static(
+            format!("{base}/mean_cost"),
+            &LineStrips2D::new([mean.iter().copied()])
+                .with_colors([color])
+                .with_radii([0.02])
+                .with_labels([label]),
+        );
+        let _ = rec.log_static(
+            format!("{base}/points"),
+            &Points2D::new(mean).with_colors([color]).with_radii([0.04]),
+        );
+        let _ = rec.log_static(
+            format!("{base}/stderr_band"),
+            &LineStrips2D::new([upper, lower])
+                .with_colors([faint])
+                .with_radii([0.01]),
+        );
+        let _ = rec.log_static(
+            format!("{base}/error_bars"),
+            &LineStrips2D::new(bars)
+                .with_colors([faint])
+                .with_radii([0.01]),
+        );
+    }
+
+    fn finish(&mut self) {
+        self.flush_all_pending();
+        if self.rec.is_none() {
+            return;
+        }
+        if let Err(msg) = self.close() {
+            if !self.warned {
+                (self.warn)(&format!("rerun: {msg}"));
+                self.warned = true;
+            }
+        }
+    }
+}
