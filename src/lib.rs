@@ -19,6 +19,18 @@
 //! - `static`: offline dynamic programming on a static 250 x 300 grid (F.3).
 //!
 //! Numbers flow one way: [`problem`] → [`controller`] → [`sim`].
+//!
+//! ```
+//! use mpclab::{Controller, ControllerKind, Plant, Problem};
+//!
+//! // The thesis' setting: sine plant, sigma = 0.2, a = 2, c = 0, N = 5.
+//! let problem = Problem::thesis(Plant::Sine, 0.2).unwrap();
+//! let mut spline = ControllerKind::Spline.build(&problem);
+//! let decision = spline.decide(-1.0);
+//! assert!((decision.u - 0.5168).abs() < 1e-3);
+//! // init's control sequence, from which the spline DP started:
+//! assert_eq!(spline.plan().unwrap().len(), 5);
+//! ```
 
 pub mod bench;
 pub mod controller;
