@@ -211,6 +211,22 @@ pub struct CaseOutcome {
     pub result: McResult,
 }
 
+/// A markdown table header: the given first columns, then one column per case.
+fn case_table_header(s: &mut String, first: &[&str], cases: &[CaseOutcome]) {
+    s.push('|');
+    for col in first {
+        let _ = write!(s, " {col} |");
+    }
+    for c in cases {
+        let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.sigma);
+    }
+    s.push_str("\n|");
+    for _ in 0..first.len() + cases.len() {
+        s.push_str("---|");
+    }
+    s.push('\n');
+}
+
 /// The markdown summary of `reproduce`.
 pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> String {
     let mut s = String::new();
@@ -228,15 +244,7 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
         .first()
         .map(|c| c.result.controllers.iter().map(|r| r.kind).collect())
         .unwrap_or_default();
-    let _ = write!(s, "| controller | thesis |");
-    for c in cases {
-        let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.sigma);
-    }
-    let _ = write!(s, "\n|---|---|");
-    for _ in cases {
-        let _ = write!(s, "---|");
-    }
-    s.push('\n');
+    case_table_header(&mut s, &["controller", "thesis"], cases);
     for &k in &kinds {
         let thesis = k
             .thesis_relative_time()
@@ -316,15 +324,7 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
             "Mean over x0 of 100 (cost − cost_opt) / cost_opt, from paired differences. `opt` is the exact 5-step \
              stochastic MPC, not a bound on the 10-step closed-loop cost: a controller may beat it slightly.\n"
         );
-        let _ = write!(s, "| controller |");
-        for c in cases {
-            let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.sigma);
-        }
-        let _ = write!(s, "\n|---|");
-        for _ in cases {
-            let _ = write!(s, "---|");
-        }
-        s.push('\n');
+        case_table_header(&mut s, &["controller"], cases);
         for &k in &kinds {
             let _ = write!(s, "| {k} |");
             for c in cases {
