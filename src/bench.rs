@@ -253,9 +253,7 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
         for c in cases {
             let cell = c
                 .report
-                .controllers
-                .iter()
-                .find(|r| r.name == k.name())
+                .controller(k)
                 .and_then(|r| r.relative_time.zip(r.step_time_s))
                 .map_or("—".into(), |(rel, t)| {
                     format!("{rel:.3} ({})", crate::report::duration(t.median))
@@ -330,9 +328,7 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
             for c in cases {
                 let cell = c
                     .report
-                    .controllers
-                    .iter()
-                    .find(|r| r.name == k.name())
+                    .controller(k)
                     .and_then(|r| {
                         r.gap_to_opt_pct
                             .as_ref()

@@ -125,11 +125,7 @@ where
     let series: Vec<(ControllerKind, Vec<f64>, Vec<f64>)> = shown
         .iter()
         .filter_map(|&k| {
-            let r = case
-                .report
-                .controllers
-                .iter()
-                .find(|r| r.name == k.name())?;
+            let r = case.report.controller(k)?;
             Some((k, r.mean_cost.clone(), r.stderr.clone()))
         })
         .collect();

@@ -141,6 +141,11 @@ impl Report {
         }
     }
 
+    /// The line of controller `kind`, if it was run.
+    pub fn controller(&self, kind: ControllerKind) -> Option<&ControllerReport> {
+        self.controllers.iter().find(|r| r.name == kind.name())
+    }
+
     /// Every number must be finite: a NaN or infinity is an error, not output
     /// (a single run gives no standard error, so ask for at least two).
     pub fn check_finite(&self) -> Result<()> {

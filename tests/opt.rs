@@ -3,9 +3,11 @@
 //! the linear-quadratic known answer, Monte-Carlo of the N-step policy, and
 //! robustness / allocation-freedom of `decide`.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod common;
+
 use std::sync::Arc;
+
+use common::allocations;
 
 use mpclab::controller::opt::{
     dp_stage, successor_range, table_for, Expectation, Opt, OptConfig, OptTable, StateGrid,
@@ -16,33 +18,6 @@ use mpclab::math::riccati::scalar_gains;
 use mpclab::math::spline::CubicSpline;
 use mpclab::problem::{Cost, Plant, Problem};
 use mpclab::sim::noise;
-
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(|a| a.get())
-}
 
 fn thesis_cases() -> Vec<Problem> {
     Plant::ALL
