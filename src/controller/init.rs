@@ -70,6 +70,10 @@ pub struct Init {
     fallback: GlobalMinimiser,
     value: Option<f64>,
     stats: InitStats,
+    /// `f0` and its derivatives at `d0_at` (the measured state: every
+    /// residual evaluation of a call starts there, so it is computed once).
+    d0: (f64, f64, f64),
+    d0_at: f64,
 }
 
 /// Calls `$f::<N>(args)` with the problem's horizon as a compile-time constant.
@@ -120,6 +124,8 @@ impl Init {
             fallback: GlobalMinimiser::new(n),
             value: None,
             stats: InitStats::default(),
+            d0: (f64::NAN, f64::NAN, f64::NAN),
+            d0_at: f64::NAN,
         }
     }
 
@@ -161,6 +167,22 @@ impl Init {
         deterministic_cost(&self.problem, x0, self.controls())
     }
 
+    /// The model at `gamma` from `x0`, with `f0`'s derivatives at `x0` cached.
+    fn model(&mut self, gamma: f64, x0: f64) -> Model {
+        if x0.to_bits() != self.d0_at.to_bits() {
+            self.d0 = self.problem.plant.f0_derivs(x0);
+            self.d0_at = x0;
+        }
+        Model {
+            plant: self.problem.plant,
+            gamma,
+            x0,
+            d0: self.d0,
+            a: self.problem.cost.a,
+            c: self.problem.cost.c,
+        }
+    }
+
     fn continuation(&mut self, x0: f64) -> bool {
         // gamma = 0: the LQ solution, exact (F = 0 up to rounding).
         let n = self.problem.horizon;
@@ -197,14 +219,14 @@ impl Init {
 
     /// Algorithm 7 at homotopy parameter `gamma`, starting from the current U.
     fn newton(&mut self, gamma: f64, x0: f64) -> bool {
-        let model = Model::new(&self.problem, gamma, x0);
+        let model = self.model(gamma, x0);
         let n = self.problem.horizon;
         with_horizon!(n, newton_kernel(&model, &mut self.u, &mut self.stats))
     }
 
     /// The approximate value (4.6) and the stationarity residual at gamma = 1.
     fn at_solution(&mut self, x0: f64) -> (Option<f64>, f64) {
-        let model = Model::new(&self.problem, 1.0, x0);
+        let model = self.model(1.0, x0);
         let n = self.problem.horizon;
         let sigma = self.problem.sigma;
         with_horizon!(n, value_kernel(&model, &self.u, sigma))
@@ -225,25 +247,14 @@ impl Init {
 }
 
 /// The homotopy model `f_gamma = gamma f0 + (1 - gamma) x + u` from `x0`,
-/// with the cost's a and c.
+/// with the cost's a and c; `d0` = `f0_derivs(x0)`.
 struct Model {
     plant: crate::problem::Plant,
     gamma: f64,
     x0: f64,
+    d0: (f64, f64, f64),
     a: f64,
     c: f64,
-}
-
-impl Model {
-    fn new(problem: &Problem, gamma: f64, x0: f64) -> Model {
-        Model {
-            plant: problem.plant,
-            gamma,
-            x0,
-            a: problem.cost.a,
-            c: problem.cost.c,
-        }
-    }
 }
 
 /// The noise-free path under U: `x[k] = x_{k+1}`, `p[k] = p_{k+1}`,
@@ -275,7 +286,7 @@ impl<const N: usize> Path<N> {
         };
         let mut xk = m.x0;
         for k in 0..N {
-            let (s, d1, d2) = m.plant.f0_derivs(xk);
+            let (s, d1, d2) = if k == 0 { m.d0 } else { m.plant.f0_derivs(xk) };
             path.phi[k] = m.gamma * d1 + lin;
             path.psi[k] = m.gamma * d2;
             xk = m.gamma * s + lin * xk + u[k];

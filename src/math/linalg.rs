@@ -129,61 +129,37 @@ impl QrSolver {
 /// This is the hot path of `init`'s Newton steps: with `N` known the many short loops of
 /// a 5 x 5 solve unroll, several times faster than [`QrSolver::solve`]. Overwrites
 /// `cols` with the factors and `b` with the solution; `false` under the same conditions.
+///
+/// A reflection is latency-bound: the norm's square root and the division by
+/// `beta` sit on the critical path from one column to the next. So the products
+/// `v . col_j` are formed as `x . col_j - alpha col_j[k]` (with `v = x - alpha e_k`),
+/// whose big part `x . col_j` does not wait for the square root.
 #[inline]
 pub fn solve_fixed<const N: usize>(cols: &mut [[f64; N]; N], b: &mut [f64; N]) -> bool {
-    // Every loop runs over the whole 0..N, with the Householder vector zero
-    // above the diagonal: the bounds are compile-time constants, so the loops
-    // unroll, and adding the zeros changes no bit of the sums (same order).
+    if N == 0 {
+        return true;
+    }
     let mut rdiag = [0.0; N];
-    for k in 0..N {
-        let mut h = [0.0; N];
-        let mut scale = 0.0_f64;
-        let mut ss = 0.0;
-        for i in 0..N {
-            if i >= k {
-                let x = cols[k][i];
-                h[i] = x;
-                scale = scale.max(x.abs());
-                ss += x * x;
-            }
-        }
-        if !scale.is_finite() {
+    // The column loop unrolled by hand (k a constant in every copy), so that
+    // the masks `i >= k`, `j > k` fold away.
+    macro_rules! unrolled {
+        ($($k:literal)*) => {
+            $(
+                if $k + 1 < N && !reflect::<N>($k, cols, b, &mut rdiag) {
+                    return false;
+                }
+            )*
+        };
+    }
+    unrolled!(0 1 2 3 4 5 6 7 8 9 10);
+    for k in 11..N - 1 {
+        if !reflect::<N>(k, cols, b, &mut rdiag) {
             return false;
         }
-        if scale == 0.0 {
-            continue;
-        }
-        if !ss.is_normal() || !ss.is_finite() {
-            let inv = 1.0 / scale;
-            ss = h.iter().map(|x| (x * inv) * (x * inv)).sum::<f64>() * scale * scale;
-        }
-        let norm = ss.sqrt();
-        let x0 = h[k];
-        let alpha = -norm.copysign(x0);
-        h[k] = x0 - alpha;
-        let inv_beta = 1.0 / (norm * (norm + x0.abs()));
-        rdiag[k] = alpha;
-        for (j, col) in cols.iter_mut().enumerate() {
-            if j > k {
-                let mut w = 0.0;
-                for i in 0..N {
-                    w += h[i] * col[i];
-                }
-                w *= inv_beta;
-                for i in 0..N {
-                    col[i] -= h[i] * w;
-                }
-            }
-        }
-        let mut w = 0.0;
-        for i in 0..N {
-            w += h[i] * b[i];
-        }
-        w *= inv_beta;
-        for i in 0..N {
-            b[i] -= h[i] * w;
-        }
     }
+    // A 1 x 1 reflection would only flip the signs of R's last entry and of
+    // b's: leave both as they are (the same solution).
+    rdiag[N - 1] = cols[N - 1][N - 1];
     let rmax = rdiag.iter().fold(0.0_f64, |m, r| m.max(r.abs()));
     if !rmax.is_finite()
         || rmax == 0.0
@@ -191,14 +167,87 @@ pub fn solve_fixed<const N: usize>(cols: &mut [[f64; N]; N], b: &mut [f64; N]) -
     {
         return false;
     }
+    // The reciprocals do not depend on each other or on b: off the
+    // back substitution's critical path.
+    let inv = rdiag.map(|r| 1.0 / r);
     for k in (0..N).rev() {
-        let xk = b[k] / rdiag[k];
+        let xk = b[k] * inv[k];
         b[k] = xk;
         for i in 0..k {
             b[i] -= cols[k][i] * xk;
         }
     }
     b.iter().all(|x| x.is_finite())
+}
+
+/// Householder reflection `k` of [`solve_fixed`]: zeroes column k below the
+/// diagonal, applies the reflector to the columns right of it and to `b`, and
+/// stores R's diagonal entry. `false` if the column is not finite.
+#[inline(always)]
+fn reflect<const N: usize>(
+    k: usize,
+    cols: &mut [[f64; N]; N],
+    b: &mut [f64; N],
+    rdiag: &mut [f64; N],
+) -> bool {
+    // Every loop runs over the whole 0..N, with the Householder vector zero
+    // above the diagonal: the bounds are compile-time constants, so the loops
+    // unroll, and adding the zeros changes no bit of the sums (same order).
+    let mut h = [0.0; N];
+    let mut scale = 0.0_f64;
+    let mut ss = 0.0;
+    for i in 0..N {
+        if i >= k {
+            let x = cols[k][i];
+            h[i] = x;
+            scale = scale.max(x.abs());
+            ss += x * x;
+        }
+    }
+    // x . col_j for the columns right of k and for b, independent of the norm.
+    let mut dots = [0.0; N];
+    for (j, col) in cols.iter().enumerate() {
+        if j > k {
+            let mut w = 0.0;
+            for i in 0..N {
+                w += h[i] * col[i];
+            }
+            dots[j] = w;
+        }
+    }
+    let mut db = 0.0;
+    for i in 0..N {
+        db += h[i] * b[i];
+    }
+    if !scale.is_finite() {
+        return false;
+    }
+    if scale == 0.0 {
+        return true;
+    }
+    if !ss.is_normal() || !ss.is_finite() {
+        let inv = 1.0 / scale;
+        ss = h.iter().map(|x| (x * inv) * (x * inv)).sum::<f64>() * scale * scale;
+    }
+    let norm = ss.sqrt();
+    let x0 = h[k];
+    let alpha = -norm.copysign(x0);
+    h[k] = x0 - alpha;
+    let inv_beta = 1.0 / (norm * (norm + x0.abs()));
+    rdiag[k] = alpha;
+    for (j, col) in cols.iter_mut().enumerate() {
+        if j > k {
+            let w = (dots[j] - alpha * col[k]) * inv_beta;
+            for i in 0..N {
+                col[i] -= h[i] * w;
+            }
+        }
+    }
+    let w = (db - alpha * b[k]) * inv_beta;
+    for i in 0..N {
+        b[i] -= h[i] * w;
+    }
+    true
 }
 
 /// Dot product with four independent accumulators, so the compiler can keep
