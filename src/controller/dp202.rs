@@ -109,21 +109,23 @@ impl Dp202 {
                 for t in 0..vals.len() {
                     vals[t] = cost.stage(xi, succ[t] - drift) + expect[t];
                 }
-                let mut best_v = f64::INFINITY;
-                for &v in vals.iter() {
-                    if v < best_v {
-                        best_v = v;
-                    }
-                }
+                let best_v = min_of(vals);
                 if !best_v.is_finite() {
                     return None;
                 }
+                // The candidates attaining the minimum (one, unless there are
+                // exact ties), found a chunk of 8 at a time.
                 let mut best_u = f64::NAN;
-                for (&v, &s) in vals.iter().zip(succ) {
-                    if v == best_v {
-                        let u = s - drift;
-                        if better(v, u, best_v, best_u) || best_u.is_nan() {
-                            best_u = u;
+                for (vc, sc) in vals.chunks(8).zip(succ.chunks(8)) {
+                    if !vc.iter().fold(false, |hit, &v| hit | (v == best_v)) {
+                        continue;
+                    }
+                    for (&v, &s) in vc.iter().zip(sc) {
+                        if v == best_v {
+                            let u = s - drift;
+                            if better(v, u, best_v, best_u) || best_u.is_nan() {
+                                best_u = u;
+                            }
                         }
                     }
                 }
@@ -137,6 +139,29 @@ impl Dp202 {
         }
         None
     }
+}
+
+/// The smallest value (NaNs ignored; `inf` if none), with four independent
+/// running minima so that the comparisons overlap: the minimum is the same
+/// whatever the order.
+fn min_of(vals: &[f64]) -> f64 {
+    let mut m = [f64::INFINITY; 4];
+    let chunks = vals.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (mi, &v) in m.iter_mut().zip(c) {
+            if v < *mi {
+                *mi = v;
+            }
+        }
+    }
+    for &v in rest {
+        if v < m[0] {
+            m[0] = v;
+        }
+    }
+    m.into_iter()
+        .fold(f64::INFINITY, |a, b| if b < a { b } else { a })
 }
 
 /// Fills `out` with the 202 uniform stage-k points on `[min G_k^ext, max
