@@ -45,3 +45,85 @@ fn non_finite_start_is_an_error() {
     let mut c = ControllerKind::Init.build(&problem);
     assert!(closed_loop(c.as_mut(), f64::NAN, &[0.0; 3]).is_err());
 }
+
+/// The Monte-Carlo runner computes the first step from each x0 once and
+/// reuses it in every run: costs, standard errors and fallback counts must be
+/// exactly those of independent closed loops, one call per step.
+#[test]
+fn monte_carlo_equals_independent_closed_loops() {
+    use mpclab::sim::montecarlo::{self, McConfig};
+    use mpclab::sim::stats::Welford;
+    use mpclab::sink::NullSink;
+
+    let problem = Problem::thesis(Plant::ShiftedSine, 5.0).unwrap();
+    // From 20 the fixed continuation step fails (6 halved steps) and from -20
+    // the path folds (the global minimiser): the shared first step carries
+    // both kinds of fallback.
+    let x0 = vec![-20.0, 0.0, 20.0];
+    let kinds = vec![
+        ControllerKind::Init,
+        ControllerKind::Spline,
+        ControllerKind::Dp11,
+        ControllerKind::Static,
+    ];
+    let config = McConfig {
+        problem,
+        x0: x0.clone(),
+        runs: 8,
+        steps: DEFAULT_STEPS,
+        seed: 5,
+        controllers: kinds.clone(),
+        threads: 2,
+        limited_runs: vec![],
+        record_runs: 0,
+    };
+    let result = montecarlo::run(&config, &mut NullSink, &mut |_, _| {}).unwrap();
+    let mut w = [0.0; DEFAULT_STEPS];
+    for kind in kinds {
+        let mut c = kind.build(&problem);
+        let mut cost = vec![Welford::default(); x0.len()];
+        for m in 0..config.runs {
+            for (i, &x) in x0.iter().enumerate() {
+                noise::fill(
+                    config.seed,
+                    problem.plant,
+                    problem.sigma,
+                    i,
+                    m as u64,
+                    &mut w,
+                );
+                cost[i].push(closed_loop(c.as_mut(), x, &w).unwrap().cost);
+            }
+        }
+        let r = result.controller(kind).unwrap();
+        for i in 0..x0.len() {
+            assert_eq!(
+                r.cost[i].mean().to_bits(),
+                cost[i].mean().to_bits(),
+                "{kind} x0 {}",
+                x0[i]
+            );
+            assert_eq!(
+                r.cost[i].stderr().to_bits(),
+                cost[i].stderr().to_bits(),
+                "{kind}"
+            );
+        }
+        assert_eq!(r.fallbacks, c.fallbacks(), "{kind}");
+        if kind == ControllerKind::Init {
+            let f = c.fallbacks();
+            assert!(
+                f.halved_steps > 0 && f.global > 0,
+                "the test should exercise the safeguards"
+            );
+        }
+        // Calls made: every step after the first, plus the first once per
+        // worker and x0 (at most 2 workers).
+        let later = (config.runs * x0.len() * (DEFAULT_STEPS - 1)) as u64;
+        let n = r.step_times.count();
+        assert!(
+            n > later && n <= later + 2 * x0.len() as u64,
+            "{kind}: {n} calls"
+        );
+    }
+}

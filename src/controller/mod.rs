@@ -63,6 +63,15 @@ impl Fallbacks {
         self.global += other.global;
         self.dp_to_init += other.dp_to_init;
     }
+
+    /// The events counted since `before` (an earlier reading of the same counters).
+    pub fn since(&self, before: &Fallbacks) -> Fallbacks {
+        Fallbacks {
+            halved_steps: self.halved_steps - before.halved_steps,
+            global: self.global - before.global,
+            dp_to_init: self.dp_to_init - before.dp_to_init,
+        }
+    }
 }
 
 /// A model predictive controller for one [`Problem`].

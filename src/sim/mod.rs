@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::controller::Controller;
+use crate::controller::{Controller, Decision};
 use crate::error::{Error, Result};
 
 /// Closed-loop steps of the thesis (Section 4.1).
@@ -83,6 +83,27 @@ pub fn run(
     controller: &mut dyn Controller,
     x0: f64,
     noise: &[f64],
+    on_step: impl FnMut(Step),
+) -> Result<f64> {
+    run_from(controller, x0, noise, None, on_step)
+}
+
+/// The decision at the initial state, computed once and reused by every run
+/// from that state (every controller is a function of the measured state, and
+/// x0 is the same in all runs), with the time it took.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FirstStep {
+    pub decision: Decision,
+    pub seconds: f64,
+}
+
+/// [`run`], except that with `first` the controller is not called at step 0:
+/// the given decision is applied (and reported with its original time).
+pub fn run_from(
+    controller: &mut dyn Controller,
+    x0: f64,
+    noise: &[f64],
+    first: Option<FirstStep>,
     mut on_step: impl FnMut(Step),
 ) -> Result<f64> {
     if !x0.is_finite() {
@@ -92,9 +113,14 @@ pub fn run(
     let mut x = x0;
     let mut total = 0.0;
     for (k, &w) in noise.iter().enumerate() {
-        let t0 = Instant::now();
-        let d = controller.decide(x);
-        let seconds = t0.elapsed().as_secs_f64();
+        let (d, seconds) = match first {
+            Some(f) if k == 0 => (f.decision, f.seconds),
+            _ => {
+                let t0 = Instant::now();
+                let d = controller.decide(x);
+                (d, t0.elapsed().as_secs_f64())
+            }
+        };
         let g = problem.cost.stage(x, d.u);
         on_step(Step {
             k,

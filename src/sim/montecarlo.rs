@@ -6,7 +6,12 @@
 //! atomic counter; each worker owns one instance of every controller. The
 //! per-item costs come back over a channel and the collector reduces them in
 //! item order (a small reorder buffer absorbs the out-of-order arrivals), so
-//! the floating-point sums are always taken in the same order. Memory stays
+//! the floating-point sums are always taken in the same order. Step 0 of a
+//! run is the same call in every run from a given x0 (the controllers are
+//! functions of the measured state): each worker makes it once per x0 and
+//! reuses the decision, adding its fallback counts again for every run, so
+//! costs and counts are exactly those of independent runs (tested); the
+//! step-time histogram holds only the calls actually made. Memory stays
 //! flat in M: only running sums, one histogram of step times per controller,
 //! and the reorder buffer (a few items per thread) are kept.
 
@@ -18,6 +23,7 @@ use crossbeam::channel;
 
 use super::noise;
 use super::stats::{TimeHistogram, Welford};
+use super::FirstStep;
 use crate::controller::{Controller, ControllerKind, Fallbacks, StageView};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
@@ -311,6 +317,10 @@ fn worker(
     let mut hists = vec![TimeHistogram::default(); ctrls.len()];
     let mut noise_buf = vec![0.0; config.steps];
     let nx = config.x0.len();
+    // Step 0 of every run from x0[i] is the same call: made once per worker,
+    // with its fallback counts, which are added again for every run reusing it.
+    let mut first: Vec<Vec<Option<(FirstStep, Fallbacks)>>> = vec![vec![None; nx]; ctrls.len()];
+    let mut reused = vec![Fallbacks::default(); ctrls.len()];
     let problem = &config.problem;
     loop {
         if failed.load(Ordering::Relaxed) {
@@ -344,10 +354,30 @@ fn worker(
                     rec.stages.push((kind, st.to_vec()));
                 }
             }
+            // Recorded runs call the controller at every step (the sink sees
+            // real calls); the others share the first step.
+            let shared = if recorded.is_some() {
+                None
+            } else if let Some((f, fb)) = first[a][i] {
+                reused[a].add(&fb);
+                Some(f)
+            } else {
+                let before = c.fallbacks();
+                let t0 = Instant::now();
+                let decision = c.decide(config.x0[i]);
+                let seconds = t0.elapsed().as_secs_f64();
+                hists[a].push(seconds);
+                let f = FirstStep { decision, seconds };
+                first[a][i] = Some((f, c.fallbacks().since(&before)));
+                Some(f)
+            };
             let h = &mut hists[a];
             let mut steps = recorded.as_mut().map(|r| &mut r.steps);
             let on_step = |step: super::Step| {
-                h.push(step.seconds);
+                // Only calls actually made enter the time histogram.
+                if step.k > 0 || shared.is_none() {
+                    h.push(step.seconds);
+                }
                 if let Some(steps) = steps.as_mut() {
                     steps.push(StepEvent {
                         controller: kind,
@@ -361,7 +391,7 @@ fn worker(
                     });
                 }
             };
-            match super::run(c.as_mut(), config.x0[i], &noise_buf, on_step) {
+            match super::run_from(c.as_mut(), config.x0[i], &noise_buf, shared, on_step) {
                 Ok(cost) => costs[a] = cost,
                 Err(e) => {
                     result = Err(e);
@@ -378,7 +408,11 @@ fn worker(
             break;
         }
     }
-    let fallbacks = ctrls.iter().map(|c| c.fallbacks());
+    let fallbacks = ctrls.iter().zip(&reused).map(|(c, r)| {
+        let mut f = c.fallbacks();
+        f.add(r);
+        f
+    });
     hists.into_iter().zip(fallbacks).collect()
 }
 
