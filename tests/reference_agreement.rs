@@ -38,6 +38,12 @@
 //!   floating-point comparison includes or drops them by rounding; a failure
 //!   at such a point means that.
 //! * static: does not depend on init at all; 1e-9.
+//! * opt: the reference discretises differently (piecewise-linear J_k on an
+//!   8001-point grid, trapezoidal convolution, grid scan + parabola), with
+//!   O(h^2) errors; measured over all six cases and x0 grids |du| <= 7e-6
+//!   and relative |d value| <= 5e-9 (the N-step value J_0). Tolerances 5e-5
+//!   and 1e-7; the reference's minimiser must never sit on the border of its
+//!   successor range.
 //! * For the three discrete DPs, when the reference reports other controls
 //!   within 1e-9 (relative) of the minimum value (`near_ties`, e.g. the +-d/2
 //!   successors of dp202 at x0 = 0 on the symmetric sine plant), the Rust
@@ -487,5 +493,28 @@ fn dp202_agrees_with_reference() {
 fn static_agrees_with_reference() {
     compare_family("static", x_grid, |rep, ctx, r, p| {
         check_discrete_u(rep, ctx, r, p, 1e-9)
+    });
+}
+
+#[test]
+fn opt_agrees_with_reference() {
+    compare_family("opt", x_grid, |rep, ctx, r, p| {
+        let ur = num(r, "u", ctx);
+        let up = num(p, "u", ctx);
+        rep.row((ur - up).abs() < 5e-5, ctx, "u", ur, up);
+        let vp = num(p, "value", ctx);
+        match r["value"].as_f64() {
+            Some(vr) => rep.row(
+                (vr - vp).abs() <= 1e-7 * vp.abs().max(1.0),
+                ctx,
+                "value",
+                vr,
+                vp,
+            ),
+            None => rep.fail(format!("{ctx}: the binary gave no value J_0 for opt")),
+        }
+        if p["clamped"].as_bool() != Some(false) || p["clamped_in_build"].as_u64() != Some(0) {
+            rep.fail(format!("{ctx}: the reference's range is too narrow: {p}"));
+        }
     });
 }

@@ -34,7 +34,7 @@ fn reference_cost(plant: Plant, sigma: f64, controller: &str, x0: f64, w: &[f64]
 }
 
 #[test]
-fn init_and_static_run_costs_match_the_reference() {
+fn init_static_and_opt_run_costs_match_the_reference() {
     let cases = [
         (Plant::Sine, 0.3, [-1.0, 0.4]),
         (Plant::ShiftedSine, 3.0, [-10.0, 6.0]),
@@ -42,7 +42,11 @@ fn init_and_static_run_costs_match_the_reference() {
     let mut rows = Vec::new();
     for (plant, sigma, x0s) in cases {
         let problem = Problem::thesis(plant, sigma).unwrap();
-        for kind in [ControllerKind::Init, ControllerKind::Static] {
+        for kind in [
+            ControllerKind::Init,
+            ControllerKind::Static,
+            ControllerKind::Opt,
+        ] {
             let mut c = kind.build(&problem);
             for (i, &x0) in x0s.iter().enumerate() {
                 for run in 0..2u64 {
@@ -55,9 +59,24 @@ fn init_and_static_run_costs_match_the_reference() {
             }
         }
     }
+    // init and static compute the same thing as the reference (1e-6); opt's
+    // reference discretises differently, its controls agree to ~1e-5 (see
+    // tests/reference_agreement.rs), so its run costs get 1e-5.
+    let tol = |k: ControllerKind| if k == ControllerKind::Opt { 1e-5 } else { 1e-6 };
+    for r in &rows {
+        println!(
+            "{}/{} {} x0={} run {}: relative difference {:.2e}",
+            r.0,
+            r.1,
+            r.2,
+            r.3,
+            r.4,
+            (r.5 - r.6).abs() / r.6.abs().max(1.0)
+        );
+    }
     let bad: Vec<String> = rows
         .iter()
-        .filter(|r| (r.5 - r.6).abs() > 1e-6 * r.6.abs().max(1.0))
+        .filter(|r| (r.5 - r.6).abs() > tol(r.2) * r.6.abs().max(1.0))
         .map(|r| {
             format!(
                 "{}/{} {} x0={} run {}: rust {} reference {}",

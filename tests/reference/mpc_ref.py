@@ -15,7 +15,10 @@ does it that way, so that it is an independent check of the fast Rust code:
   form; the V-spline minimum by a dense scan + bracketed root of V' instead of
   the per-piece quadratic formula;
 * dp11 / dp202 / static: plain discrete DP with Gaussian cell masses from
-  scipy.stats.norm.cdf / sf.
+  scipy.stats.norm.cdf / sf;
+* opt: value iteration on a fine grid with piecewise-linear J_k, the
+  expectation by trapezoidal convolution and a grid scan + parabola for the
+  minimum, instead of splines, the erf closed form and exact piecewise minima.
 
 Usage (one JSON document on stdout):
 
@@ -24,7 +27,7 @@ Usage (one JSON document on stdout):
   mpc_ref.py run --plant P --sigma S --controller C --x0 X
                  --noise w0,...,w_{T-1} [--a] [--c] [--horizon]
 
-Controllers: init, spline, spline-ut, spline-ut-scaled, dp11, dp202, static.
+Controllers: init, spline, spline-ut, spline-ut-scaled, dp11, dp202, static, opt.
 
 Conventions (SPEC section 1): f(x,u) = f0(x) + u, g = 1/2((x-c)^2 + a u^2),
 gN = 1/2 (x-c)^2, w ~ N(0, sigma^2).
@@ -708,10 +711,104 @@ class StaticController:
 
 
 # ---------------------------------------------------------------------------
+# opt: the exact N-step stochastic MPC policy (issue 3), discretised otherwise
+# ---------------------------------------------------------------------------
+
+OPT_POINTS = 8001     # grid points of J_k
+OPT_WINDOW_SDS = 10.0  # Gaussian window of the expectation, +- sigma multiples
+OPT_CACHE = {}
+
+
+class OptController:
+    """J_N = gN, J_k(x) = min_u g(x, u) + E[J_{k+1}(f0(x) + u + w)]; the first
+    control of the optimal N-step policy at the measured state, and J_0 there.
+
+    A different discretisation from src/controller/opt.rs (cubic splines, the
+    closed-form Gaussian integral, exact piecewise minima): here J_k lives on
+    a fine uniform grid; Q_{k+1}(s) = E[J_{k+1}(s + w)] is the trapezoidal
+    quadrature of the Gaussian on that grid (a discrete convolution over
+    +-10 sigma, weights normalised to sum 1), so Q is known at the inner
+    grid points; min over the successor mean s = f0(x) + u by a scan of those
+    points, refined by the parabola through the best one and its neighbours.
+    Errors are O(h^2) in Q and O(h^3) in the refined minimum.
+
+    Range (chosen here, not copied): the optimal successor lies between the
+    drift f0(x) and the target region c +- (2 + 2 sigma).  sine: |f0| <= 1,
+    so the inner range [-(3 + 2 sigma), 3 + 2 sigma] around c holds every
+    successor.  shifted-sine: f0(x) is within x/2 - 1 +- sqrt 2, so a grid
+    [-L, L] + c with L = 2 (10 sigma + 2.42 + 2 + 2 sigma) keeps f0 of every
+    grid state inside the inner range [-L + 10 sigma, L - 10 sigma].  A
+    minimiser on the border of the inner range is counted (`clamped`)."""
+
+    def __init__(self, prob):
+        key = (prob.plant.name, prob.sigma, prob.a, prob.c, prob.N)
+        if key not in OPT_CACHE:
+            OPT_CACHE[key] = self._build(prob)
+        self.prob = prob
+        self.s, self.q1, self.clamped_build = OPT_CACHE[key]
+
+    @staticmethod
+    def _minimise(prob, s, q, e):
+        """For drifts e (array): (s*, min_s a/2 (s - e)^2 + Q(s), on_border)."""
+        e = np.atleast_1d(np.asarray(e, dtype=float))
+        h = s[1] - s[0]
+        out_s = np.empty(e.size)
+        out_v = np.empty(e.size)
+        border = np.zeros(e.size, dtype=bool)
+        for lo in range(0, e.size, 500):
+            ee = e[lo:lo + 500, None]
+            V = 0.5 * prob.a * (s[None, :] - ee) ** 2 + q[None, :]
+            i = np.argmin(V, axis=1)
+            rows = np.arange(i.size)
+            inner = (i > 0) & (i < s.size - 1)
+            ic = np.clip(i, 1, s.size - 2)
+            vm, v0, vp = V[rows, ic - 1], V[rows, ic], V[rows, ic + 1]
+            den = vm - 2.0 * v0 + vp
+            t = np.where(inner & (den > 0), 0.5 * (vm - vp) / np.where(den > 0, den, 1.0), 0.0)
+            out_s[lo:lo + 500] = np.where(inner, s[ic] + t * h, s[i])
+            out_v[lo:lo + 500] = np.where(inner, v0 - 0.25 * (vm - vp) * t, V[rows, i])
+            border[lo:lo + 500] = ~inner
+        return out_s, out_v, border
+
+    @classmethod
+    def _build(cls, prob):
+        sig, c = prob.sigma, prob.c
+        win = OPT_WINDOW_SDS * sig
+        if prob.plant.name == "sine":
+            half = 3.0 + 2.0 * sig + win
+        else:
+            half = 2.0 * (win + 2.42 + 2.0 + 2.0 * sig)
+        x = np.linspace(c - half, c + half, OPT_POINTS)
+        h = x[1] - x[0]
+        d = int(math.ceil(win / h))
+        k = np.arange(-d, d + 1) * h / sig
+        w = np.exp(-0.5 * k * k)
+        w /= w.sum()
+        s = x[d:OPT_POINTS - d]
+        drift = prob.plant.f0(x)
+        J = prob.gN(x)
+        clamped = 0
+        for _stage in range(prob.N - 1, 0, -1):
+            q = np.convolve(J, w[::-1], mode="valid")  # Q at s = x[d..n-d)
+            _, v, border = cls._minimise(prob, s, q, drift)
+            clamped += int(border.sum())
+            J = 0.5 * (x - c) ** 2 + v
+        q1 = np.convolve(J, w[::-1], mode="valid")
+        return s, q1, clamped
+
+    def control(self, x):
+        e = float(self.prob.plant.f0(x))
+        s_star, v, border = self._minimise(self.prob, self.s, self.q1, [e])
+        u = float(s_star[0] - e)
+        value = float(0.5 * (x - self.prob.c) ** 2 + v[0])
+        return u, value, bool(border[0]), self.clamped_build
+
+
+# ---------------------------------------------------------------------------
 # Controller dispatch, closed loop
 # ---------------------------------------------------------------------------
 
-CONTROLLERS = ("init", "spline", "spline-ut", "spline-ut-scaled", "dp11", "dp202", "static")
+CONTROLLERS = ("init", "spline", "spline-ut", "spline-ut-scaled", "dp11", "dp202", "static", "opt")
 
 
 class Controller:
@@ -720,6 +817,7 @@ class Controller:
             raise SystemExit(f"unknown controller {name!r}; one of {', '.join(CONTROLLERS)}")
         self.prob, self.name = prob, name
         self.static = StaticController(prob) if name == "static" else None
+        self.opt = OptController(prob) if name == "opt" else None
 
     def control(self, x):
         x = float(x)
@@ -728,6 +826,10 @@ class Controller:
         if self.name == "static":
             u, margin, ties = self.static.control(x)
             out.update(u=u, margin=margin, near_ties=ties)
+            return out
+        if self.name == "opt":
+            u, value, border, clamped_build = self.opt.control(x)
+            out.update(u=u, value=value, clamped=border, clamped_in_build=clamped_build)
             return out
         U, st = init_solve(prob, x)
         out["fallbacks"] = st.halvings + st.global_fallbacks
