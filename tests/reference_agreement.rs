@@ -421,24 +421,30 @@ fn check_sequence(rep: &mut Report, ctx: &str, r: &Value, p: &Value, tol: f64, r
     }
 }
 
+/// The control within `tol_u`, and the value estimate within `tol_v`
+/// (relative to max(1, |value|)); the binary must report a value.
+fn check_u_and_value(rep: &mut Report, ctx: &str, r: &Value, p: &Value, tol_u: f64, tol_v: f64) {
+    let ur = num(r, "u", ctx);
+    let up = num(p, "u", ctx);
+    rep.row((ur - up).abs() < tol_u, ctx, "u", ur, up);
+    let vp = num(p, "value", ctx);
+    match r["value"].as_f64() {
+        Some(vr) => rep.row(
+            (vr - vp).abs() <= tol_v * vp.abs().max(1.0),
+            ctx,
+            "value",
+            vr,
+            vp,
+        ),
+        None => rep.fail(format!("{ctx}: the binary gave no value")),
+    }
+}
+
 #[test]
 fn init_agrees_with_reference() {
     compare_family("init", x_grid, |rep, ctx, r, p| {
-        let ur = num(r, "u", ctx);
-        let up = num(p, "u", ctx);
-        rep.row((ur - up).abs() < 1e-6, ctx, "u", ur, up);
+        check_u_and_value(rep, ctx, r, p, 1e-6, 1e-6);
         check_sequence(rep, ctx, r, p, 1e-6, true);
-        let vp = num(p, "value", ctx);
-        match r["value"].as_f64() {
-            Some(vr) => rep.row(
-                (vr - vp).abs() <= 1e-6 * vp.abs().max(1.0),
-                ctx,
-                "value",
-                vr,
-                vp,
-            ),
-            None => rep.fail(format!("{ctx}: the binary gave no value (4.6) for init")),
-        }
         let res = num(p, "stationarity_residual", ctx);
         if res >= 1e-8 {
             rep.fail(format!(
@@ -499,20 +505,7 @@ fn static_agrees_with_reference() {
 #[test]
 fn opt_agrees_with_reference() {
     compare_family("opt", x_grid, |rep, ctx, r, p| {
-        let ur = num(r, "u", ctx);
-        let up = num(p, "u", ctx);
-        rep.row((ur - up).abs() < 5e-5, ctx, "u", ur, up);
-        let vp = num(p, "value", ctx);
-        match r["value"].as_f64() {
-            Some(vr) => rep.row(
-                (vr - vp).abs() <= 1e-7 * vp.abs().max(1.0),
-                ctx,
-                "value",
-                vr,
-                vp,
-            ),
-            None => rep.fail(format!("{ctx}: the binary gave no value J_0 for opt")),
-        }
+        check_u_and_value(rep, ctx, r, p, 5e-5, 1e-7);
         if p["clamped"].as_bool() != Some(false) || p["clamped_in_build"].as_u64() != Some(0) {
             rep.fail(format!("{ctx}: the reference's range is too narrow: {p}"));
         }
