@@ -196,6 +196,15 @@ fn padded(r: Option<(f64, f64)>) -> [f64; 2] {
     [lo - pad, hi + pad]
 }
 
+/// A chart axis in the theme's style: title, bounds and tick labels.
+fn chart_axis<'a>(title: &'a str, bounds: [f64; 2], labels: Vec<Line<'a>>) -> Axis<'a> {
+    Axis::default()
+        .title(title)
+        .style(THEME.axis)
+        .bounds(bounds)
+        .labels(labels)
+}
+
 /// Three labels (ends and middle) with as many decimals as the span needs.
 fn axis_labels(b: [f64; 2]) -> Vec<Line<'static>> {
     let span = (b[1] - b[0]).abs();
@@ -684,20 +693,8 @@ fn render_series_chart(app: &App, area: Rect, buf: &mut Buffer, series: Series) 
     };
     Chart::new(datasets)
         .block(block(Line::styled(title, THEME.title)))
-        .x_axis(
-            Axis::default()
-                .title("k")
-                .style(THEME.axis)
-                .bounds(xb)
-                .labels(xlabels),
-        )
-        .y_axis(
-            Axis::default()
-                .title(y)
-                .style(THEME.axis)
-                .bounds(yb)
-                .labels(axis_labels(yb)),
-        )
+        .x_axis(chart_axis("k", xb, xlabels))
+        .y_axis(chart_axis(y, yb, axis_labels(yb)))
         .legend_position(Some(LegendPosition::TopRight))
         .hidden_legend_constraints((Constraint::Percentage(40), Constraint::Percentage(80)))
         .render(area, buf);
@@ -821,20 +818,8 @@ fn render_grid_chart(
         .block(
             block(Line::styled(" Adaptive grid G_k (Fig 4.6) ", THEME.title)).title_bottom(legend),
         )
-        .x_axis(
-            Axis::default()
-                .title("k")
-                .style(THEME.axis)
-                .bounds(xb)
-                .labels(xlabels),
-        )
-        .y_axis(
-            Axis::default()
-                .title("x")
-                .style(THEME.axis)
-                .bounds(yb)
-                .labels(axis_labels(yb)),
-        )
+        .x_axis(chart_axis("k", xb, xlabels))
+        .y_axis(chart_axis("x", yb, axis_labels(yb)))
         .legend_position(None)
         .render(area, buf);
 }
@@ -918,20 +903,8 @@ fn render_value_chart(stages: &[crate::controller::StageView], area: Rect, buf: 
             ))
             .title_bottom(Line::from(legend)),
         )
-        .x_axis(
-            Axis::default()
-                .title("x")
-                .style(THEME.axis)
-                .bounds(xb)
-                .labels(axis_labels(xb)),
-        )
-        .y_axis(
-            Axis::default()
-                .title("J")
-                .style(THEME.axis)
-                .bounds(yb)
-                .labels(axis_labels(yb)),
-        )
+        .x_axis(chart_axis("x", xb, axis_labels(xb)))
+        .y_axis(chart_axis("J", yb, axis_labels(yb)))
         .legend_position(None)
         .render(area, buf);
 }
