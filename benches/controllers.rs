@@ -1,5 +1,8 @@
 //! One MPC step of each controller from the thesis' x0 grid (sine/0.2 and
-//! shifted-sine/3), plus the static table build and look-up.
+//! shifted-sine/3), plus the static table build and look-up, and the price of
+//! a plant given as an expression: `init` on the thesis' sine written in a
+//! plant file (`step-expr/sine/0.2`) against the built-in's hand-derived f0
+//! (`step/sine/0.2/init`).
 //!
 //! Each iteration is one controller call at the next state of the 11-point
 //! grid, so a median is the per-step time averaged over the grid.
@@ -14,9 +17,9 @@ use mpclab::controller::{ControllerKind, StaticTable};
 use mpclab::problem::{Plant, Problem};
 
 fn mpc_step(c: &mut Criterion) {
-    for (plant, sigma) in [(Plant::Sine, 0.2), (Plant::ShiftedSine, 3.0)] {
-        let problem = Problem::thesis(plant, sigma).expect("thesis problem");
+    for (plant, sigma) in [(Plant::sine(), 0.2), (Plant::shifted_sine(), 3.0)] {
         let grid = plant.x0_grid();
+        let problem = Problem::thesis(plant.clone(), sigma).expect("thesis problem");
         let mut group = c.benchmark_group(format!("step/{plant}/{sigma}"));
         group.warm_up_time(Duration::from_millis(500));
         group.measurement_time(Duration::from_secs(3));
@@ -34,15 +37,39 @@ fn mpc_step(c: &mut Criterion) {
     }
 }
 
+fn expression_plant(c: &mut Criterion) {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/plants/sine-as-a-file.toml"
+    );
+    let plant = Plant::from_file(std::path::Path::new(path)).expect("plant file");
+    let grid = plant.x0_grid();
+    let problem = Problem::thesis(plant, 0.2).expect("problem");
+    let mut group = c.benchmark_group("step-expr/sine/0.2");
+    group.warm_up_time(Duration::from_millis(500));
+    group.measurement_time(Duration::from_secs(3));
+    for kind in [ControllerKind::Init, ControllerKind::Spline] {
+        let mut ctrl = kind.build(&problem);
+        let mut i = 0;
+        group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
+            b.iter(|| {
+                i = (i + 1) % grid.len();
+                black_box(ctrl.decide(black_box(grid[i])))
+            })
+        });
+    }
+    group.finish();
+}
+
 fn static_table(c: &mut Criterion) {
-    let problem = Problem::thesis(Plant::Sine, 0.2).expect("thesis problem");
+    let problem = Problem::thesis(Plant::sine(), 0.2).expect("thesis problem");
     let mut group = c.benchmark_group("static");
     group.sample_size(20);
     group.bench_function("build/sine/0.2", |b| {
         b.iter(|| black_box(StaticTable::build(black_box(&problem))))
     });
     let table = StaticTable::build(&problem);
-    let grid = Plant::Sine.x0_grid();
+    let grid = Plant::sine().x0_grid();
     let mut i = 0;
     group.bench_function("lookup/sine/0.2", |b| {
         b.iter(|| {
@@ -53,5 +80,5 @@ fn static_table(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, mpc_step, static_table);
+criterion_group!(benches, mpc_step, expression_plant, static_table);
 criterion_main!(benches);

@@ -4,6 +4,7 @@
 
 use std::fmt::Write as _;
 
+use crate::controller::opt::OptAccuracy;
 use crate::controller::ControllerKind;
 use crate::error::Result;
 use crate::problem::{Plant, Problem};
@@ -28,15 +29,18 @@ pub fn run_case(
     }
     let states = montecarlo::timing_states(config);
     let timing = montecarlo::timing_pass(&config.problem, &kinds, &states, TIMING_REPEATS);
-    let report = Report::new(config, &result, &timing, states.len());
+    let mut report = Report::new(config, &result, &timing, states.len());
+    if config.controllers.contains(&ControllerKind::Opt) {
+        report.opt_accuracy = Some(OptAccuracy::check(&config.problem, &config.x0)?);
+    }
     Ok((report, result))
 }
 
 /// The six (plant, sigma) cases of the thesis' Chapter 4.
 pub fn thesis_cases() -> Vec<(Plant, f64)> {
-    Plant::ALL
+    Plant::thesis()
         .into_iter()
-        .flat_map(|p| p.sigma_sweep().map(move |s| (p, s)))
+        .flat_map(|p| p.sigma_sweep().into_iter().map(move |s| (p.clone(), s)))
         .collect()
 }
 
@@ -50,7 +54,7 @@ pub enum Claim {
 }
 
 /// One qualitative statement of SPEC §4 at one case.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Finding {
     /// The thesis figure.
     pub figure: &'static str,
@@ -73,19 +77,37 @@ pub fn thesis_findings() -> Vec<Finding> {
         claim,
     };
     let mut v = vec![
-        f("4.4", Plant::Sine, 0.1, Static, Init, Claim::Similar),
-        f("4.4", Plant::Sine, 0.3, Static, Init, Claim::Better),
-        f("4.5", Plant::ShiftedSine, 3.0, Static, Init, Claim::Better),
-        f("4.5", Plant::ShiftedSine, 5.0, Init, Static, Claim::Better),
+        f("4.4", Plant::sine(), 0.1, Static, Init, Claim::Similar),
+        f("4.4", Plant::sine(), 0.3, Static, Init, Claim::Better),
+        f(
+            "4.5",
+            Plant::shifted_sine(),
+            3.0,
+            Static,
+            Init,
+            Claim::Better,
+        ),
+        f(
+            "4.5",
+            Plant::shifted_sine(),
+            5.0,
+            Init,
+            Static,
+            Claim::Better,
+        ),
     ];
     for (plant, sigma) in thesis_cases() {
-        let fig = if plant == Plant::Sine { "4.10" } else { "4.11" };
+        let fig = if plant == Plant::sine() {
+            "4.10"
+        } else {
+            "4.11"
+        };
         v.push(f(fig, plant, sigma, Spline, Init, Claim::Better));
     }
     v.extend([
         f(
             "4.12",
-            Plant::ShiftedSine,
+            Plant::shifted_sine(),
             5.0,
             Spline,
             SplineUt,
@@ -93,19 +115,26 @@ pub fn thesis_findings() -> Vec<Finding> {
         ),
         f(
             "4.13",
-            Plant::Sine,
+            Plant::sine(),
             0.2,
             Init,
             SplineUtScaled,
             Claim::Better,
         ),
-        f("4.14", Plant::Sine, 0.2, SplineUt, Init, Claim::Better),
-        f("4.15", Plant::ShiftedSine, 5.0, Spline, Dp11, Claim::Better),
-        f("4.16", Plant::Sine, 0.1, Spline, Static, Claim::Similar),
-        f("4.16", Plant::Sine, 0.3, Spline, Static, Claim::Better),
+        f("4.14", Plant::sine(), 0.2, SplineUt, Init, Claim::Better),
+        f(
+            "4.15",
+            Plant::shifted_sine(),
+            5.0,
+            Spline,
+            Dp11,
+            Claim::Better,
+        ),
+        f("4.16", Plant::sine(), 0.1, Spline, Static, Claim::Similar),
+        f("4.16", Plant::sine(), 0.3, Spline, Static, Claim::Better),
         f(
             "4.17",
-            Plant::ShiftedSine,
+            Plant::shifted_sine(),
             1.0,
             Spline,
             Static,
@@ -113,7 +142,7 @@ pub fn thesis_findings() -> Vec<Finding> {
         ),
         f(
             "4.17",
-            Plant::ShiftedSine,
+            Plant::shifted_sine(),
             5.0,
             Spline,
             Static,
@@ -121,7 +150,7 @@ pub fn thesis_findings() -> Vec<Finding> {
         ),
         f(
             "4.18",
-            Plant::ShiftedSine,
+            Plant::shifted_sine(),
             3.0,
             Spline,
             Dp202,
@@ -129,7 +158,7 @@ pub fn thesis_findings() -> Vec<Finding> {
         ),
         f(
             "4.18",
-            Plant::ShiftedSine,
+            Plant::shifted_sine(),
             5.0,
             Spline,
             Dp202,

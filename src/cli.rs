@@ -28,7 +28,7 @@ pub struct Cli {
 pub struct TuiArgs {
     #[command(flatten)]
     pub problem: ProblemArgs,
-    /// Initial state of every episode [default: -1 for sine, -10 for shifted-sine].
+    /// Initial state of every episode [default: the plant's first initial state].
     #[arg(long, allow_negative_numbers = true)]
     pub x0: Option<f64>,
     /// Seed of the common random numbers.
@@ -48,11 +48,8 @@ pub struct TuiArgs {
 impl TuiArgs {
     /// The validated dashboard options.
     pub fn options(&self) -> Result<mpclab::tui::TuiOptions, Error> {
-        let problem = self.problem.problem()?;
-        let x0 = self.x0.unwrap_or(match problem.plant {
-            Plant::Sine => -1.0,
-            Plant::ShiftedSine => -10.0,
-        });
+        let problem = self.problem.problem(None)?;
+        let x0 = self.x0.unwrap_or(problem.plant.x0_grid()[0]);
         if !x0.is_finite() {
             return Err(Error::invalid("x0", format!("{x0} (must be finite)")));
         }
@@ -133,37 +130,63 @@ pub struct ReproduceArgs {
 /// The problem flags shared by every command.
 #[derive(Debug, Args, Clone)]
 pub struct ProblemArgs {
-    /// Plant: sine (4.1) or shifted-sine (4.2).
-    #[arg(long, default_value = "sine")]
-    pub plant: String,
-    /// Noise standard deviation sigma > 0 [default: 0.2 for sine, 3 for shifted-sine].
+    /// Plant: a built-in (sine, shifted-sine, bistable, hump, nearly-linear) or a
+    /// TOML plant file (see the README) [default: sine].
+    #[arg(long, value_name = "NAME|FILE")]
+    pub plant: Option<String>,
+    /// Your own plant inline, named `custom`: f0 as an expression in x, e.g.
+    /// --f0 '2*tanh(2*x)' (sigma from --sigma, default 0.2; initial states
+    /// from --x0, default -1, -0.8, ..., 1).
+    #[arg(
+        long,
+        value_name = "EXPR",
+        conflicts_with = "plant",
+        allow_hyphen_values = true
+    )]
+    pub f0: Option<String>,
+    /// Noise standard deviation sigma > 0 [default: the plant's first noise level].
     #[arg(long, allow_negative_numbers = true)]
     pub sigma: Option<f64>,
-    /// Control weight a > 0 of the stage cost 1/2((x-c)^2 + a u^2).
-    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
-    pub a: f64,
-    /// Target state c.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub c: f64,
-    /// MPC horizon N (1..=12).
-    #[arg(long, default_value_t = 5)]
-    pub horizon: usize,
+    /// Control weight a > 0 of the stage cost 1/2((x-c)^2 + a u^2) [default: the plant's, else 2].
+    #[arg(long, allow_negative_numbers = true)]
+    pub a: Option<f64>,
+    /// Target state c [default: the plant's, else 0].
+    #[arg(long, allow_negative_numbers = true)]
+    pub c: Option<f64>,
+    /// MPC horizon N (1..=12) [default: the plant's, else 5].
+    #[arg(long)]
+    pub horizon: Option<usize>,
 }
 
 impl ProblemArgs {
-    /// The validated problem.
-    pub fn problem(&self) -> Result<Problem, Error> {
-        let plant = Plant::from_name(&self.plant)?;
+    /// The plant of `--plant` or `--f0` (`x0`: the inline plant's initial
+    /// states, from `--x0` where the command has a list).
+    pub fn plant(&self, x0: Option<Vec<f64>>) -> Result<Plant, Error> {
+        match (&self.f0, &self.plant) {
+            (Some(f0), _) => Plant::inline(f0, self.sigma, x0),
+            (None, Some(name)) => Plant::resolve(name),
+            (None, None) => Ok(Plant::sine()),
+        }
+    }
+
+    /// The validated problem; the plant is checked to be finite and smooth
+    /// where the states go before any work.
+    pub fn problem(&self, x0: Option<Vec<f64>>) -> Result<Problem, Error> {
+        let plant = self.plant(x0)?;
+        let d = plant.defaults();
+        let defaults = Cost::default();
         let sigma = self.sigma.unwrap_or_else(|| plant.default_sigma());
-        Problem::new(
+        let problem = Problem::new(
             plant,
             sigma,
-            self.horizon,
+            self.horizon.or(d.horizon).unwrap_or(5),
             Cost {
-                a: self.a,
-                c: self.c,
+                a: self.a.or(d.a).unwrap_or(defaults.a),
+                c: self.c.or(d.c).unwrap_or(defaults.c),
             },
-        )
+        )?;
+        mpclab::controller::check_plant(&problem)?;
+        Ok(problem)
     }
 }
 
@@ -225,11 +248,12 @@ pub struct BenchArgs {
 impl BenchArgs {
     /// The validated Monte-Carlo configuration.
     pub fn config(&self) -> Result<McConfig, Error> {
-        let problem = self.problem.problem()?;
-        let x0 = match &self.x0 {
-            Some(list) => parse_floats("x0", list)?,
-            None => problem.plant.x0_grid(),
+        let listed = match &self.x0 {
+            Some(list) => Some(parse_floats("x0", list)?),
+            None => None,
         };
+        let problem = self.problem.problem(listed.clone())?;
+        let x0 = listed.unwrap_or_else(|| problem.plant.x0_grid());
         bench_config(
             problem,
             x0,
@@ -366,10 +390,11 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
     let controllers = ControllerKind::ALL.to_vec();
     let mut configs = Vec::new();
     for (plant, sigma) in bench::thesis_cases() {
+        let x0 = plant.x0_grid();
         let problem = Problem::thesis(plant, sigma)?;
         configs.push(bench_config(
             problem,
-            plant.x0_grid(),
+            x0,
             args.runs,
             mpclab::sim::DEFAULT_STEPS,
             args.seed,
@@ -394,7 +419,7 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
             eprintln!("{stem}: {:.1} s", report.elapsed_s);
         }
         cases.push(bench::CaseOutcome {
-            problem: config.problem,
+            problem: config.problem.clone(),
             report,
             result,
         });
@@ -534,6 +559,7 @@ pub fn bench(args: &BenchArgs) -> Result<(), Error> {
 #[derive(Debug, Serialize)]
 struct ControlReport {
     plant: Plant,
+    plant_f0: String,
     sigma: f64,
     a: f64,
     c: f64,
@@ -549,7 +575,7 @@ struct ControlReport {
 
 /// `mpclab control`.
 pub fn control(args: &ControlArgs) -> Result<(), Error> {
-    let problem = args.problem.problem()?;
+    let problem = args.problem.problem(None)?;
     let kind = ControllerKind::from_name(&args.controller)?;
     if !args.x.is_finite() {
         return Err(Error::invalid("x", format!("{} (must be finite)", args.x)));
@@ -558,7 +584,8 @@ pub fn control(args: &ControlArgs) -> Result<(), Error> {
     let d = ctrl.decide(args.x);
     let fb = ctrl.fallbacks();
     let report = ControlReport {
-        plant: problem.plant,
+        plant_f0: problem.plant.f0_source().to_string(),
+        plant: problem.plant.clone(),
         sigma: problem.sigma,
         a: problem.cost.a,
         c: problem.cost.c,

@@ -21,6 +21,21 @@ pub enum Error {
     /// A numerical routine produced a non-finite value where none may appear.
     #[error("numerical failure: {0}")]
     Numerical(String),
+    /// A plant that cannot be used: a malformed plant file or expression, an
+    /// unreadable file, an f0 that is not smooth or finite where it is used.
+    /// The message is complete (it may span lines, e.g. a caret under an
+    /// expression).
+    #[error("{0}")]
+    Plant(String),
+    /// A state, control or cost became non-finite during a run.
+    #[error("plant '{plant}' (f0 = {f0}), controller {controller}: {what} at x = {x}")]
+    NonFinite {
+        plant: String,
+        f0: String,
+        controller: String,
+        what: String,
+        x: f64,
+    },
     /// Reading or writing a file.
     #[error("{path}: {source}")]
     Io {

@@ -24,7 +24,7 @@
 //! use mpclab::{Controller, ControllerKind, Plant, Problem};
 //!
 //! // The thesis' setting: sine plant, sigma = 0.2, a = 2, c = 0, N = 5.
-//! let problem = Problem::thesis(Plant::Sine, 0.2).unwrap();
+//! let problem = Problem::thesis(Plant::sine(), 0.2).unwrap();
 //! let mut spline = ControllerKind::Spline.build(&problem);
 //! let decision = spline.decide(-1.0);
 //! assert!((decision.u - 0.5168).abs() < 1e-3);
@@ -36,6 +36,7 @@ pub mod bench;
 pub mod controller;
 pub mod error;
 pub mod math;
+pub mod plant;
 pub mod plots;
 pub mod problem;
 pub mod report;

@@ -28,7 +28,7 @@ fn main() -> ExitCode {
 /// 2 for bad input (usage), 1 for everything else.
 fn exit_code(e: &Error) -> u8 {
     match e {
-        Error::Invalid { .. } | Error::Unknown { .. } => 2,
+        Error::Invalid { .. } | Error::Unknown { .. } | Error::Plant(_) => 2,
         _ => 1,
     }
 }

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use crate::controller::opt::OptAccuracy;
 use crate::controller::ControllerKind;
 use crate::error::{Error, Result};
 use crate::sim::montecarlo::{McConfig, McResult};
@@ -32,6 +33,9 @@ pub struct ControllerReport {
     pub fallbacks: u64,
     /// Continuation steps that were halved (same solution, more work).
     pub halved_steps: u64,
+    /// Calls at states beyond the controller's offline table (`static`,
+    /// `opt`; see [`crate::controller::Fallbacks::out_of_range`]).
+    pub out_of_range: u64,
     /// Runs per x0 this controller did.
     pub runs: usize,
     /// `100 (cost - cost_opt) / cost_opt` per x0 from paired differences, when
@@ -44,7 +48,9 @@ pub struct ControllerReport {
 /// The per-(plant, sigma) report.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Report {
-    pub plant: &'static str,
+    pub plant: String,
+    /// The plant's f0, as written.
+    pub plant_f0: String,
     pub sigma: f64,
     pub a: f64,
     pub c: f64,
@@ -60,6 +66,8 @@ pub struct Report {
     pub elapsed_s: f64,
     /// States used for the relative-time measurement (Table 4.3).
     pub timing_states: usize,
+    /// `opt`'s own accuracy check on this plant, when `opt` ran.
+    pub opt_accuracy: Option<OptAccuracy>,
 }
 
 /// Keys whose values depend on the machine, not on the seed.
@@ -118,6 +126,7 @@ impl Report {
                     thesis_relative_time: c.kind.thesis_relative_time(),
                     fallbacks: c.fallbacks.total(),
                     halved_steps: c.fallbacks.halved_steps,
+                    out_of_range: c.fallbacks.out_of_range,
                     runs: c.runs,
                     gap_to_opt_pct: gap,
                     gap_to_opt_stderr_pct: gap_se,
@@ -125,7 +134,8 @@ impl Report {
             })
             .collect();
         Report {
-            plant: config.problem.plant.name(),
+            plant: config.problem.plant.name().to_string(),
+            plant_f0: config.problem.plant.f0_source().to_string(),
             sigma: config.problem.sigma,
             a: config.problem.cost.a,
             c: config.problem.cost.c,
@@ -138,6 +148,7 @@ impl Report {
             threads: config.threads,
             elapsed_s: result.elapsed,
             timing_states,
+            opt_accuracy: None,
         }
     }
 
@@ -185,6 +196,12 @@ impl Report {
                 }
             }
         }
+        if self
+            .opt_accuracy
+            .is_some_and(|a| !a.refinement_du.is_finite())
+        {
+            return bad("refinement_du", "opt");
+        }
         Ok(())
     }
 
@@ -199,14 +216,15 @@ impl Report {
     pub fn to_csv(&self) -> Result<String> {
         self.check_finite()?;
         let mut out = String::from(
-            "plant,sigma,controller,x0,runs,mean_cost,stderr,u0,gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks\n",
+            "plant,plant_f0,sigma,controller,x0,runs,mean_cost,stderr,u0,gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks,out_of_range\n",
         );
         let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
         for c in &self.controllers {
             for (i, x0) in self.x0.iter().enumerate() {
                 out.push_str(&format!(
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                    "{},\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                     self.plant,
+                    self.plant_f0,
                     self.sigma,
                     c.name,
                     x0,
@@ -219,7 +237,8 @@ impl Report {
                     opt(c.step_time_s.map(|t| t.median)),
                     opt(c.step_time_s.map(|t| t.p90)),
                     opt(c.relative_time),
-                    c.fallbacks
+                    c.fallbacks,
+                    c.out_of_range
                 ));
             }
         }
@@ -229,8 +248,9 @@ impl Report {
     /// A plain-text summary for the terminal.
     pub fn summary(&self) -> String {
         let mut s = format!(
-            "{} sigma={} a={} c={} N={} T={} runs={} seed={} ({} threads, {:.1} s)\n\n",
+            "{} (f0 = {}) sigma={} a={} c={} N={} T={} runs={} seed={} ({} threads, {:.1} s)\n\n",
             self.plant,
+            self.plant_f0,
             self.sigma,
             self.a,
             self.c,
@@ -274,6 +294,25 @@ impl Report {
                 f(c.thesis_relative_time, 2),
                 f(gap, 2),
                 c.fallbacks
+            ));
+        }
+        let beyond: Vec<String> = self
+            .controllers
+            .iter()
+            .filter(|c| c.out_of_range > 0)
+            .map(|c| format!("{} {}", c.name, c.out_of_range))
+            .collect();
+        if !beyond.is_empty() {
+            s.push_str(&format!(
+                "\ncalls at states beyond the offline tables (edge control held / successor on the border): {}\n",
+                beyond.join(", ")
+            ));
+        }
+        if let Some(a) = &self.opt_accuracy {
+            s.push_str(&format!(
+                "opt: {} grid points; refinement check |du| <= {:.1e} against half the points; \
+                 {} grid states on the successor border in the build\n",
+                a.points, a.refinement_du, a.border_in_build
             ));
         }
         s

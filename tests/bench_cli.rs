@@ -125,7 +125,14 @@ fn report_has_the_spec_format() {
     assert!(init_u0.abs() < 1e-12, "init at x0 = 0: {init_u0}");
     let rows = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(rows.lines().count(), 1 + 3 * 3, "{rows}");
-    assert!(rows.starts_with("plant,sigma,controller,x0,"));
+    assert!(rows.starts_with("plant,plant_f0,sigma,controller,x0,"));
+    assert!(
+        rows.lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("sine,\"sin(3*pi/4*x)\",0.3,init,"),
+        "{rows}"
+    );
 }
 
 #[test]

@@ -6,9 +6,9 @@ use mpclab::sim::{closed_loop, noise, DEFAULT_STEPS};
 
 #[test]
 fn trajectory_is_consistent_with_the_plant_and_cost() {
-    let problem = Problem::thesis(Plant::ShiftedSine, 3.0).unwrap();
+    let problem = Problem::thesis(Plant::shifted_sine(), 3.0).unwrap();
     let mut w = [0.0; DEFAULT_STEPS];
-    noise::fill(1, problem.plant, problem.sigma, 0, 0, &mut w);
+    noise::fill(1, &problem.plant, problem.sigma, 0, 0, &mut w);
     for kind in ControllerKind::ALL {
         let mut c = kind.build(&problem);
         let t = closed_loop(c.as_mut(), -10.0, &w).unwrap();
@@ -28,9 +28,9 @@ fn trajectory_is_consistent_with_the_plant_and_cost() {
 
 #[test]
 fn same_noise_same_run() {
-    let problem = Problem::thesis(Plant::Sine, 0.3).unwrap();
+    let problem = Problem::thesis(Plant::sine(), 0.3).unwrap();
     let mut w = [0.0; DEFAULT_STEPS];
-    noise::fill(42, problem.plant, problem.sigma, 3, 17, &mut w);
+    noise::fill(42, &problem.plant, problem.sigma, 3, 17, &mut w);
     let mut a = ControllerKind::Spline.build(&problem);
     let mut b = ControllerKind::Spline.build(&problem);
     let ta = closed_loop(a.as_mut(), 0.4, &w).unwrap();
@@ -41,7 +41,7 @@ fn same_noise_same_run() {
 
 #[test]
 fn non_finite_start_is_an_error() {
-    let problem = Problem::thesis(Plant::Sine, 0.3).unwrap();
+    let problem = Problem::thesis(Plant::sine(), 0.3).unwrap();
     let mut c = ControllerKind::Init.build(&problem);
     assert!(closed_loop(c.as_mut(), f64::NAN, &[0.0; 3]).is_err());
 }
@@ -55,7 +55,7 @@ fn monte_carlo_equals_independent_closed_loops() {
     use mpclab::sim::stats::Welford;
     use mpclab::sink::NullSink;
 
-    let problem = Problem::thesis(Plant::ShiftedSine, 5.0).unwrap();
+    let problem = Problem::thesis(Plant::shifted_sine(), 5.0).unwrap();
     // From 20 the fixed continuation step fails (6 halved steps) and from -20
     // the path folds (the global minimiser): the shared first step carries
     // both kinds of fallback.
@@ -67,7 +67,7 @@ fn monte_carlo_equals_independent_closed_loops() {
         ControllerKind::Static,
     ];
     let config = McConfig {
-        problem,
+        problem: problem.clone(),
         x0: x0.clone(),
         runs: 8,
         steps: DEFAULT_STEPS,
@@ -86,7 +86,7 @@ fn monte_carlo_equals_independent_closed_loops() {
             for (i, &x) in x0.iter().enumerate() {
                 noise::fill(
                     config.seed,
-                    problem.plant,
+                    &problem.plant,
                     problem.sigma,
                     i,
                     m as u64,

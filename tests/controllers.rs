@@ -6,16 +6,20 @@ use mpclab::controller::{init::Init, ControllerKind};
 use mpclab::problem::{Plant, Problem};
 
 fn thesis_cases() -> Vec<Problem> {
-    Plant::ALL
+    Plant::thesis()
         .into_iter()
-        .flat_map(|p| p.sigma_sweep().map(move |s| Problem::thesis(p, s).unwrap()))
+        .flat_map(|p| {
+            p.sigma_sweep()
+                .into_iter()
+                .map(move |s| Problem::thesis(p.clone(), s).unwrap())
+        })
         .collect()
 }
 
 #[test]
 fn init_satisfies_stationarity_on_the_thesis_grids() {
-    for plant in Plant::ALL {
-        let problem = Problem::thesis(plant, plant.default_sigma()).unwrap();
+    for plant in Plant::thesis() {
+        let problem = Problem::thesis(plant.clone(), plant.default_sigma()).unwrap();
         let mut init = Init::new(&problem);
         for x0 in plant.x0_grid() {
             init.solve(x0);
@@ -31,8 +35,8 @@ fn init_satisfies_stationarity_on_the_thesis_grids() {
 #[test]
 fn init_at_the_target_equilibrium_is_zero() {
     // c = 0 is an equilibrium of both plants with u = 0, and U = 0 is stationary.
-    for plant in Plant::ALL {
-        let problem = Problem::thesis(plant, 1.0).unwrap();
+    for plant in Plant::thesis() {
+        let problem = Problem::thesis(plant.clone(), 1.0).unwrap();
         let mut init = Init::new(&problem);
         let u = init.solve(0.0).to_vec();
         assert!(u.iter().all(|v| v.abs() < 1e-12), "{plant}: {u:?}");
@@ -45,8 +49,8 @@ fn init_safeguard_keeps_stationarity_where_the_fixed_step_fails() {
     // |x| = 12 (shifted-sine). The safeguarded continuation must still end
     // at a stationary point (or count a global fallback), and the control
     // must stay bounded.
-    for (plant, range) in [(Plant::Sine, 3.0), (Plant::ShiftedSine, 30.0)] {
-        let problem = Problem::thesis(plant, plant.default_sigma()).unwrap();
+    for (plant, range) in [(Plant::sine(), 3.0), (Plant::shifted_sine(), 30.0)] {
+        let problem = Problem::thesis(plant.clone(), plant.default_sigma()).unwrap();
         let mut init = Init::new(&problem);
         let mut stationary_misses = 0;
         for i in 0..=120 {
@@ -87,7 +91,7 @@ fn init_global_fallback_is_no_worse_than_the_continuation() {
     // Where the continuation works, the global minimiser of the noise-free cost
     // cannot be worse: compare the two on the deterministic cost at states with
     // a counted fallback, and check the counted ones have low cost.
-    let problem = Problem::thesis(Plant::Sine, 0.2).unwrap();
+    let problem = Problem::thesis(Plant::sine(), 0.2).unwrap();
     let mut init = Init::new(&problem);
     for i in 0..=60 {
         let x0 = -3.0 + 0.1 * i as f64;
@@ -111,10 +115,7 @@ fn spline_and_dp202_agree_closely() {
     for problem in thesis_cases() {
         let mut s = ControllerKind::Spline.build(&problem);
         let mut d = ControllerKind::Dp202.build(&problem);
-        let scale = match problem.plant {
-            Plant::Sine => 1.0,
-            Plant::ShiftedSine => 10.0,
-        };
+        let scale = extent(&problem);
         let mut diffs: Vec<f64> = problem
             .plant
             .x0_grid()
@@ -140,10 +141,7 @@ fn spline_and_dp202_agree_closely() {
 #[test]
 fn every_controller_returns_finite_controls_over_wide_ranges() {
     for problem in thesis_cases() {
-        let range = match problem.plant {
-            Plant::Sine => 4.0,
-            Plant::ShiftedSine => 40.0,
-        };
+        let range = 4.0 * extent(&problem);
         for kind in ControllerKind::ALL {
             let mut c = kind.build(&problem);
             for i in 0..=40 {
@@ -162,10 +160,10 @@ fn every_controller_returns_finite_controls_over_wide_ranges() {
 fn static_matches_init_at_small_noise() {
     // Fig 4.4(a): static ~ init at sine/0.1. Their first controls agree to
     // about the static control grid's resolution plus the state snapping.
-    let problem = Problem::thesis(Plant::Sine, 0.1).unwrap();
+    let problem = Problem::thesis(Plant::sine(), 0.1).unwrap();
     let mut s = ControllerKind::Static.build(&problem);
     let mut i = ControllerKind::Init.build(&problem);
-    for x0 in Plant::Sine.x0_grid() {
+    for x0 in Plant::sine().x0_grid() {
         let (us, ui) = (s.decide(x0).u, i.decide(x0).u);
         assert!((us - ui).abs() < 0.1, "x0={x0}: static {us} init {ui}");
     }
@@ -173,7 +171,7 @@ fn static_matches_init_at_small_noise() {
 
 #[test]
 fn the_factory_knows_every_name_and_rejects_others() {
-    let problem = Problem::thesis(Plant::Sine, 0.2).unwrap();
+    let problem = Problem::thesis(Plant::sine(), 0.2).unwrap();
     for kind in ControllerKind::ALL {
         let c = mpclab::controller::build(kind.name(), &problem).unwrap();
         assert_eq!(c.name(), kind.name());
@@ -186,4 +184,13 @@ fn the_factory_knows_every_name_and_rejects_others() {
         err.contains("unknown controller 'mpc'") && err.contains("dp202"),
         "{err}"
     );
+}
+
+/// The largest |x0| of the plant's initial states: its state scale.
+fn extent(problem: &Problem) -> f64 {
+    problem
+        .plant
+        .x0_grid()
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs()))
 }

@@ -20,7 +20,7 @@ const RUNS: usize = 120;
 
 fn evidence(f: &Finding, runs: usize) -> Evidence {
     let config = McConfig {
-        problem: Problem::thesis(f.plant, f.sigma).unwrap(),
+        problem: Problem::thesis(f.plant.clone(), f.sigma).unwrap(),
         x0: f.plant.x0_grid(),
         runs,
         steps: 10,
@@ -65,13 +65,13 @@ fn check(figure: &str, plant: Plant, sigma: f64) {
 
 #[test]
 fn fig_4_4_static_matches_init_at_small_noise_and_wins_at_larger() {
-    check("4.4", Plant::Sine, 0.1);
-    check("4.4", Plant::Sine, 0.3);
+    check("4.4", Plant::sine(), 0.1);
+    check("4.4", Plant::sine(), 0.3);
 }
 
 #[test]
 fn fig_4_5_static_beats_init_at_shifted_sine_3() {
-    check("4.5", Plant::ShiftedSine, 3.0);
+    check("4.5", Plant::shifted_sine(), 3.0);
 }
 
 #[test]
@@ -90,7 +90,7 @@ fn static_beats_init_at_shifted_sine_5() {
     // the normalised Gaussian. Asserted as measured, so a change shows.
     let f = Finding {
         figure: "4.5",
-        plant: Plant::ShiftedSine,
+        plant: Plant::shifted_sine(),
         sigma: 5.0,
         a: ControllerKind::Static,
         b: ControllerKind::Init,
@@ -102,28 +102,28 @@ fn static_beats_init_at_shifted_sine_5() {
 
 #[test]
 fn fig_4_10_spline_beats_init_on_sine() {
-    for sigma in Plant::Sine.sigma_sweep() {
-        check("4.10", Plant::Sine, sigma);
+    for sigma in Plant::sine().sigma_sweep() {
+        check("4.10", Plant::sine(), sigma);
     }
 }
 
 #[test]
 fn fig_4_11_spline_beats_init_on_shifted_sine() {
-    for sigma in Plant::ShiftedSine.sigma_sweep() {
-        check("4.11", Plant::ShiftedSine, sigma);
+    for sigma in Plant::shifted_sine().sigma_sweep() {
+        check("4.11", Plant::shifted_sine(), sigma);
     }
 }
 
 #[test]
 fn spline_gains_more_over_init_as_noise_grows_on_sine() {
     // "more so as sigma grows" (Figs 4.10, 4.11): relative gain per sigma.
-    let gains: Vec<f64> = Plant::Sine
+    let gains: Vec<f64> = Plant::sine()
         .sigma_sweep()
         .iter()
         .map(|&sigma| {
             let f = Finding {
                 figure: "4.10",
-                plant: Plant::Sine,
+                plant: Plant::sine(),
                 sigma,
                 a: ControllerKind::Spline,
                 b: ControllerKind::Init,
@@ -137,28 +137,28 @@ fn spline_gains_more_over_init_as_noise_grows_on_sine() {
 
 #[test]
 fn fig_4_12_spline_ut_is_worse_than_spline_at_shifted_sine_5() {
-    check("4.12", Plant::ShiftedSine, 5.0);
+    check("4.12", Plant::shifted_sine(), 5.0);
 }
 
 #[test]
 fn fig_4_13_4_14_unscented_variants_against_init_at_sine_0_2() {
-    check("4.13", Plant::Sine, 0.2);
-    check("4.14", Plant::Sine, 0.2);
+    check("4.13", Plant::sine(), 0.2);
+    check("4.14", Plant::sine(), 0.2);
 }
 
 #[test]
 fn fig_4_15_spline_beats_dp11_at_shifted_sine_5() {
-    check("4.15", Plant::ShiftedSine, 5.0);
+    check("4.15", Plant::shifted_sine(), 5.0);
 }
 
 #[test]
 fn fig_4_16_4_17_spline_matches_static_at_small_noise() {
-    check("4.16", Plant::Sine, 0.1);
-    check("4.17", Plant::ShiftedSine, 1.0);
+    check("4.16", Plant::sine(), 0.1);
+    check("4.17", Plant::shifted_sine(), 1.0);
 }
 
 #[test]
 fn fig_4_18_spline_matches_dp202() {
-    check("4.18", Plant::ShiftedSine, 3.0);
-    check("4.18", Plant::ShiftedSine, 5.0);
+    check("4.18", Plant::shifted_sine(), 3.0);
+    check("4.18", Plant::shifted_sine(), 5.0);
 }

@@ -1,5 +1,7 @@
 //! An MPC step allocates nothing after the first (every controller holds its
-//! workspace). Checked with a counting global allocator, per thread.
+//! workspace), on the thesis' plants and on plants given as expressions
+//! (their compiled f0 allocates nothing either). Checked with a counting
+//! global allocator, per thread.
 
 mod common;
 
@@ -9,9 +11,15 @@ use mpclab::problem::{Plant, Problem};
 
 #[test]
 fn an_mpc_step_allocates_nothing_after_the_first() {
-    for (plant, sigma) in [(Plant::Sine, 0.2), (Plant::ShiftedSine, 3.0)] {
-        let problem = Problem::thesis(plant, sigma).unwrap();
+    let custom = Plant::inline("x - 0.25*x^3/(1 + x^2) + 0.3*cos(2*x)", None, None).unwrap();
+    for (plant, sigma) in [
+        (Plant::sine(), 0.2),
+        (Plant::shifted_sine(), 3.0),
+        (Plant::from_name("bistable").unwrap(), 0.3),
+        (custom, 0.4),
+    ] {
         let grid = plant.x0_grid();
+        let problem = Problem::thesis(plant.clone(), sigma).unwrap();
         for kind in ControllerKind::ALL {
             let mut c = kind.build(&problem);
             c.decide(grid[0]);

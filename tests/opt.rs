@@ -20,15 +20,19 @@ use mpclab::problem::{Cost, Plant, Problem};
 use mpclab::sim::noise;
 
 fn thesis_cases() -> Vec<Problem> {
-    Plant::ALL
+    Plant::thesis()
         .into_iter()
-        .flat_map(|p| p.sigma_sweep().map(move |s| Problem::thesis(p, s).unwrap()))
+        .flat_map(|p| {
+            p.sigma_sweep()
+                .into_iter()
+                .map(move |s| Problem::thesis(p.clone(), s).unwrap())
+        })
         .collect()
 }
 
 /// Largest |du| and relative |dJ_0| between two tables over the thesis x0 grid.
 fn max_differences(a: &OptTable, b: &OptTable) -> (f64, f64) {
-    let plant = a.problem().plant;
+    let plant = a.problem().plant.clone();
     let (mut du, mut dj) = (0.0f64, 0.0f64);
     for x in plant.x0_grid() {
         let (ua, ja) = a.decide(x);
@@ -164,11 +168,11 @@ fn expectation_is_exact_and_gauss_hermite_is_not() {
     let rule = legendre(20);
     let (gh_z, gh_w) = gauss_hermite(40);
     for (plant, sigma, gh_min) in [
-        (Plant::Sine, 0.3, 3e-6),
-        (Plant::ShiftedSine, 1.0, 5e-3),
-        (Plant::ShiftedSine, 5.0, 3e-3),
+        (Plant::sine(), 0.3, 3e-6),
+        (Plant::shifted_sine(), 1.0, 5e-3),
+        (Plant::shifted_sine(), 5.0, 3e-3),
     ] {
-        let problem = Problem::thesis(plant, sigma).unwrap();
+        let problem = Problem::thesis(plant.clone(), sigma).unwrap();
         let table = table_for(&problem);
         let grid = table.grid();
         let first = *grid.successor_indices().start();
@@ -261,10 +265,10 @@ fn linear_plant_reproduces_the_riccati_solution() {
 fn monte_carlo_of_the_n_step_problem_agrees_with_j0() {
     let runs = 3000u64;
     for (plant, sigma, x0s) in [
-        (Plant::Sine, 0.2, vec![-1.0, 0.0, 0.6, 1.0]),
-        (Plant::ShiftedSine, 3.0, vec![-10.0, 0.0, 10.0]),
+        (Plant::sine(), 0.2, vec![-1.0, 0.0, 0.6, 1.0]),
+        (Plant::shifted_sine(), 3.0, vec![-10.0, 0.0, 10.0]),
     ] {
-        let problem = Problem::thesis(plant, sigma).unwrap();
+        let problem = Problem::thesis(plant.clone(), sigma).unwrap();
         let table = table_for(&problem);
         let n = problem.horizon;
         let mut others: Vec<Box<dyn Controller>> = [ControllerKind::Init, ControllerKind::Spline]
@@ -277,7 +281,7 @@ fn monte_carlo_of_the_n_step_problem_agrees_with_j0() {
             let mut opt_costs = Vec::with_capacity(runs as usize);
             let mut diffs = vec![Vec::with_capacity(runs as usize); others.len()];
             for m in 0..runs {
-                noise::fill(77, plant, sigma, ix, m, &mut w);
+                noise::fill(77, &plant, sigma, ix, m, &mut w);
                 let mut x = x0;
                 let mut total = 0.0;
                 for (k, &wk) in w.iter().enumerate() {
@@ -360,10 +364,7 @@ fn windowed_search_equals_full_scan() {
 #[test]
 fn wide_ranges_are_finite_and_decide_allocates_nothing() {
     for problem in thesis_cases() {
-        let wide = match problem.plant {
-            Plant::Sine => 4.0,
-            Plant::ShiftedSine => 40.0,
-        };
+        let wide = 4.0 * extent(&problem);
         let mut opt = Opt::new(&problem);
         opt.decide(0.3);
         let before = allocations();
@@ -385,7 +386,7 @@ fn wide_ranges_are_finite_and_decide_allocates_nothing() {
     }
     // Far out the shifted-sine drift leaves the successor range: the control is
     // clamped to its border, finite, and counted.
-    let problem = Problem::thesis(Plant::ShiftedSine, 1.0).unwrap();
+    let problem = Problem::thesis(Plant::shifted_sine(), 1.0).unwrap();
     let mut opt = Opt::new(&problem);
     let d = opt.decide(-400.0);
     assert!(d.u.is_finite() && d.value.unwrap().is_finite());
@@ -396,9 +397,9 @@ fn wide_ranges_are_finite_and_decide_allocates_nothing() {
 /// thesis' x0 sweep and puts c inside the successor range.
 #[test]
 fn table_is_cached_and_range_rule_is_sane() {
-    let p = Problem::thesis(Plant::Sine, 0.2).unwrap();
+    let p = Problem::thesis(Plant::sine(), 0.2).unwrap();
     assert!(Arc::ptr_eq(&table_for(&p), &table_for(&p)));
-    let q = Problem::thesis(Plant::Sine, 0.3).unwrap();
+    let q = Problem::thesis(Plant::sine(), 0.3).unwrap();
     assert!(!Arc::ptr_eq(&table_for(&p), &table_for(&q)));
     for problem in thesis_cases() {
         let t = table_for(&problem);
@@ -407,7 +408,7 @@ fn table_is_cached_and_range_rule_is_sane() {
         assert!(lo < sweep[0] && hi > sweep[10]);
         let (s_lo, s_hi) = t.grid().successor_range();
         let (r_lo, r_hi) = successor_range(
-            problem.plant,
+            &problem.plant,
             problem.sigma,
             problem.cost.c,
             t.config().tail_sds,
@@ -417,6 +418,15 @@ fn table_is_cached_and_range_rule_is_sane() {
         assert!(s_lo - lo >= 9.0 * problem.sigma && hi - s_hi >= 9.0 * problem.sigma);
     }
     // Another target moves the range with it.
-    let (lo, hi) = successor_range(Plant::Sine, 0.2, 5.0, 9.0);
+    let (lo, hi) = successor_range(&Plant::sine(), 0.2, 5.0, 9.0);
     assert!(lo <= -2.4 && hi >= 6.4, "{lo} {hi}");
+}
+
+/// The largest |x0| of the plant's initial states: its state scale.
+fn extent(problem: &Problem) -> f64 {
+    problem
+        .plant
+        .x0_grid()
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs()))
 }

@@ -36,12 +36,12 @@ fn reference_cost(plant: Plant, sigma: f64, controller: &str, x0: f64, w: &[f64]
 #[test]
 fn init_static_and_opt_run_costs_match_the_reference() {
     let cases = [
-        (Plant::Sine, 0.3, [-1.0, 0.4]),
-        (Plant::ShiftedSine, 3.0, [-10.0, 6.0]),
+        (Plant::sine(), 0.3, [-1.0, 0.4]),
+        (Plant::shifted_sine(), 3.0, [-10.0, 6.0]),
     ];
     let mut rows = Vec::new();
     for (plant, sigma, x0s) in cases {
-        let problem = Problem::thesis(plant, sigma).unwrap();
+        let problem = Problem::thesis(plant.clone(), sigma).unwrap();
         for kind in [
             ControllerKind::Init,
             ControllerKind::Static,
@@ -51,10 +51,10 @@ fn init_static_and_opt_run_costs_match_the_reference() {
             for (i, &x0) in x0s.iter().enumerate() {
                 for run in 0..2u64 {
                     let mut w = [0.0; DEFAULT_STEPS];
-                    noise::fill(7, plant, sigma, i, run, &mut w);
+                    noise::fill(7, &plant, sigma, i, run, &mut w);
                     let ours = closed_loop(c.as_mut(), x0, &w).unwrap().cost;
-                    let theirs = reference_cost(plant, sigma, kind.name(), x0, &w);
-                    rows.push((plant, sigma, kind, x0, run, ours, theirs));
+                    let theirs = reference_cost(plant.clone(), sigma, kind.name(), x0, &w);
+                    rows.push((plant.clone(), sigma, kind, x0, run, ours, theirs));
                 }
             }
         }

@@ -76,7 +76,7 @@ fn assert_has_paths(contents: &str, paths: &[&str]) {
 /// A small Monte-Carlo case recorded through `sink` by the real collector.
 fn run_bench(sink: &mut dyn Sink) {
     let config = McConfig {
-        problem: Problem::thesis(Plant::Sine, 0.3).expect("problem"),
+        problem: Problem::thesis(Plant::sine(), 0.3).expect("problem"),
         x0: vec![-1.0, 0.5, 2.0],
         runs: 2,
         steps: 4,
@@ -277,7 +277,7 @@ fn dashboard_recording_has_episode_timelines() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("tui.rrd");
     let mut sink = rerun_sink::open(&RerunTarget::Save(path.clone()), "mpclab");
-    sink.on_problem(&Problem::thesis(Plant::ShiftedSine, 0.5).unwrap());
+    sink.on_problem(&Problem::thesis(Plant::shifted_sine(), 0.5).unwrap());
     for episode in 0..2 {
         for k in 0..5 {
             for kind in [ControllerKind::Init, ControllerKind::Dp11] {

@@ -35,7 +35,7 @@ impl Sink for Collect {
 
 fn config(record_runs: usize) -> McConfig {
     McConfig {
-        problem: Problem::thesis(Plant::Sine, 0.2).unwrap(),
+        problem: Problem::thesis(Plant::sine(), 0.2).unwrap(),
         x0: vec![-1.0, 0.4],
         runs: 6,
         steps: 10,

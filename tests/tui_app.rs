@@ -5,12 +5,12 @@ use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Plant, Problem, MAX_HORIZON};
-use mpclab::tui::app::{App, Status, View, DEFAULT_SPEED, SPEEDS};
+use mpclab::tui::app::{App, Status, Verdict, View, DEFAULT_SPEED, SPEEDS};
 use mpclab::tui::{Command, Report, Simulation, TuiOptions};
 
 fn options(controllers: &[ControllerKind]) -> TuiOptions {
     TuiOptions {
-        problem: Problem::thesis(Plant::Sine, 0.2).unwrap(),
+        problem: Problem::thesis(Plant::sine(), 0.2).unwrap(),
         x0: -1.0,
         seed: 1,
         controllers: controllers.to_vec(),
@@ -189,11 +189,17 @@ fn problem_keys_change_the_problem_and_reset() {
     assert_eq!(app.problem.horizon, 1);
     // Plant switch: the new plant's default sigma and first x0.
     press(&mut app, 'p');
-    assert_eq!(app.problem.plant, Plant::ShiftedSine);
-    assert_eq!(app.problem.sigma, Plant::ShiftedSine.default_sigma());
+    assert_eq!(app.problem.plant, Plant::shifted_sine());
+    assert_eq!(app.problem.sigma, Plant::shifted_sine().default_sigma());
     assert_eq!(app.x0, -10.0);
+    // Then the shipped examples, and round to the first again.
     press(&mut app, 'p');
-    assert_eq!(app.problem.plant, Plant::Sine);
+    assert_eq!(app.problem.plant.name(), "bistable");
+    assert_eq!(app.x0, -3.0);
+    for _ in 0..3 {
+        press(&mut app, 'p');
+    }
+    assert_eq!(app.problem.plant, Plant::sine());
     // New seed.
     let seed = app.seed;
     press(&mut app, 'e');
@@ -229,7 +235,7 @@ fn reports_fill_trajectories_and_monte_carlo_statistics() {
     let w: Vec<f64> = app
         .rows
         .iter()
-        .map(|r| r.x[1] - Plant::Sine.f(r.x[0], r.u[0]))
+        .map(|r| r.x[1] - Plant::sine().f(r.x[0], r.u[0]))
         .collect();
     assert!(w.iter().all(|&wi| (wi - w[0]).abs() < 1e-12), "{w:?}");
     pump(&mut app, &mut sim, 7 + 10 * 4);
@@ -247,7 +253,7 @@ fn reports_fill_trajectories_and_monte_carlo_statistics() {
     assert!(best > 0.0);
     // Episode costs are the closed-loop costs of mpclab::sim on the same noise.
     let mut noise = vec![0.0; 10];
-    mpclab::sim::noise::fill(1, Plant::Sine, 0.2, 0, 0, &mut noise);
+    mpclab::sim::noise::fill(1, &Plant::sine(), 0.2, 0, 0, &mut noise);
     let mut init = ControllerKind::Init.build(&app.problem);
     let traj = mpclab::sim::closed_loop(init.as_mut(), -1.0, &noise).unwrap();
     let (mut a, mut s2) = started(&[ControllerKind::Init]);
@@ -362,4 +368,145 @@ fn mouse_clicks_toggle_rows_and_open_tabs() {
         ..click(0, 0)
     });
     assert_eq!(app.speed, DEFAULT_SPEED + 1);
+}
+
+fn type_text(app: &mut App, text: &str) {
+    for c in text.chars() {
+        press(app, c);
+    }
+}
+
+#[test]
+fn f0_editor_parses_as_you_type_and_enter_switches_to_the_custom_plant() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    app.take_commands();
+    press(&mut app, 'f');
+    let ed = app.editor.as_ref().expect("f opens the editor");
+    assert_eq!(ed.text, "sin(3*pi/4*x)", "prefilled with the plant's f0");
+    assert_eq!(ed.cursor, ed.text.len());
+    assert_eq!(ed.verdict, Verdict::Parses);
+    assert_eq!(ed.feedback(), "ok");
+    // Home, then Delete everything; End and Backspace on an empty line are no-ops.
+    app.on_key(key(KeyCode::Home));
+    for _ in 0.."sin(3*pi/4*x)".len() {
+        app.on_key(key(KeyCode::Delete));
+    }
+    app.on_key(key(KeyCode::End));
+    app.on_key(key(KeyCode::Backspace));
+    assert_eq!(app.editor.as_ref().unwrap().text, "");
+    type_text(&mut app, "0.5*x +* x");
+    let ed = app.editor.as_ref().unwrap();
+    let Verdict::Syntax(e) = &ed.verdict else {
+        panic!("{:?}", ed.verdict)
+    };
+    assert_eq!(e.position, 7, "{e:?}");
+    assert_eq!(ed.error_span(), Some((7, 1)));
+    let feedback = ed.feedback();
+    let lines: Vec<&str> = feedback.lines().collect();
+    assert_eq!(lines.len(), 3, "{feedback}");
+    assert_eq!(lines[0], e.message);
+    assert_eq!(lines[1], "    0.5*x +* x");
+    assert_eq!(lines[2], format!("    {}^", " ".repeat(7)), "{feedback}");
+    // Enter on a syntax error changes nothing: the editor stays open.
+    app.on_key(key(KeyCode::Enter));
+    assert!(app.editor.is_some());
+    assert_eq!(app.problem.plant, Plant::sine());
+    assert!(app.take_commands().is_empty());
+    // Fix it: two left, Backspace removes the '*'; Right and Left move.
+    app.on_key(key(KeyCode::Left));
+    app.on_key(key(KeyCode::Left));
+    app.on_key(key(KeyCode::Backspace));
+    app.on_key(key(KeyCode::Right));
+    app.on_key(key(KeyCode::Left));
+    let ed = app.editor.as_ref().unwrap();
+    assert_eq!(ed.text, "0.5*x + x");
+    assert_eq!(ed.cursor, 7);
+    assert_eq!(ed.verdict, Verdict::Parses);
+    let (g0, x0) = (app.generation, app.x0);
+    app.on_key(key(KeyCode::Enter));
+    assert!(app.editor.is_none(), "Enter closes the editor");
+    assert_eq!(app.problem.plant.name(), "custom");
+    assert_eq!(app.problem.plant.f0_source(), "0.5*x + x");
+    assert_eq!(app.problem.plant.f0(2.0), 3.0);
+    assert_eq!(app.problem.sigma, 0.2, "the current sigma");
+    assert_eq!(app.problem.plant.sigmas(), &[0.2]);
+    assert_eq!(app.problem.plant.x0_grid(), Plant::sine().x0_grid());
+    assert_eq!(app.x0, x0);
+    assert!(app.generation > g0, "a reset");
+    match app.take_commands().as_slice() {
+        [Command::Reset(cfg)] => assert_eq!(cfg.problem, app.problem),
+        other => panic!("{other:?}"),
+    }
+    let n = Plant::builtins().len();
+    assert_eq!(app.plants.len(), n + 1);
+    assert_eq!(app.plants[n], app.problem.plant);
+    // p comes round to it again; a second custom plant replaces the first.
+    press(&mut app, 'p');
+    assert_eq!(app.problem.plant, Plant::sine());
+    for _ in 0..n {
+        press(&mut app, 'p');
+    }
+    assert_eq!(app.problem.plant.f0_source(), "0.5*x + x");
+    assert_eq!(app.problem.sigma, 0.2, "its own sigma");
+    press(&mut app, 'f');
+    type_text(&mut app, " - 1");
+    app.on_key(key(KeyCode::Enter));
+    assert_eq!(app.problem.plant.f0_source(), "0.5*x + x - 1");
+    assert_eq!(app.plants.len(), n + 1, "replaced, not piled up");
+    assert_eq!(app.plants[n], app.problem.plant);
+}
+
+#[test]
+fn f0_editor_takes_every_key_but_ctrl_c_and_esc_cancels() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    app.take_commands();
+    let before = app.problem.clone();
+    press(&mut app, 'f');
+    type_text(&mut app, "q p1 ?");
+    app.on_key(KeyEvent::new(KeyCode::Char('X'), KeyModifiers::SHIFT));
+    assert!(!app.should_quit, "q is text");
+    assert!(!app.help && !app.paused);
+    assert!(app.rows.iter().all(|r| r.enabled));
+    assert_eq!(app.editor.as_ref().unwrap().text, "sin(3*pi/4*x)q p1 ?X");
+    // Other Ctrl keys are not text.
+    app.on_key(KeyEvent::new(KeyCode::Char('a'), KeyModifiers::CONTROL));
+    assert_eq!(app.editor.as_ref().unwrap().text, "sin(3*pi/4*x)q p1 ?X");
+    app.on_key(key(KeyCode::Esc));
+    assert!(app.editor.is_none(), "Esc closes the editor");
+    assert!(!app.should_quit, "and does not quit");
+    assert_eq!(app.problem, before);
+    assert!(app.take_commands().is_empty(), "no reset");
+    // Opened again, it starts from the plant's f0, not the cancelled text.
+    press(&mut app, 'f');
+    assert_eq!(app.editor.as_ref().unwrap().text, "sin(3*pi/4*x)");
+    app.on_key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL));
+    assert!(app.should_quit, "Ctrl-C still quits");
+}
+
+#[test]
+fn f0_editor_keeps_an_f0_the_plant_check_rejects() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    app.take_commands();
+    press(&mut app, 'f');
+    app.on_key(key(KeyCode::Home));
+    for _ in 0..20 {
+        app.on_key(key(KeyCode::Delete));
+    }
+    type_text(&mut app, "ln(x)");
+    assert_eq!(app.editor.as_ref().unwrap().verdict, Verdict::Parses);
+    app.on_key(key(KeyCode::Enter));
+    let ed = app.editor.as_ref().expect("stays open");
+    let Verdict::Rejected(msg) = &ed.verdict else {
+        panic!("{:?}", ed.verdict)
+    };
+    assert!(msg.contains("ln(x)") && msg.contains("custom"), "{msg}");
+    assert_eq!(&ed.feedback(), msg);
+    assert_eq!(app.problem.plant, Plant::sine());
+    assert!(app.take_commands().is_empty());
+    assert_eq!(app.plants.len(), Plant::builtins().len());
+    // The next edit parses again.
+    type_text(&mut app, "+1");
+    assert_eq!(app.editor.as_ref().unwrap().verdict, Verdict::Parses);
+    app.on_key(key(KeyCode::Esc));
+    assert!(app.editor.is_none());
 }

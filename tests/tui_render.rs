@@ -57,7 +57,7 @@ fn deterministic(report: Report) -> Report {
 /// sigma, seed 1, every controller but those in `off`.
 fn app_after(plant: Plant, steps: usize, off: &[ControllerKind]) -> App {
     let opts = TuiOptions {
-        problem: Problem::thesis(plant, plant.default_sigma()).unwrap(),
+        problem: Problem::thesis(plant.clone(), plant.default_sigma()).unwrap(),
         x0: plant.x0_grid()[0],
         seed: 1,
         controllers: ControllerKind::ALL
@@ -87,7 +87,7 @@ fn render(app: &App, w: u16, h: u16) -> String {
 
 #[test]
 fn live_view_80x24() {
-    let app = app_after(Plant::Sine, 37, &[]);
+    let app = app_after(Plant::sine(), 37, &[]);
     let screen = render(&app, 80, 24);
     assert!(screen.contains("episode 4 k 7/10"), "{screen}");
     assert!(screen.contains("Monte-Carlo cost (3 episodes)"), "{screen}");
@@ -100,7 +100,7 @@ fn live_view_80x24() {
 
 #[test]
 fn live_view_160x48_has_tabs_and_charts() {
-    let app = app_after(Plant::Sine, 37, &[]);
+    let app = app_after(Plant::sine(), 37, &[]);
     let screen = render(&app, 160, 48);
     assert!(screen.contains("Value function"), "{screen}");
     assert!(screen.contains("State x_k, this episode"), "{screen}");
@@ -110,7 +110,7 @@ fn live_view_160x48_has_tabs_and_charts() {
 #[test]
 fn live_view_shifted_sine_paused_with_controllers_off() {
     let mut app = app_after(
-        Plant::ShiftedSine,
+        Plant::shifted_sine(),
         24,
         &[ControllerKind::Dp202, ControllerKind::Init],
     );
@@ -123,7 +123,7 @@ fn live_view_shifted_sine_paused_with_controllers_off() {
 
 #[test]
 fn value_view_80x24() {
-    let mut app = app_after(Plant::Sine, 13, &[]);
+    let mut app = app_after(Plant::sine(), 13, &[]);
     app.view = View::Value;
     let screen = render(&app, 80, 24);
     assert!(screen.contains("Adaptive grid G_k (Fig 4.6)"), "{screen}");
@@ -133,7 +133,7 @@ fn value_view_80x24() {
 
 #[test]
 fn value_view_160x48_shifted_sine() {
-    let mut app = app_after(Plant::ShiftedSine, 13, &[]);
+    let mut app = app_after(Plant::shifted_sine(), 13, &[]);
     app.view = View::Value;
     let screen = render(&app, 160, 48);
     insta::assert_snapshot!(screen);
@@ -145,7 +145,7 @@ fn value_view_without_a_spline_controller_says_what_to_do() {
         .into_iter()
         .filter(|&k| k != ControllerKind::Init)
         .collect();
-    let mut app = app_after(Plant::Sine, 3, &off);
+    let mut app = app_after(Plant::sine(), 3, &off);
     app.view = View::Value;
     let screen = render(&app, 80, 24);
     assert!(screen.contains("No value function to show yet"), "{screen}");
@@ -154,7 +154,7 @@ fn value_view_without_a_spline_controller_says_what_to_do() {
 
 #[test]
 fn help_overlay_lists_every_key() {
-    let mut app = app_after(Plant::Sine, 5, &[]);
+    let mut app = app_after(Plant::sine(), 5, &[]);
     app.help = true;
     let screen = render(&app, 80, 24);
     for (k, _) in mpclab::tui::ui::KEYS {
@@ -165,7 +165,7 @@ fn help_overlay_lists_every_key() {
 
 #[test]
 fn too_small_terminal_says_so() {
-    let app = app_after(Plant::Sine, 5, &[]);
+    let app = app_after(Plant::sine(), 5, &[]);
     for (w, h) in [(79, 24), (80, 23), (40, 10)] {
         let screen = render(&app, w, h);
         assert!(screen.contains("Terminal too small"), "{w}x{h}:\n{screen}");
@@ -176,7 +176,7 @@ fn too_small_terminal_says_so() {
 
 #[test]
 fn no_nan_on_screen_at_any_size() {
-    let app = app_after(Plant::ShiftedSine, 0, &[]);
+    let app = app_after(Plant::shifted_sine(), 0, &[]);
     for view in View::ALL {
         let mut app = app.clone();
         app.view = view;

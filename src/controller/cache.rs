@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use crate::problem::{Plant, Problem};
 
 /// A problem as a hash key (floats by their bits).
-#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Clone, PartialEq, Eq, Hash)]
 struct ProblemKey {
     plant: Plant,
     sigma: u64,
@@ -19,7 +19,7 @@ struct ProblemKey {
 impl From<&Problem> for ProblemKey {
     fn from(p: &Problem) -> Self {
         ProblemKey {
-            plant: p.plant,
+            plant: p.plant.clone(),
             sigma: p.sigma.to_bits(),
             a: p.cost.a.to_bits(),
             c: p.cost.c.to_bits(),

@@ -30,8 +30,9 @@ impl Dp11 {
     }
 
     fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = *self.front.problem();
-        let (n, cost, plant, sigma) = (problem.horizon, problem.cost, problem.plant, problem.sigma);
+        let problem = self.front.problem().clone();
+        let (n, cost, plant, sigma) =
+            (problem.horizon, problem.cost, &problem.plant, problem.sigma);
         for (v, &x) in self.values[n].iter_mut().zip(self.front.grid().ext(n)) {
             *v = cost.terminal(x);
         }

@@ -61,8 +61,9 @@ impl Dp202 {
     }
 
     fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = *self.front.problem();
-        let (n, cost, plant, sigma) = (problem.horizon, problem.cost, problem.plant, problem.sigma);
+        let problem = self.front.problem().clone();
+        let (n, cost, plant, sigma) =
+            (problem.horizon, problem.cost, &problem.plant, problem.sigma);
         let mut h = stage_points(self.front.grid(), n, &mut self.next_pts);
         for (v, &x) in self.next_val.iter_mut().zip(&self.next_pts) {
             *v = cost.terminal(x);

@@ -54,7 +54,7 @@ impl AdaptiveGrid {
     pub fn build(&mut self, problem: &Problem, x0: f64, u: &[f64]) {
         let n = problem.horizon;
         let sigma = problem.sigma;
-        let plant = problem.plant;
+        let plant = &problem.plant;
         let c = problem.cost.c;
         self.means[0] = x0;
         self.vars[0] = 0.0;
@@ -161,7 +161,7 @@ impl AdaptiveFront {
     /// Steps 1-5 of SPEC §2 `spline`: init from the measured state `x`, then
     /// the grids around its control sequence.
     pub fn prepare(&mut self, x: f64) {
-        let problem = *self.init.problem();
+        let problem = self.init.problem().clone();
         self.plan.copy_from_slice(self.init.solve(x));
         self.grid.build(&problem, x, &self.plan);
     }
@@ -214,12 +214,12 @@ mod tests {
 
     #[test]
     fn first_step_is_gaussian_with_the_noise_variance() {
-        let pr = Problem::thesis(Plant::Sine, 0.2).unwrap();
+        let pr = Problem::thesis(Plant::sine(), 0.2).unwrap();
         let mut g = AdaptiveGrid::new(5);
         let u = [0.1, -0.2, 0.0, 0.05, 0.0];
         g.build(&pr, -1.0, &u);
         assert_eq!(g.mean(0), -1.0);
-        assert!((g.mean(1) - Plant::Sine.f(-1.0, 0.1)).abs() < 1e-15);
+        assert!((g.mean(1) - Plant::sine().f(-1.0, 0.1)).abs() < 1e-15);
         assert!((g.variance(1) - 0.04).abs() < 1e-15);
         // every later variance includes the noise
         for k in 1..=5 {
@@ -229,7 +229,7 @@ mod tests {
 
     #[test]
     fn grids_are_sorted_symmetric_and_hold_the_target() {
-        let pr = Problem::thesis(Plant::ShiftedSine, 3.0).unwrap();
+        let pr = Problem::thesis(Plant::shifted_sine(), 3.0).unwrap();
         let mut g = AdaptiveGrid::new(5);
         g.build(&pr, 2.0, &[-1.0, -0.5, -0.2, -0.1, 0.0]);
         for k in 0..=5 {

@@ -117,7 +117,7 @@ impl Init {
             &mut k[..=n],
         );
         Init {
-            problem: *problem,
+            problem: problem.clone(),
             lq_gains,
             u: [0.0; MAX_HORIZON],
             saved: [[0.0; MAX_HORIZON]; MAX_HALVINGS + 1],
@@ -167,19 +167,23 @@ impl Init {
         deterministic_cost(&self.problem, x0, self.controls())
     }
 
-    /// The model at `gamma` from `x0`, with `f0`'s derivatives at `x0` cached.
-    fn model(&mut self, gamma: f64, x0: f64) -> Model {
+    /// `f0`'s derivatives at `x0`, cached across the calls of one solve.
+    fn refresh_d0(&mut self, x0: f64) {
         if x0.to_bits() != self.d0_at.to_bits() {
             self.d0 = self.problem.plant.f0_derivs(x0);
             self.d0_at = x0;
         }
+    }
+
+    /// The model at `gamma` from `x0`; call [`Init::refresh_d0`] first.
+    fn model(problem: &Problem, d0: (f64, f64, f64), gamma: f64, x0: f64) -> Model<'_> {
         Model {
-            plant: self.problem.plant,
+            plant: &problem.plant,
             gamma,
             x0,
-            d0: self.d0,
-            a: self.problem.cost.a,
-            c: self.problem.cost.c,
+            d0,
+            a: problem.cost.a,
+            c: problem.cost.c,
         }
     }
 
@@ -219,14 +223,16 @@ impl Init {
 
     /// Algorithm 7 at homotopy parameter `gamma`, starting from the current U.
     fn newton(&mut self, gamma: f64, x0: f64) -> bool {
-        let model = self.model(gamma, x0);
+        self.refresh_d0(x0);
+        let model = Init::model(&self.problem, self.d0, gamma, x0);
         let n = self.problem.horizon;
         with_horizon!(n, newton_kernel(&model, &mut self.u, &mut self.stats))
     }
 
     /// The approximate value (4.6) and the stationarity residual at gamma = 1.
     fn at_solution(&mut self, x0: f64) -> (Option<f64>, f64) {
-        let model = self.model(1.0, x0);
+        self.refresh_d0(x0);
+        let model = Init::model(&self.problem, self.d0, 1.0, x0);
         let n = self.problem.horizon;
         let sigma = self.problem.sigma;
         with_horizon!(n, value_kernel(&model, &self.u, sigma))
@@ -248,8 +254,8 @@ impl Init {
 
 /// The homotopy model `f_gamma = gamma f0 + (1 - gamma) x + u` from `x0`,
 /// with the cost's a and c; `d0` = `f0_derivs(x0)`.
-struct Model {
-    plant: crate::problem::Plant,
+struct Model<'a> {
+    plant: &'a crate::problem::Plant,
     gamma: f64,
     x0: f64,
     d0: (f64, f64, f64),
@@ -514,6 +520,7 @@ impl Controller for Init {
             halved_steps: self.stats.halved_steps,
             global: self.stats.global_fallbacks,
             dp_to_init: 0,
+            out_of_range: 0,
         }
     }
 }

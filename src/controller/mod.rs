@@ -47,6 +47,11 @@ pub struct Fallbacks {
     /// Calls where a DP stage failed numerically (degenerate grid, spline fit)
     /// and `init`'s control was applied instead.
     pub dp_to_init: u64,
+    /// Calls at a state beyond the controller's offline table: `static`
+    /// holds the control of its outermost grid state there, `opt` found its
+    /// optimal successor on the border of its successor range and used the
+    /// best control inside it. Never silent: counted and reported.
+    pub out_of_range: u64,
 }
 
 impl Fallbacks {
@@ -62,6 +67,7 @@ impl Fallbacks {
         self.halved_steps += other.halved_steps;
         self.global += other.global;
         self.dp_to_init += other.dp_to_init;
+        self.out_of_range += other.out_of_range;
     }
 
     /// The events counted since `before` (an earlier reading of the same counters).
@@ -70,8 +76,27 @@ impl Fallbacks {
             halved_steps: self.halved_steps - before.halved_steps,
             global: self.global - before.global,
             dp_to_init: self.dp_to_init - before.dp_to_init,
+            out_of_range: self.out_of_range - before.out_of_range,
         }
     }
+}
+
+/// Checks, before any work, that the plant's `f0` is finite and twice
+/// differentiable where the states of `problem` go: over the `static`
+/// controller's state range (the plant's initial states and target, one step
+/// of the drift, three noise standard deviations; [`static_dp::grid_ranges`]).
+/// A sampling check ([`crate::plant::Expr::check_on`]); a state that leaves
+/// the range during a run is still checked, by the closed loop.
+pub fn check_plant(problem: &Problem) -> Result<()> {
+    let ((lo, hi), _) = static_dp::grid_ranges(problem);
+    if !(lo.is_finite() && hi.is_finite()) {
+        return Err(Error::Plant(format!(
+            "plant '{}': f0 = {} is not finite near its initial states",
+            problem.plant.name(),
+            problem.plant.f0_source()
+        )));
+    }
+    problem.plant.check_on(lo, hi)
 }
 
 /// A model predictive controller for one [`Problem`].

@@ -202,40 +202,42 @@ impl Default for OptConfig {
     }
 }
 
-/// Range of `f0` over `[lo, hi]` (a superset: sine's full range, shifted-sine's
-/// linear part plus the sine's amplitude).
-fn drift_envelope(plant: Plant, lo: f64, hi: f64) -> (f64, f64) {
-    match plant {
-        Plant::Sine => (-1.0, 1.0),
-        Plant::ShiftedSine => {
-            let r = std::f64::consts::SQRT_2;
-            (0.5 * lo - 1.0 - r, 0.5 * hi - 1.0 + r)
-        }
-    }
-}
-
 /// The successor range `S` of the range rule (module docs): the smallest
-/// interval containing `c +- m` and the drift envelope of `S +- tail_sds sigma`
-/// (joined with the x0 sweep) widened by `m = 1 + 2 sigma`.
-pub fn successor_range(plant: Plant, sigma: f64, c: f64, tail_sds: f64) -> (f64, f64) {
+/// interval containing `c +- m` and the drift range of `S +- tail_sds sigma`
+/// (joined with the plant's initial states) widened by `m = 1 + 2 sigma`.
+///
+/// For a drift that grows more slowly than the identity far out (every
+/// plant shipped) the iteration settles; it stops when a step moves neither
+/// end by more than 1e-12 of the width. For one that does not (an unstable
+/// linear part), no finite `S` contains every successor of every state in
+/// it: the iteration stops once `S` is [`MAX_GROWTH`] times as wide as where
+/// it started, and the minimisers that reach its border are counted
+/// ([`OptTable::clamped`], reported).
+pub fn successor_range(plant: &Plant, sigma: f64, c: f64, tail_sds: f64) -> (f64, f64) {
     let m = 1.0 + 2.0 * sigma;
     let reach = tail_sds * sigma;
     let sweep = plant.x0_grid();
-    let (xlo, xhi) = (sweep[0], sweep[sweep.len() - 1]);
+    let xlo = sweep.iter().copied().fold(f64::INFINITY, f64::min);
+    let xhi = sweep.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let mut s = (c - m, c + m);
-    // Monotone and bounded (the drift grows with slope <= 1/2): stops when a
-    // step changes nothing in floating point.
+    let start = (s.1 - s.0).max(xhi - xlo);
     for _ in 0..500 {
         let (glo, ghi) = ((s.0 - reach).min(xlo), (s.1 + reach).max(xhi));
-        let (elo, ehi) = drift_envelope(plant, glo, ghi);
+        let (elo, ehi) = plant.f0_range(glo, ghi);
         let next = (s.0.min(elo - m), s.1.max(ehi + m));
-        if next == s {
+        let width = next.1 - next.0;
+        let settled =
+            (next.0 - s.0).abs() <= 1e-12 * width && (next.1 - s.1).abs() <= 1e-12 * width;
+        s = next;
+        if settled || width > MAX_GROWTH * start {
             break;
         }
-        s = next;
     }
     s
 }
+
+/// How much wider than its start the successor range may grow.
+pub const MAX_GROWTH: f64 = 20.0;
 
 /// A uniform grid `x_j = lo + j h`, `j = 0..n`, whose inner points
 /// `x_D ..= x_{n-1-D}` (`D h >= tail_sds sigma`) form the successor range.
@@ -722,7 +724,7 @@ impl OptTable {
     /// Invalid configuration or a numerical failure (non-finite values).
     pub fn build(problem: &Problem, config: &OptConfig) -> Result<OptTable> {
         let t0 = Instant::now();
-        let (plant, sigma, cost) = (problem.plant, problem.sigma, problem.cost);
+        let (plant, sigma, cost) = (&problem.plant, problem.sigma, problem.cost);
         let (s_lo, s_hi) = successor_range(plant, sigma, cost.c, config.tail_sds);
         let base = StateGrid::with_points(s_lo, s_hi, config.points, sigma, config.tail_sds)?;
         let h = base.h;
@@ -753,7 +755,7 @@ impl OptTable {
         successors.reverse();
         argmins.reverse();
         Ok(OptTable {
-            problem: *problem,
+            problem: problem.clone(),
             config: *config,
             grid,
             expectation,
@@ -857,6 +859,43 @@ impl OptTable {
     }
 }
 
+/// How well `opt`'s grid resolves one problem: its own refinement check.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct OptAccuracy {
+    /// Points of the default grid.
+    pub points: usize,
+    /// The largest `|u|` difference at the checked states between the
+    /// default grid and one with half its points. The error falls like
+    /// `h^3` (module docs), so this bounds the default grid's own error
+    /// with a wide margin.
+    pub refinement_du: f64,
+    /// Grid states of any stage whose minimiser sat on the border of the
+    /// successor range (0: every tabulated value is the unconstrained one).
+    pub border_in_build: usize,
+}
+
+impl OptAccuracy {
+    /// The check for `problem` at the states `xs` (builds a second, coarser
+    /// table; the default one comes from the cache).
+    pub fn check(problem: &Problem, xs: &[f64]) -> Result<OptAccuracy> {
+        let fine = table_for(problem);
+        let coarse_config = OptConfig {
+            points: DEFAULT_POINTS.div_ceil(2),
+            ..OptConfig::default()
+        };
+        let coarse = OptTable::build(problem, &coarse_config)?;
+        let refinement_du = xs
+            .iter()
+            .map(|&x| (fine.decide(x).0 - coarse.decide(x).0).abs())
+            .fold(0.0, f64::max);
+        Ok(OptAccuracy {
+            points: fine.grid().len(),
+            refinement_du,
+            border_in_build: fine.clamped().iter().sum(),
+        })
+    }
+}
+
 /// The default-configuration table for `problem`, built on first use and
 /// cached for the process.
 ///
@@ -888,7 +927,7 @@ impl Opt {
     /// The controller on a given table (e.g. one built with another [`OptConfig`]).
     pub fn with_table(table: Arc<OptTable>) -> Opt {
         Opt {
-            problem: *table.problem(),
+            problem: table.problem().clone(),
             table,
             clamped_calls: 0,
         }
@@ -928,6 +967,9 @@ impl Controller for Opt {
     }
 
     fn fallbacks(&self) -> Fallbacks {
-        Fallbacks::default()
+        Fallbacks {
+            out_of_range: self.clamped_calls,
+            ..Fallbacks::default()
+        }
     }
 }

@@ -124,7 +124,7 @@ impl SplineDp {
     /// Algorithm 8 from the measured state `x0`: the control and `J_0(x0)`;
     /// `None` on numerical failure.
     fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = *self.front.problem();
+        let problem = self.front.problem().clone();
         let n = problem.horizon;
         let cost = problem.cost;
         let plant = problem.plant;

@@ -19,44 +19,61 @@ use std::sync::Arc;
 use super::cache::TableCache;
 use super::{Controller, Decision, Fallbacks};
 use crate::math::gauss;
-use crate::problem::{Plant, Problem};
+use crate::problem::Problem;
 
 /// State grid points.
 pub const STATES: usize = 250;
 /// Control grid points.
 pub const CONTROLS: usize = 300;
 
-/// Tabulated state ranges (Tables 4.1, 4.2): (sigma, lo, hi).
-const SINE_RANGES: [(f64, f64, f64); 3] = [(0.1, -1.0, 1.0), (0.2, -1.1, 1.0), (0.3, -1.8, 1.7)];
-const SHIFTED_RANGES: [(f64, f64, f64); 3] =
-    [(1.0, -10.0, 10.0), (3.0, -13.0, 13.0), (5.0, -23.0, 20.0)];
-
-/// State and control ranges of the static grid for `(plant, sigma)`.
+/// State and control ranges of the static grid for `problem`.
 ///
-/// The thesis' pairs use Tables 4.1, 4.2 (the control range is always the
-/// state range widened by 1 on each side there). Other noise levels use this
-/// rule: the state range is interpolated linearly in sigma between the two
-/// nearest tabulated levels of the plant, held at the smallest level's range
-/// below it and extrapolated linearly from the two largest above it; the
-/// control range is the state range widened by 1 on each side.
-pub fn grid_ranges(plant: Plant, sigma: f64) -> ((f64, f64), (f64, f64)) {
-    let table = match plant {
-        Plant::Sine => &SINE_RANGES,
-        Plant::ShiftedSine => &SHIFTED_RANGES,
-    };
-    let (lo, hi) = if sigma <= table[0].0 {
-        (table[0].1, table[0].2)
-    } else {
-        // The segment containing sigma, or the last one for extrapolation.
-        let i = (0..table.len() - 1)
-            .find(|&i| sigma <= table[i + 1].0)
-            .unwrap_or(table.len() - 2);
-        let (s0, l0, h0) = table[i];
-        let (s1, l1, h1) = table[i + 1];
-        let t = (sigma - s0) / (s1 - s0);
-        (l0 + t * (l1 - l0), h0 + t * (h1 - h0))
-    };
-    ((lo, hi), (lo - 1.0, hi + 1.0))
+/// State range: where the plant gives ranges for its noise levels (the
+/// thesis' plants carry Tables 4.1, 4.2), they are interpolated linearly in
+/// sigma between the two nearest levels, held at the smallest level's range
+/// below it and extrapolated linearly from the two largest above it.
+/// Otherwise the rule: the hull `H` of the plant's initial states and the
+/// target `c`, joined with one step of the drift from `H` and three noise
+/// standard deviations, `[min f0(H) - 3 sigma, max f0(H) + 3 sigma]`. (For the
+/// thesis' plants the rule gives sine/0.1 [-1.3, 1.3], /0.3 [-1.9, 1.9];
+/// shifted-sine/1 [-10.4, 10], /5 [-22.4, 20.4] against the tables' [-1, 1],
+/// [-1.8, 1.7], [-10, 10], [-23, 20].)
+///
+/// Control range: the tables widen the state range by 1 on each side, and
+/// plants with tables keep that. The rule takes every control that moves any
+/// state of the range to any state of the range,
+/// `[lo - max f0, hi - min f0]` over the range.
+pub fn grid_ranges(problem: &Problem) -> ((f64, f64), (f64, f64)) {
+    let (plant, sigma) = (&problem.plant, problem.sigma);
+    let table = plant.static_ranges();
+    if !table.is_empty() {
+        let (lo, hi) = interpolate_ranges(table, sigma);
+        return ((lo, hi), (lo - 1.0, hi + 1.0));
+    }
+    let x0 = plant.x0_grid();
+    let c = problem.cost.c;
+    let h_lo = x0.iter().copied().fold(c, f64::min);
+    let h_hi = x0.iter().copied().fold(c, f64::max);
+    let (f_lo, f_hi) = plant.f0_range(h_lo, h_hi);
+    let lo = h_lo.min(f_lo - 3.0 * sigma);
+    let hi = h_hi.max(f_hi + 3.0 * sigma);
+    let (e_lo, e_hi) = plant.f0_range(lo, hi);
+    ((lo, hi), (lo - e_hi, hi - e_lo))
+}
+
+/// `(lo, hi)` at `sigma` from `(sigma, lo, hi)` rows sorted by sigma.
+fn interpolate_ranges(table: &[(f64, f64, f64)], sigma: f64) -> (f64, f64) {
+    if sigma <= table[0].0 || table.len() == 1 {
+        return (table[0].1, table[0].2);
+    }
+    // The segment containing sigma, or the last one for extrapolation.
+    let i = (0..table.len() - 1)
+        .find(|&i| sigma <= table[i + 1].0)
+        .unwrap_or(table.len() - 2);
+    let (s0, l0, h0) = table[i];
+    let (s1, l1, h1) = table[i + 1];
+    let t = (sigma - s0) / (s1 - s0);
+    (l0 + t * (l1 - l0), h0 + t * (h1 - h0))
 }
 
 /// The first-stage control table of one problem.
@@ -71,8 +88,8 @@ pub struct StaticTable {
 impl StaticTable {
     /// Runs the N-stage DP for `problem` (O(N (250^2 + 250 * 300))).
     pub fn build(problem: &Problem) -> StaticTable {
-        let ((lo, hi), (ulo, uhi)) = grid_ranges(problem.plant, problem.sigma);
-        let (plant, cost, sigma) = (problem.plant, problem.cost, problem.sigma);
+        let ((lo, hi), (ulo, uhi)) = grid_ranges(problem);
+        let (plant, cost, sigma) = (&problem.plant, problem.cost, problem.sigma);
         let dx = (hi - lo) / (STATES - 1) as f64;
         let du = (uhi - ulo) / (CONTROLS - 1) as f64;
         let xs: Vec<f64> = (0..STATES).map(|i| lo + dx * i as f64).collect();
@@ -151,6 +168,14 @@ impl StaticTable {
         self.values[self.index(x)]
     }
 
+    /// Whether `x` lies within half a cell of the state grid (its nearest
+    /// grid state is then its own cell's, not the clamped edge).
+    #[inline]
+    pub fn covers(&self, x: f64) -> bool {
+        let (lo, hi) = self.state_range();
+        x >= lo - 0.5 * self.dx && x <= hi + 0.5 * self.dx
+    }
+
     /// The state grid's range.
     pub fn state_range(&self) -> (f64, f64) {
         (self.lo, self.lo + self.dx * (STATES - 1) as f64)
@@ -168,14 +193,16 @@ pub fn table_for(problem: &Problem) -> Arc<StaticTable> {
 pub struct StaticDp {
     problem: Problem,
     table: Arc<StaticTable>,
+    out_of_range: u64,
 }
 
 impl StaticDp {
     /// The controller for `problem` (builds or reuses the table).
     pub fn new(problem: &Problem) -> StaticDp {
         StaticDp {
-            problem: *problem,
+            problem: problem.clone(),
             table: table_for(problem),
+            out_of_range: 0,
         }
     }
 
@@ -195,6 +222,9 @@ impl Controller for StaticDp {
     }
 
     fn decide(&mut self, x: f64) -> Decision {
+        if !self.table.covers(x) {
+            self.out_of_range += 1;
+        }
         Decision {
             u: self.table.control(x),
             value: Some(self.table.value(x)),
@@ -202,28 +232,36 @@ impl Controller for StaticDp {
     }
 
     fn fallbacks(&self) -> Fallbacks {
-        Fallbacks::default()
+        Fallbacks {
+            out_of_range: self.out_of_range,
+            ..Fallbacks::default()
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::problem::Plant;
+
+    fn ranges(plant: Plant, sigma: f64) -> ((f64, f64), (f64, f64)) {
+        grid_ranges(&Problem::thesis(plant, sigma).unwrap())
+    }
 
     #[test]
-    fn thesis_ranges_and_rule() {
-        assert_eq!(grid_ranges(Plant::Sine, 0.2), ((-1.1, 1.0), (-2.1, 2.0)));
+    fn thesis_ranges_and_interpolation() {
+        assert_eq!(ranges(Plant::sine(), 0.2), ((-1.1, 1.0), (-2.1, 2.0)));
         assert_eq!(
-            grid_ranges(Plant::ShiftedSine, 5.0),
+            ranges(Plant::shifted_sine(), 5.0),
             ((-23.0, 20.0), (-24.0, 21.0))
         );
         // below the table: the smallest level's range
-        assert_eq!(grid_ranges(Plant::Sine, 0.05).0, (-1.0, 1.0));
+        assert_eq!(ranges(Plant::sine(), 0.05).0, (-1.0, 1.0));
         // between: linear
-        let ((lo, hi), _) = grid_ranges(Plant::ShiftedSine, 2.0);
+        let ((lo, hi), _) = ranges(Plant::shifted_sine(), 2.0);
         assert!((lo + 11.5).abs() < 1e-12 && (hi - 11.5).abs() < 1e-12);
         // above: extrapolated from the last segment
-        let ((lo, hi), _) = grid_ranges(Plant::Sine, 0.4);
+        let ((lo, hi), _) = ranges(Plant::sine(), 0.4);
         assert!(
             (lo + 2.5).abs() < 1e-12 && (hi - 2.4).abs() < 1e-12,
             "{lo} {hi}"
@@ -231,8 +269,25 @@ mod tests {
     }
 
     #[test]
+    fn the_rule_covers_initial_states_one_drift_step_and_three_sigma() {
+        // f0 = x/2 on x0 in [-4, 2], c = 0: f0 of the hull is [-2, 1].
+        let plant = Plant::inline("x/2", Some(0.5), Some(vec![-4.0, 2.0])).unwrap();
+        let ((lo, hi), (ulo, uhi)) = ranges(plant, 0.5);
+        // [-4, 2] joined with [-3.5, 2.5] (up to the sampling pad, 0.25 h).
+        assert_eq!(lo, -4.0);
+        assert!(hi >= 2.5 && hi - 2.5 < 1e-3, "{hi}");
+        // Every control that takes any state of the range to any other.
+        assert!((ulo - (-4.0 - 1.25)).abs() < 1e-3, "{ulo}");
+        assert!((uhi - (2.5 + 2.0)).abs() < 1e-3, "{uhi}");
+        // The target is inside the range even when no initial state is near it.
+        let plant = Plant::inline("0*x", Some(0.1), Some(vec![5.0, 6.0])).unwrap();
+        let ((lo, hi), _) = ranges(plant, 0.1);
+        assert!(lo <= -0.3 && hi >= 6.0, "[{lo}, {hi}]");
+    }
+
+    #[test]
     fn table_is_cached_and_lookup_snaps() {
-        let p = Problem::thesis(Plant::Sine, 0.1).unwrap();
+        let p = Problem::thesis(Plant::sine(), 0.1).unwrap();
         let a = table_for(&p);
         let b = table_for(&p);
         assert!(Arc::ptr_eq(&a, &b));

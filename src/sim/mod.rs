@@ -33,8 +33,9 @@ pub struct Trajectory {
 /// Runs `controller` in closed loop from `x0` for `noise.len()` steps with the
 /// given noise realisation `w_k` (already scaled by sigma).
 ///
-/// Fails only if a state or cost becomes non-finite (the controllers return
-/// finite controls, so this means the plant itself blew up).
+/// Fails only if a control, state or cost becomes non-finite (a plant whose
+/// f0 overflows or leaves its domain), with an error naming plant,
+/// controller and state.
 pub fn closed_loop(controller: &mut dyn Controller, x0: f64, noise: &[f64]) -> Result<Trajectory> {
     let mut traj = Trajectory {
         x: Vec::with_capacity(noise.len() + 1),
@@ -109,7 +110,7 @@ pub fn run_from(
     if !x0.is_finite() {
         return Err(Error::invalid("x0", format!("{x0} (must be finite)")));
     }
-    let problem = *controller.problem();
+    let problem = controller.problem().clone();
     let mut x = x0;
     let mut total = 0.0;
     for (k, &w) in noise.iter().enumerate() {
@@ -121,6 +122,14 @@ pub fn run_from(
                 (d, t0.elapsed().as_secs_f64())
             }
         };
+        if !d.u.is_finite() {
+            return Err(non_finite(
+                controller,
+                &problem,
+                "the control became non-finite",
+                x,
+            ));
+        }
         let g = problem.cost.stage(x, d.u);
         on_step(Step {
             k,
@@ -131,13 +140,29 @@ pub fn run_from(
             value: d.value,
         });
         total += g;
-        x = problem.plant.f(x, d.u) + w;
-        if !(x.is_finite() && total.is_finite()) {
-            return Err(Error::Numerical(format!(
-                "{}: state or cost became non-finite at step {k}",
-                controller.name()
-            )));
+        let next = problem.plant.f(x, d.u) + w;
+        if !(next.is_finite() && total.is_finite()) {
+            let what = format!("f0(x) + u + w became non-finite at step {k} (u = {})", d.u);
+            return Err(non_finite(controller, &problem, &what, x));
         }
+        x = next;
     }
     Ok(total + problem.cost.terminal(x))
+}
+
+/// The error of a run that left the finite numbers: names plant, controller
+/// and state, so that no NaN reaches a report or the screen silently.
+fn non_finite(
+    controller: &dyn Controller,
+    problem: &crate::problem::Problem,
+    what: &str,
+    x: f64,
+) -> Error {
+    Error::NonFinite {
+        plant: problem.plant.name().to_string(),
+        f0: problem.plant.f0_source().to_string(),
+        controller: controller.name().to_string(),
+        what: what.to_string(),
+        x,
+    }
 }

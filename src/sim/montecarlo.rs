@@ -333,7 +333,7 @@ fn worker(
         let (m, i) = (item / nx, item % nx);
         noise::fill(
             config.seed,
-            problem.plant,
+            &problem.plant,
             problem.sigma,
             i,
             m as u64,
@@ -461,7 +461,7 @@ pub fn timing_states(config: &McConfig) -> Vec<f64> {
     for (i, &x0) in config.x0.iter().enumerate() {
         noise::fill(
             config.seed,
-            problem.plant,
+            &problem.plant,
             problem.sigma,
             i,
             0,

@@ -1,7 +1,8 @@
 //! Common random numbers (SPEC §1): run m of a given (plant, sigma, x0 index)
 //! uses the same noise sequence for every controller, derived only from
 //! (seed, plant, sigma, x0 index, m), so results do not depend on threads or
-//! on which controllers are selected.
+//! on which controllers are selected. The plant enters by its noise id
+//! ([`Plant::noise_id`]): the same name and expression give the same noise.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -18,11 +19,8 @@ fn mix(mut z: u64) -> u64 {
 }
 
 /// The 64-bit stream key of one run.
-pub fn stream_key(seed: u64, plant: Plant, sigma: f64, x0_index: usize, run: u64) -> u64 {
-    let plant_id = match plant {
-        Plant::Sine => 1u64,
-        Plant::ShiftedSine => 2u64,
-    };
+pub fn stream_key(seed: u64, plant: &Plant, sigma: f64, x0_index: usize, run: u64) -> u64 {
+    let plant_id = plant.noise_id();
     let mut h = mix(seed);
     for word in [plant_id, sigma.to_bits(), x0_index as u64, run] {
         h = mix(h ^ word);
@@ -31,7 +29,7 @@ pub fn stream_key(seed: u64, plant: Plant, sigma: f64, x0_index: usize, run: u64
 }
 
 /// Fills `out` with the noise `w_0..w_{T-1} ~ N(0, sigma^2)` of one run.
-pub fn fill(seed: u64, plant: Plant, sigma: f64, x0_index: usize, run: u64, out: &mut [f64]) {
+pub fn fill(seed: u64, plant: &Plant, sigma: f64, x0_index: usize, run: u64, out: &mut [f64]) {
     let mut rng = ChaCha8Rng::seed_from_u64(stream_key(seed, plant, sigma, x0_index, run));
     for w in out.iter_mut() {
         let z: f64 = StandardNormal.sample(&mut rng);
@@ -47,21 +45,21 @@ mod tests {
     fn streams_are_reproducible_and_distinct() {
         let mut a = [0.0; 10];
         let mut b = [0.0; 10];
-        fill(1, Plant::Sine, 0.2, 3, 7, &mut a);
-        fill(1, Plant::Sine, 0.2, 3, 7, &mut b);
+        fill(1, &Plant::sine(), 0.2, 3, 7, &mut a);
+        fill(1, &Plant::sine(), 0.2, 3, 7, &mut b);
         assert_eq!(a, b);
-        fill(1, Plant::Sine, 0.2, 3, 8, &mut b);
+        fill(1, &Plant::sine(), 0.2, 3, 8, &mut b);
         assert_ne!(a, b);
-        fill(2, Plant::Sine, 0.2, 3, 7, &mut b);
+        fill(2, &Plant::sine(), 0.2, 3, 7, &mut b);
         assert_ne!(a, b);
-        fill(1, Plant::ShiftedSine, 0.2, 3, 7, &mut b);
+        fill(1, &Plant::shifted_sine(), 0.2, 3, 7, &mut b);
         assert_ne!(a, b);
     }
 
     #[test]
     fn noise_has_the_requested_spread() {
         let mut w = vec![0.0; 20_000];
-        fill(5, Plant::ShiftedSine, 3.0, 0, 0, &mut w);
+        fill(5, &Plant::shifted_sine(), 3.0, 0, 0, &mut w);
         let n = w.len() as f64;
         let mean = w.iter().sum::<f64>() / n;
         let var = w.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0);

@@ -12,7 +12,8 @@ use ratatui::layout::Rect;
 
 use super::sim::{Command, Report, SimConfig, StepResult};
 use super::TuiOptions;
-use crate::controller::{ControllerKind, StageView};
+use crate::controller::{check_plant, ControllerKind, StageView};
+use crate::plant::{Expr, ExprError, Origin};
 use crate::problem::{Cost, Plant, Problem, MAX_HORIZON};
 
 /// Closed-loop steps per second, slow to fast; `None` is "as fast as possible".
@@ -202,6 +203,134 @@ impl ControllerRow {
     }
 }
 
+/// What the f0 editor says about its text.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Verdict {
+    /// The text parses (Enter still checks it on the states the problem visits).
+    Parses,
+    /// A syntax error, as [`Expr::parse`] reports it (byte offsets into the text).
+    Syntax(ExprError),
+    /// Enter was refused: why (the plant check's message, possibly several
+    /// lines). The next edit replaces it.
+    Rejected(String),
+}
+
+/// The one-line editor of `f0` that `f` opens: the text, the cursor, and
+/// what parsing (as you type) or checking (on Enter) says about it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct F0Editor {
+    /// The expression being edited.
+    pub text: String,
+    /// The cursor, in characters from the start (`0..=` the text's length).
+    pub cursor: usize,
+    pub verdict: Verdict,
+}
+
+impl F0Editor {
+    /// The editor on `text`, the cursor at its end.
+    pub fn new(text: &str) -> F0Editor {
+        let mut e = F0Editor {
+            text: text.to_string(),
+            cursor: text.chars().count(),
+            verdict: Verdict::Parses,
+        };
+        e.parse();
+        e
+    }
+
+    fn parse(&mut self) {
+        self.verdict = match Expr::parse(&self.text) {
+            Ok(_) => Verdict::Parses,
+            Err(e) => Verdict::Syntax(e),
+        };
+    }
+
+    /// Byte offset of character `i`.
+    fn byte(&self, i: usize) -> usize {
+        self.text
+            .char_indices()
+            .nth(i)
+            .map_or(self.text.len(), |(b, _)| b)
+    }
+
+    fn len(&self) -> usize {
+        self.text.chars().count()
+    }
+
+    /// Inserts `c` at the cursor.
+    pub fn insert(&mut self, c: char) {
+        let b = self.byte(self.cursor);
+        self.text.insert(b, c);
+        self.cursor += 1;
+        self.parse();
+    }
+
+    /// Deletes the character before the cursor (Backspace).
+    pub fn backspace(&mut self) {
+        if self.cursor > 0 {
+            self.cursor -= 1;
+            let b = self.byte(self.cursor);
+            self.text.remove(b);
+            self.parse();
+        }
+    }
+
+    /// Deletes the character under the cursor (Delete).
+    pub fn delete(&mut self) {
+        if self.cursor < self.len() {
+            let b = self.byte(self.cursor);
+            self.text.remove(b);
+            self.parse();
+        }
+    }
+
+    /// Moves the cursor by one character, within the text.
+    pub fn move_by(&mut self, right: bool) {
+        self.cursor = if right {
+            (self.cursor + 1).min(self.len())
+        } else {
+            self.cursor.saturating_sub(1)
+        };
+    }
+
+    /// Moves the cursor to the start (Home) or the end (End).
+    pub fn move_to_end(&mut self, end: bool) {
+        self.cursor = if end { self.len() } else { 0 };
+    }
+
+    /// The syntax error's span in characters of the text: `(column, width)`,
+    /// width at least 1 (a caret after the text for a missing end).
+    pub fn error_span(&self) -> Option<(usize, usize)> {
+        let Verdict::Syntax(e) = &self.verdict else {
+            return None;
+        };
+        let end = e.position.saturating_add(e.len);
+        let column = self
+            .text
+            .char_indices()
+            .take_while(|&(i, _)| i < e.position)
+            .count();
+        let width = self
+            .text
+            .char_indices()
+            .filter(|&(i, _)| i >= e.position && i < end)
+            .count()
+            .max(1);
+        Some((column, width))
+    }
+
+    /// What the editor says, as text: "ok", the syntax error with the
+    /// expression and a caret line under the offending span, or why Enter
+    /// was refused.
+    pub fn feedback(&self) -> String {
+        match &self.verdict {
+            Verdict::Parses => "ok".to_string(),
+            Verdict::Syntax(e) => e.render(&self.text),
+            Verdict::Rejected(m) => m.clone(),
+        }
+    }
+}
+
 /// How the UI itself performs, measured by the event loop.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct UiStats {
@@ -226,6 +355,8 @@ pub struct App {
     pub paused: bool,
     pub view: View,
     pub help: bool,
+    /// The f0 editor, while it is open (`f`); it takes every key but Ctrl-C.
+    pub editor: Option<F0Editor>,
     /// The controller of the value view (when it has a value function).
     pub selected: Option<ControllerKind>,
     /// One row per [`ControllerKind::ALL`] entry, in that order.
@@ -244,6 +375,18 @@ pub struct App {
     pub screen: Rect,
     pub should_quit: bool,
     commands: Vec<Command>,
+    /// What `p` cycles through: the built-in plants, then the one given on
+    /// the command line if it is not one of them.
+    pub plants: Vec<Plant>,
+}
+
+/// The built-in plants, and `given` after them unless it is one.
+pub fn plant_menu(given: &Plant) -> Vec<Plant> {
+    let mut plants = Plant::builtins().to_vec();
+    if !plants.contains(given) {
+        plants.push(given.clone());
+    }
+    plants
 }
 
 impl App {
@@ -255,7 +398,8 @@ impl App {
             .map(|&k| ControllerRow::new(k, opts.controllers.contains(&k)))
             .collect();
         App {
-            problem: opts.problem,
+            plants: plant_menu(&opts.problem.plant),
+            problem: opts.problem.clone(),
             x0: opts.x0,
             seed: opts.seed,
             steps: opts.steps.max(1),
@@ -263,6 +407,7 @@ impl App {
             paused: false,
             view: View::Live,
             help: false,
+            editor: None,
             selected: None,
             rows,
             generation: 0,
@@ -281,7 +426,7 @@ impl App {
     /// What the worker should run now.
     pub fn sim_config(&self) -> SimConfig {
         SimConfig {
-            problem: self.problem,
+            problem: self.problem.clone(),
             x0: self.x0,
             seed: self.seed,
             steps: self.steps,
@@ -329,8 +474,15 @@ impl App {
             return;
         }
         let ctrl = key.modifiers.contains(KeyModifiers::CONTROL);
+        if ctrl && key.code == KeyCode::Char('c') {
+            self.should_quit = true;
+            return;
+        }
+        if self.editor.is_some() {
+            self.on_editor_key(key);
+            return;
+        }
         match key.code {
-            KeyCode::Char('c') if ctrl => self.should_quit = true,
             KeyCode::Char('q') => self.should_quit = true,
             KeyCode::Esc if self.help => self.help = false,
             KeyCode::Esc => self.should_quit = true,
@@ -349,6 +501,7 @@ impl App {
                 self.say(format!("new seed {}", self.seed));
             }
             KeyCode::Char('p') => self.next_plant(),
+            KeyCode::Char('f') => self.open_editor(),
             KeyCode::Char('s') => self.step_sigma(false),
             KeyCode::Char('S') => self.step_sigma(true),
             KeyCode::Char('x') => self.step_x0(-1.0),
@@ -372,6 +525,76 @@ impl App {
             }
             _ => {}
         }
+    }
+
+    /// `f`: the f0 editor on the current plant's expression.
+    fn open_editor(&mut self) {
+        self.help = false;
+        self.editor = Some(F0Editor::new(self.problem.plant.f0_source()));
+    }
+
+    /// A key while the editor is open: editing, Enter (switch plant) or Esc.
+    fn on_editor_key(&mut self, key: KeyEvent) {
+        let Some(ed) = self.editor.as_mut() else {
+            return;
+        };
+        let plain = !key
+            .modifiers
+            .intersects(KeyModifiers::CONTROL | KeyModifiers::ALT | KeyModifiers::SUPER);
+        match key.code {
+            KeyCode::Esc => {
+                self.editor = None;
+                self.say("f0 unchanged");
+            }
+            KeyCode::Enter => self.apply_editor(),
+            KeyCode::Backspace => ed.backspace(),
+            KeyCode::Delete => ed.delete(),
+            KeyCode::Left => ed.move_by(false),
+            KeyCode::Right => ed.move_by(true),
+            KeyCode::Home => ed.move_to_end(false),
+            KeyCode::End => ed.move_to_end(true),
+            KeyCode::Char(c) if plain && !c.is_control() => ed.insert(c),
+            _ => {}
+        }
+    }
+
+    /// Enter in the editor: the plant `custom` with the edited f0, the
+    /// current sigma and the current plant's initial states, if the text
+    /// parses and the plant check accepts it (else the editor stays open and
+    /// says why). Replaces an earlier `custom` in the plant menu.
+    fn apply_editor(&mut self) {
+        let Some(ed) = self.editor.as_mut() else {
+            return;
+        };
+        if matches!(ed.verdict, Verdict::Syntax(_)) {
+            return;
+        }
+        let p = &self.problem;
+        let problem = Plant::inline(&ed.text, Some(p.sigma), Some(p.plant.x0_grid()))
+            .and_then(|plant| Problem::new(plant, p.sigma, p.horizon, p.cost))
+            .and_then(|problem| check_plant(&problem).map(|()| problem));
+        let problem = match problem {
+            Ok(problem) => problem,
+            Err(e) => {
+                ed.verdict = Verdict::Rejected(e.to_string());
+                return;
+            }
+        };
+        self.editor = None;
+        let plant = problem.plant.clone();
+        let custom = |q: &Plant| q.name() == plant.name() && *q.origin() == Origin::Inline;
+        match self.plants.iter().position(custom) {
+            Some(i) => self.plants[i] = plant.clone(),
+            None => self.plants.push(plant.clone()),
+        }
+        self.problem = problem;
+        self.restart();
+        self.say(format!(
+            "plant {plant}: f0 = {}, sigma {}, x0 {}",
+            plant.f0_source(),
+            self.problem.sigma,
+            self.x0
+        ));
     }
 
     /// Handles a mouse event on a screen of size `self.screen`: a click on a
@@ -576,16 +799,18 @@ impl App {
     }
 
     fn next_plant(&mut self) {
-        let i = Plant::ALL
+        let i = self
+            .plants
             .iter()
-            .position(|&p| p == self.problem.plant)
+            .position(|p| *p == self.problem.plant)
             .unwrap_or(0);
-        let plant = Plant::ALL[(i + 1) % Plant::ALL.len()];
+        let plant = self.plants[(i + 1) % self.plants.len()].clone();
         // The new plant's own scale: its default sigma and first x0 (as the
         // command line defaults).
         self.x0 = plant.x0_grid()[0];
-        let p = self.problem;
-        self.set_problem(plant, plant.default_sigma(), p.horizon, p.cost);
+        let p = self.problem.clone();
+        let sigma = plant.default_sigma();
+        self.set_problem(plant.clone(), sigma, p.horizon, p.cost);
         self.say(format!(
             "plant {plant}: sigma {}, x0 {}",
             self.problem.sigma, self.x0
@@ -601,8 +826,8 @@ impl App {
         };
         match next {
             Some(v) => {
-                let p = self.problem;
-                self.set_problem(p.plant, v, p.horizon, p.cost);
+                let p = self.problem.clone();
+                self.set_problem(p.plant.clone(), v, p.horizon, p.cost);
                 self.say(format!("sigma {v}"));
             }
             None => self.say(format!("sigma stays {s} (end of the list)")),
@@ -634,9 +859,9 @@ impl App {
 
     fn scale_a(&mut self, factor: f64) {
         let a = (self.problem.cost.a * factor).clamp(1.0 / 64.0, 64.0);
-        let p = self.problem;
+        let p = self.problem.clone();
         if a != p.cost.a {
-            self.set_problem(p.plant, p.sigma, p.horizon, Cost { a, ..p.cost });
+            self.set_problem(p.plant.clone(), p.sigma, p.horizon, Cost { a, ..p.cost });
         }
         self.say(format!("a {}", self.problem.cost.a));
     }
@@ -644,23 +869,23 @@ impl App {
     fn step_c(&mut self, dir: f64) {
         let step = self.x0_step() / 2.0;
         let lim = self.state_limit();
-        let p = self.problem;
+        let p = self.problem.clone();
         let c = round_tidy(p.cost.c + dir * step).clamp(-lim, lim);
         if c != p.cost.c {
-            self.set_problem(p.plant, p.sigma, p.horizon, Cost { c, ..p.cost });
+            self.set_problem(p.plant.clone(), p.sigma, p.horizon, Cost { c, ..p.cost });
         }
         self.say(format!("c {}", self.problem.cost.c));
     }
 
     fn step_horizon(&mut self, up: bool) {
-        let p = self.problem;
+        let p = self.problem.clone();
         let n = if up {
             (p.horizon + 1).min(MAX_HORIZON)
         } else {
             p.horizon.saturating_sub(1).max(1)
         };
         if n != p.horizon {
-            self.set_problem(p.plant, p.sigma, n, p.cost);
+            self.set_problem(p.plant.clone(), p.sigma, n, p.cost);
         }
         self.say(format!("horizon N {}", self.problem.horizon));
     }

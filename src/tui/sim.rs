@@ -167,7 +167,7 @@ impl Simulation {
         let p = &self.config.problem;
         noise::fill(
             self.config.seed,
-            p.plant,
+            &p.plant,
             p.sigma,
             0,
             self.episode,
@@ -186,7 +186,7 @@ impl Simulation {
 
     fn ensure_built(&mut self, i: usize, out: &mut Vec<Report>) -> bool {
         let generation = self.config.generation;
-        let problem = self.config.problem;
+        let problem = &self.config.problem;
         let slot = &mut self.slots[i];
         if slot.failed {
             return false;
@@ -223,7 +223,7 @@ impl Simulation {
         if !self.ensure_built(i, out) {
             return None;
         }
-        let problem = self.config.problem;
+        let problem = &self.config.problem;
         let w = self.noise[k];
         let slot = &mut self.slots[i];
         let x = slot.x;

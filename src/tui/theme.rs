@@ -24,6 +24,10 @@ pub struct Theme {
     pub axis: Style,
     pub grid_dummy: Style,
     pub popup: Style,
+    /// "ok" in the f0 editor: calm, not a highlight.
+    pub ok: Style,
+    /// The f0 editor's cursor cell.
+    pub cursor: Style,
     /// One colour per controller, by position in `ControllerKind::ALL`,
     /// used for its name, sparklines and chart lines everywhere.
     pub controllers: [Color; 10],
@@ -74,6 +78,8 @@ pub const THEME: Theme = Theme {
     axis: Style::new().fg(Color::Gray),
     grid_dummy: Style::new().fg(Color::Gray),
     popup: Style::new().fg(Color::White).bg(Color::Black),
+    ok: Style::new().fg(Color::Green),
+    cursor: Style::new().fg(Color::Black).bg(Color::White),
     controllers: [
         Color::Cyan,
         Color::Yellow,

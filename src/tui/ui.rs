@@ -13,7 +13,7 @@ use ratatui::widgets::{
     Paragraph, Row, Table, Widget, Wrap,
 };
 
-use super::app::{App, ControllerRow, Status, View};
+use super::app::{App, ControllerRow, F0Editor, Status, Verdict, View};
 use super::theme::THEME;
 
 /// The smallest terminal the dashboard lays out.
@@ -40,6 +40,9 @@ impl Widget for &App {
         if self.help {
             HelpOverlay(self).render(area, buf);
         }
+        if self.editor.is_some() {
+            EditorOverlay(self).render(area, buf);
+        }
     }
 }
 
@@ -63,7 +66,7 @@ pub enum Hit {
 
 /// What is at `(col, row)` on a screen of size `area`.
 pub fn hit_test(app: &App, area: Rect, col: u16, row: u16) -> Option<Hit> {
-    if area.width < MIN_WIDTH || area.height < MIN_HEIGHT || app.help {
+    if area.width < MIN_WIDTH || area.height < MIN_HEIGHT || app.help || app.editor.is_some() {
         return None;
     }
     let [header, body, _] = screen_layout(area);
@@ -268,11 +271,50 @@ fn toggle_key(i: usize) -> String {
 
 // -------------------------------------------------------------------- header
 
-/// The header line and, where the tabs fit, their column ranges.
+/// Terminal cells `s` takes.
+fn str_width(s: &str) -> usize {
+    Span::raw(s).width()
+}
+
+/// `s` cut to at most `max` cells, ending in "…" when cut.
+fn truncate(s: &str, max: usize) -> String {
+    if str_width(s) <= max {
+        return s.to_string();
+    }
+    let mut out = String::new();
+    let mut used = 0;
+    let mut buf = [0u8; 4];
+    for c in s.chars() {
+        let w = str_width(c.encode_utf8(&mut buf));
+        if used + w + 1 > max {
+            break;
+        }
+        out.push(c);
+        used += w;
+    }
+    out.truncate(out.trim_end().len());
+    out.push('…');
+    out
+}
+
+/// `f0` for one line: control characters as spaces, runs of spaces as one.
+fn one_line(src: &str) -> String {
+    src.split(|c: char| c.is_whitespace() || c.is_control())
+        .filter(|w| !w.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// The narrowest `f0` the header shows (with its "…"); below, it is left out.
+const MIN_F0_WIDTH: usize = 4;
+
+/// The header line and, where the tabs fit, their column ranges. The plant's
+/// f0 goes in full when it fits (the brand goes first), else cut with "…";
+/// the parameters and the run state on its right always keep their place.
 fn header_line(app: &App, width: u16) -> (Line<'static>, Vec<(View, u16, u16)>) {
     let p = &app.problem;
+    let name = Span::styled(p.plant.name().to_string(), THEME.value);
     let params = vec![
-        Span::styled(p.plant.name().to_string(), THEME.value),
         Span::styled(" σ=", THEME.header),
         Span::styled(fmt_param(p.sigma), THEME.value),
         Span::styled(" N=", THEME.header),
@@ -314,13 +356,29 @@ fn header_line(app: &App, width: u16) -> (Line<'static>, Vec<(View, u16, u16)>) 
             Span::styled(format!(" {} ", v.title()), style)
         })
         .collect();
-    let base = len(&params) + state.width();
     let w = width as usize;
+    let base = name.width() + len(&params) + state.width();
+    let f0 = one_line(p.plant.f0_source());
+    let full = str_width(" f0 = ") + str_width(&f0);
+    let (with_brand, f0_spans) = if base + full + brand.width() < w {
+        (true, Some((" f0 = ", f0)))
+    } else if base + full <= w {
+        (false, Some((" f0 = ", f0)))
+    } else {
+        let room = w.saturating_sub(base + str_width(" f0="));
+        let short =
+            (room >= MIN_F0_WIDTH.min(str_width(&f0))).then(|| (" f0=", truncate(&f0, room)));
+        (false, short)
+    };
     let mut spans = Vec::new();
-    let with_brand = base + brand.width() < w;
     if with_brand {
         spans.push(brand.clone());
         spans.push(Span::raw(" "));
+    }
+    spans.push(name);
+    if let Some((label, f0)) = f0_spans {
+        spans.push(Span::styled(label, THEME.header));
+        spans.push(Span::styled(f0, THEME.value));
     }
     spans.extend(params);
     spans.push(state);
@@ -356,7 +414,7 @@ fn render_hints(app: &App, area: Rect, buf: &mut Buffer) {
     } else {
         format!("1-{n}")
     };
-    let hints: [(&str, &str); 11] = [
+    let hints: [(&str, &str); 12] = [
         ("?", "help"),
         ("q", "quit"),
         ("space", "pause"),
@@ -368,6 +426,7 @@ fn render_hints(app: &App, area: Rect, buf: &mut Buffer) {
         ("n/N", "horizon"),
         ("-/+", "speed"),
         ("r", "reset"),
+        ("f", "f0"),
     ];
     let mut spans = Vec::new();
     for (k, what) in hints {
@@ -912,14 +971,15 @@ fn render_value_chart(stages: &[crate::controller::StageView], area: Rect, buf: 
 // ------------------------------------------------------------ help and misc
 
 /// Every key, as the help overlay lists it.
-pub const KEYS: [(&str, &str); 17] = [
+pub const KEYS: [(&str, &str); 18] = [
     ("q  Esc  Ctrl-C", "quit (Esc closes help first)"),
     ("?  F1", "show / hide this help"),
     ("Tab  v", "switch view (live / value function)"),
     ("space", "pause / resume"),
     (".", "single step (pauses)"),
     ("1-9, 0", "switch controller 1..10 on / off"),
-    ("p", "switch plant (sine / shifted-sine); resets"),
+    ("p", "switch plant (the built-ins, then yours); resets"),
+    ("f", "edit f0: your own plant 'custom' (Enter runs it)"),
     ("s  S", "noise sigma down / up; resets"),
     ("x  X", "initial state x0 down / up; resets"),
     ("a  A", "control weight a halve / double; resets"),
@@ -985,6 +1045,159 @@ impl Widget for HelpOverlay<'_> {
                     .title_bottom(Line::styled(" ? or Esc closes ", THEME.dim)),
             )
             .render(popup, buf);
+    }
+}
+
+/// Lines the f0 editor gives a message at most (a plant check's message can
+/// be long).
+const EDITOR_MESSAGE_LINES: usize = 6;
+/// What the f0 editor's input line starts with.
+const EDITOR_PROMPT: &str = " f0(x) = ";
+
+/// `text` broken into lines of at most `width` cells: at its newlines, and
+/// between words where a line would be too long (a word longer than a line
+/// is cut).
+fn wrap(text: &str, width: usize) -> Vec<String> {
+    let width = width.max(1);
+    let mut lines = Vec::new();
+    for para in text.lines() {
+        let mut line = String::new();
+        for word in para.split(' ') {
+            let sep = usize::from(!line.is_empty());
+            if !line.is_empty() && str_width(&line) + sep + str_width(word) > width {
+                lines.push(std::mem::take(&mut line));
+            }
+            if !line.is_empty() {
+                line.push(' ');
+            }
+            line.push_str(word);
+            while str_width(&line) > width {
+                let head: String = line.chars().take(width).collect();
+                line = line.chars().skip(width).collect();
+                lines.push(head);
+            }
+        }
+        lines.push(line);
+    }
+    lines
+}
+
+/// The f0 editor's message lines for an inner width: the syntax error, why
+/// Enter was refused, or "ok" and what Enter does.
+fn editor_message(app: &App, ed: &F0Editor, width: usize) -> Vec<Line<'static>> {
+    let styled = |text: &str| -> Vec<Line<'static>> {
+        wrap(text, width.saturating_sub(1))
+            .into_iter()
+            .take(EDITOR_MESSAGE_LINES)
+            .map(|l| Line::styled(format!(" {l}"), THEME.error))
+            .collect()
+    };
+    match &ed.verdict {
+        Verdict::Parses => vec![Line::from(vec![
+            Span::styled(" ok", THEME.ok),
+            Span::styled(
+                format!(
+                    " · Enter runs it as plant custom: σ={}, x0 from {}",
+                    fmt_param(app.problem.sigma),
+                    app.problem.plant.name()
+                ),
+                THEME.dim,
+            ),
+        ])],
+        Verdict::Syntax(e) => styled(&e.message),
+        Verdict::Rejected(m) => styled(m),
+    }
+}
+
+/// Where the f0 editor goes: the bottom rows of the screen, over the hint bar.
+fn editor_area(area: Rect, message_lines: usize) -> Rect {
+    let h = (message_lines as u16 + 4).min(area.height);
+    Rect::new(area.x, area.bottom() - h, area.width, h)
+}
+
+/// The f0 editor (`f`), over the bottom of the screen: the expression with
+/// its cursor (scrolled to keep the cursor in view), a caret line under a
+/// syntax error, and the error, why Enter was refused, or "ok".
+pub struct EditorOverlay<'a>(pub &'a App);
+
+impl Widget for EditorOverlay<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        let app = self.0;
+        let Some(ed) = &app.editor else {
+            return;
+        };
+        let inner_w = area.width.saturating_sub(2) as usize;
+        let message = editor_message(app, ed, inner_w);
+        let r = editor_area(area, message.len());
+        Clear.render(r, buf);
+
+        // The visible window of the text: [offset, offset + room) in
+        // characters, one cell to spare for the cursor after the end.
+        let chars: Vec<char> = ed
+            .text
+            .chars()
+            .map(|c| if c.is_control() { ' ' } else { c })
+            .collect();
+        let n = chars.len();
+        let room = inner_w.saturating_sub(str_width(EDITOR_PROMPT)).max(3);
+        let offset = if n < room {
+            0
+        } else {
+            ed.cursor.saturating_sub(room - 2).min(n + 1 - room)
+        };
+        let mut input = vec![Span::styled(EDITOR_PROMPT, THEME.header)];
+        for rel in 0..room {
+            let i = offset + rel;
+            let more_left = rel == 0 && offset > 0;
+            let more_right = rel == room - 1 && i + 1 < n;
+            let (c, style) = if more_left || more_right {
+                ('…', THEME.dim)
+            } else if i < n {
+                (chars[i], THEME.value)
+            } else {
+                (' ', THEME.popup)
+            };
+            let style = if i == ed.cursor { THEME.cursor } else { style };
+            if i > n && i != ed.cursor {
+                break;
+            }
+            input.push(Span::styled(c.to_string(), style));
+        }
+        let caret = match ed.error_span() {
+            Some((col, w)) => {
+                let lo = col.max(offset);
+                let hi = (col + w).min(offset + room);
+                let spaces = str_width(EDITOR_PROMPT) + lo.saturating_sub(offset);
+                Line::styled(
+                    format!(
+                        "{}{}",
+                        " ".repeat(spaces),
+                        "^".repeat(hi.saturating_sub(lo))
+                    ),
+                    THEME.error,
+                )
+            }
+            None => Line::default(),
+        };
+        let mut lines = vec![Line::from(input), caret];
+        lines.extend(message);
+        Paragraph::new(lines)
+            .style(THEME.popup)
+            .block(
+                Block::new()
+                    .borders(Borders::ALL)
+                    .border_type(BorderType::Rounded)
+                    .border_style(THEME.message)
+                    .title(Line::styled(
+                        " Your own plant: x_{k+1} = f0(x_k) + u_k + w_k ",
+                        THEME.title,
+                    ))
+                    .title_bottom(Line::styled(
+                        " Enter: switch to it · Esc: cancel · ← → Home End: move ",
+                        THEME.dim,
+                    )),
+            )
+            .render(r, buf);
     }
 }
 

@@ -1,0 +1,568 @@
+//! Plants `x_{k+1} = f0(x_k) + u_k + w_k`: the thesis' two, the examples that
+//! ship with mpclab, and the user's own, from an expression or a TOML file.
+//!
+//! A [`Plant`] is cheap to clone (shared, immutable) and carries, besides
+//! `f0`, what the front ends need to run it: the noise levels it offers (the
+//! first is the default), its initial states, optional defaults for a, c and
+//! N, and optional state ranges for the `static` controller's table. Its
+//! identity is its name and the canonical form of `f0`: two plants with the
+//! same name and expression get the same common random numbers in every
+//! command.
+//!
+//! `f0` and its derivatives are exact: the thesis' two plants use
+//! hand-derived formulas (property-tested against finite differences and
+//! against their own expressions), every other plant a compiled expression
+//! with second-order forward-mode automatic differentiation ([`expr`]).
+
+pub mod expr;
+mod file;
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+
+use crate::error::{Error, Result};
+pub use expr::{DomainIssue, Expr, ExprError};
+
+/// `q = 3 pi / 4` of the sine plant (4.1).
+const Q_SINE: f64 = 3.0 * std::f64::consts::FRAC_PI_4;
+
+/// How `f0` is evaluated.
+#[derive(Clone, Debug)]
+enum Drift {
+    /// The thesis' (4.1), hand-derived.
+    Sine,
+    /// The thesis' (4.2), hand-derived.
+    ShiftedSine,
+    /// Any other plant.
+    Expr(Expr),
+}
+
+/// Defaults a plant may give for the cost and the horizon.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlantDefaults {
+    pub a: Option<f64>,
+    pub c: Option<f64>,
+    pub horizon: Option<usize>,
+}
+
+/// Where a plant came from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Origin {
+    /// Compiled into mpclab (`assets/plants/`).
+    Builtin,
+    /// A plant file.
+    File(PathBuf),
+    /// `--f0 'EXPR'` on the command line or the dashboard's editor.
+    Inline,
+}
+
+#[derive(Debug)]
+struct Spec {
+    name: String,
+    description: String,
+    f0_source: String,
+    canonical: String,
+    drift: Drift,
+    sigmas: Vec<f64>,
+    x0: Vec<f64>,
+    defaults: PlantDefaults,
+    /// `(sigma, lo, hi)` sorted by sigma; empty: the static range rule.
+    static_ranges: Vec<(f64, f64, f64)>,
+    origin: Origin,
+    noise_id: u64,
+    identity: u64,
+}
+
+/// A scalar, input-affine plant `f(x, u) = f0(x) + u`.
+#[derive(Clone, Debug)]
+pub struct Plant(Arc<Spec>);
+
+/// The plants compiled into mpclab: name, plant file, native drift.
+const BUILTINS: [(&str, &str, Option<fn() -> Drift>); 5] = [
+    (
+        "sine",
+        include_str!("../../assets/plants/sine.toml"),
+        Some(|| Drift::Sine),
+    ),
+    (
+        "shifted-sine",
+        include_str!("../../assets/plants/shifted-sine.toml"),
+        Some(|| Drift::ShiftedSine),
+    ),
+    (
+        "bistable",
+        include_str!("../../assets/plants/bistable.toml"),
+        None,
+    ),
+    ("hump", include_str!("../../assets/plants/hump.toml"), None),
+    (
+        "nearly-linear",
+        include_str!("../../assets/plants/nearly-linear.toml"),
+        None,
+    ),
+];
+
+/// The noise stream ids of the thesis' plants before plants became data; kept,
+/// so that their common random numbers (and every recorded result) are the
+/// same as they always were. Every other plant hashes its identity.
+const LEGACY_NOISE_IDS: [(&str, u64); 2] = [("sine", 1), ("shifted-sine", 2)];
+
+/// Samples of [`Plant::f0_range`].
+pub const RANGE_SAMPLES: usize = 4097;
+
+/// The inline plant's defaults when `--sigma` or `--x0` are not given.
+pub const INLINE_SIGMA: f64 = 0.2;
+/// The inline plant's initial states when `--x0` is not given: -1, -0.8, ..., 1.
+pub fn inline_x0() -> Vec<f64> {
+    (-5..=5).map(|i| i as f64 / 5.0).collect()
+}
+
+fn builtins() -> &'static [Plant] {
+    static ALL: OnceLock<Vec<Plant>> = OnceLock::new();
+    ALL.get_or_init(|| {
+        BUILTINS
+            .iter()
+            .map(|(name, text, native)| {
+                let def = file::parse(text, &format!("built-in plant '{name}'"))
+                    .unwrap_or_else(|e| panic!("built-in plant {name}: {e}"));
+                let drift = native.map(|f| f());
+                Plant::from_def(def, Origin::Builtin, drift)
+                    .unwrap_or_else(|e| panic!("built-in plant {name}: {e}"))
+            })
+            .collect()
+    })
+}
+
+/// FNV-1a, 64 bit: a stable hash (the same on every machine and build), for
+/// noise stream ids and cache keys.
+pub(crate) fn stable_hash(parts: &[&[u8]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for part in parts {
+        for &b in part.iter() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        // A separator, so ("ab", "c") and ("a", "bc") differ.
+        h ^= 0xff;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+impl Plant {
+    /// The built-in plants, in menu order: the thesis' two, then the examples.
+    pub fn builtins() -> &'static [Plant] {
+        builtins()
+    }
+
+    /// The thesis' sine plant (4.1).
+    pub fn sine() -> Plant {
+        builtins()[0].clone()
+    }
+
+    /// The thesis' shifted-sine plant (4.2).
+    pub fn shifted_sine() -> Plant {
+        builtins()[1].clone()
+    }
+
+    /// The thesis' two plants.
+    pub fn thesis() -> [Plant; 2] {
+        [Plant::sine(), Plant::shifted_sine()]
+    }
+
+    /// A built-in plant by name.
+    pub fn from_name(name: &str) -> Result<Plant> {
+        builtins()
+            .iter()
+            .find(|p| p.name() == name)
+            .cloned()
+            .ok_or_else(|| Error::Unknown {
+                kind: "plant",
+                name: name.to_string(),
+                expected: format!(
+                    "{}, or a path to a .toml plant file",
+                    builtins()
+                        .iter()
+                        .map(|p| p.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            })
+    }
+
+    /// `--plant NAME|FILE`: a built-in name, else a plant file. A word that
+    /// is neither (no such file, no path separator, no `.toml`) is an unknown
+    /// name, and the error lists the known ones.
+    pub fn resolve(arg: &str) -> Result<Plant> {
+        if let Ok(p) = Plant::from_name(arg) {
+            return Ok(p);
+        }
+        let path = Path::new(arg);
+        let looks_like_a_path = arg.contains(std::path::MAIN_SEPARATOR)
+            || arg.contains('/')
+            || arg.ends_with(".toml")
+            || path.exists();
+        if looks_like_a_path {
+            Plant::from_file(path)
+        } else {
+            Plant::from_name(arg)
+        }
+    }
+
+    /// A plant file (format: README, "Your own plant").
+    pub fn from_file(path: &Path) -> Result<Plant> {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            Error::Plant(format!(
+                "cannot read plant file {}: {}",
+                path.display(),
+                match e.kind() {
+                    std::io::ErrorKind::NotFound => "no such file".to_string(),
+                    _ => e.to_string(),
+                }
+            ))
+        })?;
+        let def = file::parse(&text, &format!("plant file {}", path.display()))?;
+        Plant::from_def(def, Origin::File(path.to_path_buf()), None)
+    }
+
+    /// The inline plant `custom` of `--f0 'EXPR'`: noise levels and initial
+    /// states as given, or [`INLINE_SIGMA`] and [`inline_x0`].
+    pub fn inline(f0: &str, sigma: Option<f64>, x0: Option<Vec<f64>>) -> Result<Plant> {
+        let expr = Expr::parse(f0).map_err(|e| Error::Plant(format!("--f0: {}", e.render(f0))))?;
+        let def = file::PlantDef {
+            name: "custom".to_string(),
+            description: String::new(),
+            f0: expr,
+            sigmas: vec![sigma.unwrap_or(INLINE_SIGMA)],
+            x0: x0.unwrap_or_else(inline_x0),
+            defaults: PlantDefaults::default(),
+            static_ranges: Vec::new(),
+        };
+        Plant::from_def(def, Origin::Inline, None)
+    }
+
+    fn from_def(def: file::PlantDef, origin: Origin, native: Option<Drift>) -> Result<Plant> {
+        let canonical = def.f0.canonical();
+        let noise_id = LEGACY_NOISE_IDS
+            .iter()
+            .find(|(n, _)| *n == def.name)
+            .filter(|_| {
+                // Only the real thesis plant keeps its legacy stream: same
+                // name and the same expression as the built-in.
+                BUILTINS
+                    .iter()
+                    .find(|(n, _, _)| *n == def.name)
+                    .and_then(|(_, text, _)| file::parse(text, "built-in").ok())
+                    .is_some_and(|b| b.f0.canonical() == canonical)
+            })
+            .map(|&(_, id)| id)
+            .unwrap_or_else(|| stable_hash(&[def.name.as_bytes(), canonical.as_bytes()]));
+        let mut key = format!("{}\n{canonical}\n", def.name);
+        for s in &def.sigmas {
+            key.push_str(&format!("{:016x} ", s.to_bits()));
+        }
+        key.push('\n');
+        for x in &def.x0 {
+            key.push_str(&format!("{:016x} ", x.to_bits()));
+        }
+        key.push('\n');
+        for (s, lo, hi) in &def.static_ranges {
+            key.push_str(&format!(
+                "{:016x} {:016x} {:016x} ",
+                s.to_bits(),
+                lo.to_bits(),
+                hi.to_bits()
+            ));
+        }
+        let identity = stable_hash(&[key.as_bytes()]);
+        let f0_source = def.f0.source().to_string();
+        let drift = native.unwrap_or(Drift::Expr(def.f0));
+        Ok(Plant(Arc::new(Spec {
+            name: def.name,
+            description: def.description,
+            f0_source,
+            canonical,
+            drift,
+            sigmas: def.sigmas,
+            x0: def.x0,
+            defaults: def.defaults,
+            static_ranges: def.static_ranges,
+            origin,
+            noise_id,
+            identity,
+        })))
+    }
+
+    /// The name used on the command line, in the TUI and in reports.
+    pub fn name(&self) -> &str {
+        &self.0.name
+    }
+
+    /// One line on what the plant shows (may be empty).
+    pub fn description(&self) -> &str {
+        &self.0.description
+    }
+
+    /// `f0` as written.
+    pub fn f0_source(&self) -> &str {
+        &self.0.f0_source
+    }
+
+    /// `f0` in canonical form (the plant's identity, with its name).
+    pub fn f0_canonical(&self) -> &str {
+        &self.0.canonical
+    }
+
+    /// Where the plant came from.
+    pub fn origin(&self) -> &Origin {
+        &self.0.origin
+    }
+
+    /// The key of the plant's common random numbers: the same for the same
+    /// name and expression.
+    pub fn noise_id(&self) -> u64 {
+        self.0.noise_id
+    }
+
+    /// A hash of everything that defines the plant (for caches).
+    pub fn identity(&self) -> u64 {
+        self.0.identity
+    }
+
+    /// Defaults for a, c and N the plant gives, if any.
+    pub fn defaults(&self) -> PlantDefaults {
+        self.0.defaults
+    }
+
+    /// State ranges for the `static` table given by the plant, `(sigma, lo,
+    /// hi)` sorted by sigma (empty: the range rule applies).
+    pub fn static_ranges(&self) -> &[(f64, f64, f64)] {
+        &self.0.static_ranges
+    }
+
+    /// The drift `f0(x)`.
+    #[inline]
+    pub fn f0(&self, x: f64) -> f64 {
+        match &self.0.drift {
+            Drift::Sine => (Q_SINE * x).sin(),
+            Drift::ShiftedSine => {
+                std::f64::consts::SQRT_2 * (x + std::f64::consts::FRAC_PI_4).sin() + 0.5 * x - 1.0
+            }
+            Drift::Expr(e) => e.eval(x),
+        }
+    }
+
+    /// `(f0(x), f0'(x), f0''(x))`, exact. One `sin_cos` call for the thesis' plants.
+    #[inline]
+    pub fn f0_derivs(&self, x: f64) -> (f64, f64, f64) {
+        match &self.0.drift {
+            Drift::Sine => {
+                let (s, c) = (Q_SINE * x).sin_cos();
+                (s, Q_SINE * c, -Q_SINE * Q_SINE * s)
+            }
+            Drift::ShiftedSine => {
+                let (s, c) = (x + std::f64::consts::FRAC_PI_4).sin_cos();
+                let r = std::f64::consts::SQRT_2;
+                (r * s + 0.5 * x - 1.0, r * c + 0.5, -r * s)
+            }
+            Drift::Expr(e) => e.eval_derivs(x),
+        }
+    }
+
+    /// The plant `f(x, u) = f0(x) + u` (noise-free part of (2.1)).
+    #[inline]
+    pub fn f(&self, x: f64, u: f64) -> f64 {
+        self.f0(x) + u
+    }
+
+    /// The plant's initial states (the thesis' `X_1`, `X_2` for its plants).
+    pub fn x0_grid(&self) -> Vec<f64> {
+        self.0.x0.clone()
+    }
+
+    /// The noise levels the plant offers, as given (the first is the default).
+    pub fn sigmas(&self) -> &[f64] {
+        &self.0.sigmas
+    }
+
+    /// The noise levels in increasing order (the thesis' `S_1`, `S_2`).
+    pub fn sigma_sweep(&self) -> Vec<f64> {
+        let mut s = self.0.sigmas.clone();
+        s.sort_by(f64::total_cmp);
+        s.dedup();
+        s
+    }
+
+    /// The default noise level: the first the plant lists.
+    pub fn default_sigma(&self) -> f64 {
+        self.0.sigmas[0]
+    }
+
+    /// The range of `f0` over `[lo, hi]`, sampled at [`RANGE_SAMPLES`] evenly
+    /// spaced points and widened on both sides by the largest sampled `|f0'|`
+    /// times half the spacing, so that a maximum between two samples is
+    /// covered as long as the slope changes little within a spacing (for the
+    /// thesis' plants at the widths used here the widening exceeds the
+    /// sampling error by orders of magnitude).
+    pub fn f0_range(&self, lo: f64, hi: f64) -> (f64, f64) {
+        let n = RANGE_SAMPLES;
+        let h = (hi - lo) / (n - 1) as f64;
+        let (mut min, mut max, mut slope) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+        for i in 0..n {
+            let (f, d1, _) = self.f0_derivs(lo + h * i as f64);
+            min = min.min(f);
+            max = max.max(f);
+            slope = slope.max(d1.abs());
+        }
+        let pad = 0.5 * slope * h;
+        (min - pad, max + pad)
+    }
+
+    /// Checks that `f0` is finite and twice differentiable on `[lo, hi]`
+    /// (a sampling check; see [`Expr::check_on`]). The thesis' plants are
+    /// smooth everywhere.
+    pub fn check_on(&self, lo: f64, hi: f64) -> Result<()> {
+        match &self.0.drift {
+            Drift::Expr(e) => e.check_on(lo, hi).map_err(|issue| {
+                Error::Plant(format!(
+                    "plant '{}': f0 = {} {issue} (the controllers need f0 finite and \
+                     twice differentiable where the states go, here [{lo}, {hi}])",
+                    self.name(),
+                    self.f0_source()
+                ))
+            }),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl PartialEq for Plant {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0) || self.0.identity == other.0.identity
+    }
+}
+
+impl Eq for Plant {}
+
+impl std::hash::Hash for Plant {
+    fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
+        self.0.identity.hash(state);
+    }
+}
+
+impl std::fmt::Display for Plant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Plant {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Plant::resolve(s)
+    }
+}
+
+impl serde::Serialize for Plant {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn derivatives_match_finite_differences(x in -25.0f64..25.0) {
+            for plant in Plant::builtins() {
+                let (f, d1, d2) = plant.f0_derivs(x);
+                prop_assert!((f - plant.f0(x)).abs() < 1e-14 * (1.0 + f.abs()));
+                let h = 1e-5;
+                let fd1 = (plant.f0(x + h) - plant.f0(x - h)) / (2.0 * h);
+                let fd2 = (plant.f0(x + h) - 2.0 * plant.f0(x) + plant.f0(x - h)) / (h * h);
+                let scale = 1.0 + f.abs();
+                prop_assert!((d1 - fd1).abs() < 1e-7 * scale, "{plant} f' at {x}: {d1} vs {fd1}");
+                prop_assert!((d2 - fd2).abs() < 1e-3 * scale, "{plant} f'' at {x}: {d2} vs {fd2}");
+            }
+        }
+
+        #[test]
+        fn the_native_thesis_plants_equal_their_expressions(x in -25.0f64..25.0) {
+            for (name, text, _) in BUILTINS.iter().take(2) {
+                let def = file::parse(text, name).unwrap();
+                let native = Plant::from_name(name).unwrap().f0_derivs(x);
+                let e = def.f0.eval_derivs(x);
+                prop_assert!((native.0 - e.0).abs() <= 4e-16 * (1.0 + e.0.abs()), "{name} f0 at {x}");
+                prop_assert!((native.1 - e.1).abs() <= 4e-16 * (1.0 + e.1.abs()), "{name} f' at {x}");
+                prop_assert!((native.2 - e.2).abs() <= 4e-16 * (1.0 + e.2.abs()), "{name} f'' at {x}");
+            }
+        }
+    }
+
+    #[test]
+    fn names_round_trip_and_unknown_lists_the_known() {
+        for p in Plant::builtins() {
+            assert_eq!(&Plant::from_name(p.name()).unwrap(), p);
+        }
+        let err = Plant::resolve("cosine").unwrap_err().to_string();
+        for known in [
+            "sine",
+            "shifted-sine",
+            "bistable",
+            "hump",
+            "nearly-linear",
+            ".toml",
+        ] {
+            assert!(err.contains(known), "{err}");
+        }
+        assert!(err.contains("cosine"), "{err}");
+    }
+
+    #[test]
+    fn grids_are_the_thesis_grids() {
+        let g = Plant::sine().x0_grid();
+        assert_eq!(g.len(), 11);
+        assert_eq!(g, (-5..=5).map(|i| i as f64 / 5.0).collect::<Vec<_>>());
+        let g = Plant::shifted_sine().x0_grid();
+        assert_eq!(g, (-5..=5).map(|i| i as f64 * 2.0).collect::<Vec<_>>());
+        assert_eq!(Plant::sine().sigma_sweep(), vec![0.1, 0.2, 0.3]);
+        assert_eq!(Plant::shifted_sine().sigma_sweep(), vec![1.0, 3.0, 5.0]);
+        assert_eq!(Plant::sine().default_sigma(), 0.2);
+        assert_eq!(Plant::shifted_sine().default_sigma(), 3.0);
+    }
+
+    #[test]
+    fn from_to_step_grids_are_the_decimals() {
+        let g = Plant::from_name("bistable").unwrap().x0_grid();
+        assert_eq!(g.len(), 11);
+        assert_eq!(g[0], -3.0);
+        assert_eq!(g[1], -2.4);
+        assert_eq!(g[4], -0.6);
+        assert_eq!(g[5], 0.0);
+        assert_eq!(g[10], 3.0);
+    }
+
+    #[test]
+    fn thesis_plants_keep_their_noise_streams_and_others_hash() {
+        assert_eq!(Plant::sine().noise_id(), 1);
+        assert_eq!(Plant::shifted_sine().noise_id(), 2);
+        let same = Plant::inline("sin(3*pi/4*x)", None, None).unwrap();
+        assert_ne!(same.noise_id(), 1, "another name is another plant");
+        let a = Plant::inline("x/2", None, None).unwrap();
+        let b = Plant::inline("x / 2", Some(0.5), None).unwrap();
+        assert_eq!(a.noise_id(), b.noise_id(), "same name and expression");
+        assert_ne!(a.identity(), b.identity(), "but other noise levels");
+        let c = Plant::inline("x/3", None, None).unwrap();
+        assert_ne!(a.noise_id(), c.noise_id());
+    }
+
+    #[test]
+    fn shifted_sine_has_its_equilibrium_at_zero() {
+        // c = 0 is an (unstable) equilibrium of both plants for u = 0 (Section 4.2).
+        assert!(Plant::shifted_sine().f0(0.0).abs() < 1e-15);
+        assert_eq!(Plant::sine().f0(0.0), 0.0);
+    }
+}
