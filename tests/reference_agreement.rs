@@ -1,15 +1,18 @@
 //! Agreement between the Rust controllers (`mpclab control ... --json`) and the
 //! independent Python reference `tests/reference/mpc_ref.py` (numpy + scipy),
-//! which was written from SPEC.md and the thesis, not from the Rust sources.
+//! which was written from the thesis and the algorithm descriptions, not from
+//! the Rust sources.
 //!
-//! One Python process per (plant, sigma, controller) over the thesis x0 grid
-//! (sine: -1, -0.8, ..., 1 at sigma 0.1, 0.2, 0.3; shifted-sine: -10, -8, ..., 10
-//! at sigma 1, 3, 5), one `mpclab` call per x0.  The Python process runs while
-//! the Rust calls are made.
+//! The reference's outputs are stored in `tests/reference/data/control-*.json`
+//! (inputs in `tests/reference/cases.json`), so these tests need no Python.
+//! `.ci/run` regenerates the files with pinned numpy/scipy and fails when they
+//! drift from the stored ones; after a deliberate change to the reference,
+//! regenerate them with `python3 tests/reference/mpc_ref.py generate` (in an
+//! environment with `tests/reference/requirements.txt`).
 //!
-//! Requires `python3` with numpy and scipy (`pip install numpy scipy`; CI
-//! installs them).  Without them these tests FAIL, they never pass silently.
-//! `MPCLAB_PYTHON` overrides the interpreter.
+//! Cases: the thesis x0 grid (sine: -1, -0.8, ..., 1 at sigma 0.1, 0.2, 0.3;
+//! shifted-sine: -10, -8, ..., 10 at sigma 1, 3, 5), one `mpclab` call per x0.
+//! Each test checks that the stored file covers exactly these states.
 //!
 //! Tolerances and why:
 //! * init: 1e-6 on u, on every entry of U and (relative) on the value (4.6).
@@ -50,10 +53,8 @@
 //!   choice may be any of them (reported as a note).
 
 use serde_json::Value;
-use std::io::Read;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
+use std::process::Command;
 
 const SINE_SIGMAS: [&str; 3] = ["0.1", "0.2", "0.3"];
 const SHIFTED_SIGMAS: [&str; 3] = ["1", "3", "5"];
@@ -96,100 +97,57 @@ fn manifest_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn python() -> String {
-    std::env::var("MPCLAB_PYTHON").unwrap_or_else(|_| "python3".to_string())
-}
-
-/// Fails (panics) with a clear message when python3/numpy/scipy is missing.
-fn require_python() {
-    static CHECK: OnceLock<Result<(), String>> = OnceLock::new();
-    let r = CHECK.get_or_init(|| {
-        let py = python();
-        match Command::new(&py)
-            .args([
-                "-c",
-                "import numpy, scipy; print(numpy.__version__, scipy.__version__)",
-            ])
-            .output()
-        {
-            Err(e) => Err(format!("cannot run `{py}`: {e}")),
-            Ok(o) if !o.status.success() => Err(format!(
-                "`{py}` cannot import numpy/scipy: {}",
-                String::from_utf8_lossy(&o.stderr).trim()
-            )),
-            Ok(_) => Ok(()),
-        }
-    });
-    if let Err(msg) = r {
-        panic!(
-            "reference_agreement needs Python 3 with numpy and scipy: {msg}\n\
-             Install them with `pip install numpy scipy` (CI does), or point \
-             MPCLAB_PYTHON at an interpreter that has them. This test never \
-             passes without the reference."
-        );
-    }
-}
-
-/// Starts the Python reference for all `xs` of one (plant, sigma, controller).
-fn spawn_reference(plant: &str, sigma: &str, controller: &str, xs: &[String]) -> Child {
-    require_python();
-    let script = manifest_dir()
+/// The stored reference outputs of one controller:
+/// `tests/reference/data/control-<controller>.json`, one case per
+/// (plant, sigma) with the reference's result at every x.
+fn stored_reference(controller: &str) -> Vec<Value> {
+    let path = manifest_dir()
         .join("tests")
         .join("reference")
-        .join("mpc_ref.py");
-    Command::new(python())
-        .arg(&script)
-        .args([
-            "control",
-            "--plant",
-            plant,
-            "--sigma",
-            sigma,
-            "--controller",
-            controller,
-        ])
-        .arg(format!("--x={}", xs.join(",")))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| {
-            panic!(
-                "cannot start the Python reference {}: {e}",
-                script.display()
-            )
-        })
+        .join("data")
+        .join(format!("control-{controller}.json"));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+        panic!(
+            "cannot read the stored reference outputs {}: {e}\n\
+             (regenerate them with `python3 tests/reference/mpc_ref.py generate`)",
+            path.display()
+        )
+    });
+    let doc: Value = serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("{} is not JSON: {e}", path.display()));
+    doc["cases"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{}: no `cases` list", path.display()))
+        .clone()
 }
 
-fn collect_reference(mut child: Child, what: &str, n: usize) -> Vec<Value> {
-    let mut out = String::new();
-    let mut err = String::new();
-    child
-        .stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut out)
-        .unwrap();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    let status = child.wait().unwrap();
-    assert!(
-        status.success(),
-        "Python reference failed for {what}:\n{err}"
+/// The reference's results for one (plant, sigma) of `stored`, checked to
+/// cover exactly the states `xs` (so a stored file cannot silently shrink
+/// what is compared).
+fn reference_results(stored: &[Value], plant: &str, sigma: &str, xs: &[String]) -> Vec<Value> {
+    let what = format!("{plant} sigma={sigma}");
+    let case = stored
+        .iter()
+        .find(|c| c["plant"] == plant && c["sigma"] == sigma)
+        .unwrap_or_else(|| panic!("the stored reference has no case {what}"));
+    let stored_xs: Vec<&str> = case["x"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{what}: no `x` list"))
+        .iter()
+        .map(|x| x.as_str().expect("x as text"))
+        .collect();
+    assert_eq!(
+        stored_xs, xs,
+        "{what}: the stored reference covers other states than the test"
     );
-    let doc: Value = serde_json::from_str(out.trim())
-        .unwrap_or_else(|e| panic!("Python reference output for {what} is not JSON ({e}):\n{out}"));
-    let res = doc["results"]
+    let res = case["results"]
         .as_array()
         .unwrap_or_else(|| panic!("no results for {what}"))
         .clone();
     assert_eq!(
         res.len(),
-        n,
-        "Python reference returned {} results for {what}",
+        xs.len(),
+        "the stored reference has {} results for {what}",
         res.len()
     );
     res
@@ -301,15 +259,14 @@ fn compare_family(
     mut check: impl FnMut(&mut Report, &str, &Value, &Value),
 ) {
     let mut rep = Report::default();
+    let stored = stored_reference(controller);
     for (plant, sigma) in configs() {
         let xs = points(plant);
-        let child = spawn_reference(plant, sigma, controller, &xs);
+        let reference = reference_results(&stored, plant, sigma, &xs);
         let rust: Vec<Value> = xs
             .iter()
             .map(|x| rust_control(plant, sigma, controller, x))
             .collect();
-        let what = format!("{controller} {plant} sigma={sigma}");
-        let reference = collect_reference(child, &what, xs.len());
         for ((x, r), p) in xs.iter().zip(&rust).zip(&reference) {
             let ctx = format!("{controller} {plant} s={sigma} x0={x}");
             let xr = num(r, "x", &ctx);

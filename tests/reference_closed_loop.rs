@@ -1,86 +1,106 @@
-//! Closed-loop run costs on the common noise agree with the independent
-//! Python reference (`tests/reference/mpc_ref.py run`) for init and static:
+//! Closed-loop run costs on a fixed noise sequence agree with the independent
+//! Python reference (`tests/reference/mpc_ref.py`) for init, static and opt:
 //! the same noise sequence, the same x0, the same 10-step cost. This is a
 //! per-run check, stronger than means agreeing within standard errors.
-
-use std::process::Command;
+//!
+//! The inputs (noise sequences) are in `tests/reference/cases.json`, the
+//! reference's costs in `tests/reference/data/closed_loop.json`; see
+//! `tests/reference_agreement.rs` for how they are regenerated and checked.
 
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Plant, Problem};
-use mpclab::sim::{closed_loop, noise, DEFAULT_STEPS};
+use mpclab::sim::{closed_loop, DEFAULT_STEPS};
+use serde_json::Value;
 
-fn reference_cost(plant: Plant, sigma: f64, controller: &str, x0: f64, w: &[f64]) -> f64 {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/reference/mpc_ref.py");
-    let list: Vec<String> = w.iter().map(|v| format!("{v:e}")).collect();
-    let py = std::env::var("MPCLAB_PYTHON").unwrap_or_else(|_| "python3".into());
-    let out = Command::new(&py)
-        .arg(script)
-        .arg("run")
-        .args(["--plant", plant.name(), "--controller", controller])
-        .arg(format!("--sigma={sigma}"))
-        .arg(format!("--x0={x0}"))
-        .arg(format!("--noise={}", list.join(",")))
-        .output()
-        .unwrap_or_else(|e| {
-            panic!("cannot run {py} (needs numpy and scipy: pip install numpy scipy): {e}")
-        });
-    assert!(
-        out.status.success(),
-        "reference failed (pip install numpy scipy if they are missing): {}",
-        String::from_utf8_lossy(&out.stderr)
+/// One stored run: (plant, sigma, controller, x0, run index, noise, reference cost).
+struct StoredRun {
+    plant: Plant,
+    sigma: f64,
+    controller: ControllerKind,
+    x0: f64,
+    run: u64,
+    noise: Vec<f64>,
+    cost: f64,
+}
+
+fn stored_runs() -> Vec<StoredRun> {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/reference/data/closed_loop.json"
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    v["cost"].as_f64().expect("cost in the reference's output")
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("cannot read the stored reference runs {path}: {e}"));
+    let doc: Value = serde_json::from_str(&text).expect("closed_loop.json is JSON");
+    doc["runs"]
+        .as_array()
+        .expect("a `runs` list")
+        .iter()
+        .map(|r| StoredRun {
+            plant: r["plant"].as_str().unwrap().parse().unwrap(),
+            sigma: r["sigma"].as_str().unwrap().parse().unwrap(),
+            controller: r["controller"].as_str().unwrap().parse().unwrap(),
+            x0: r["x0"].as_f64().unwrap(),
+            run: r["run"].as_u64().unwrap(),
+            noise: r["noise"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|w| w.as_f64().unwrap())
+                .collect(),
+            cost: r["cost"].as_f64().unwrap(),
+        })
+        .collect()
 }
 
 #[test]
 fn init_static_and_opt_run_costs_match_the_reference() {
-    let cases = [
-        (Plant::Sine, 0.3, [-1.0, 0.4]),
-        (Plant::ShiftedSine, 3.0, [-10.0, 6.0]),
-    ];
-    let mut rows = Vec::new();
-    for (plant, sigma, x0s) in cases {
-        let problem = Problem::thesis(plant, sigma).unwrap();
-        for kind in [
-            ControllerKind::Init,
-            ControllerKind::Static,
-            ControllerKind::Opt,
-        ] {
-            let mut c = kind.build(&problem);
-            for (i, &x0) in x0s.iter().enumerate() {
-                for run in 0..2u64 {
-                    let mut w = [0.0; DEFAULT_STEPS];
-                    noise::fill(7, plant, sigma, i, run, &mut w);
-                    let ours = closed_loop(c.as_mut(), x0, &w).unwrap().cost;
-                    let theirs = reference_cost(plant, sigma, kind.name(), x0, &w);
-                    rows.push((plant, sigma, kind, x0, run, ours, theirs));
-                }
-            }
+    let runs = stored_runs();
+    // What the stored file must cover: 2 cases x 3 controllers x 2 x0 x 2 runs.
+    assert_eq!(runs.len(), 24, "the stored reference lost runs");
+    for kind in [
+        ControllerKind::Init,
+        ControllerKind::Static,
+        ControllerKind::Opt,
+    ] {
+        for plant in Plant::ALL {
+            let n = runs
+                .iter()
+                .filter(|r| r.controller == kind && r.plant == plant)
+                .count();
+            assert_eq!(n, 4, "{kind} on {plant}: {n} stored runs, expected 4");
         }
+    }
+    let mut rows = Vec::new();
+    for r in &runs {
+        assert_eq!(r.noise.len(), DEFAULT_STEPS, "a run is {DEFAULT_STEPS} steps");
+        let problem = Problem::thesis(r.plant, r.sigma).unwrap();
+        let mut c = r.controller.build(&problem);
+        let ours = closed_loop(c.as_mut(), r.x0, &r.noise).unwrap().cost;
+        rows.push((r, ours));
     }
     // init and static compute the same thing as the reference (1e-6); opt's
     // reference discretises differently, its controls agree to ~1e-5 (see
     // tests/reference_agreement.rs), so its run costs get 1e-5.
     let tol = |k: ControllerKind| if k == ControllerKind::Opt { 1e-5 } else { 1e-6 };
-    for r in &rows {
+    let rel = |r: &StoredRun, ours: f64| (ours - r.cost).abs() / r.cost.abs().max(1.0);
+    for (r, ours) in &rows {
         println!(
             "{}/{} {} x0={} run {}: relative difference {:.2e}",
-            r.0,
-            r.1,
-            r.2,
-            r.3,
-            r.4,
-            (r.5 - r.6).abs() / r.6.abs().max(1.0)
+            r.plant,
+            r.sigma,
+            r.controller,
+            r.x0,
+            r.run,
+            rel(r, *ours)
         );
     }
     let bad: Vec<String> = rows
         .iter()
-        .filter(|r| (r.5 - r.6).abs() > tol(r.2) * r.6.abs().max(1.0))
-        .map(|r| {
+        .filter(|(r, ours)| rel(r, *ours) > tol(r.controller))
+        .map(|(r, ours)| {
             format!(
                 "{}/{} {} x0={} run {}: rust {} reference {}",
-                r.0, r.1, r.2, r.3, r.4, r.5, r.6
+                r.plant, r.sigma, r.controller, r.x0, r.run, ours, r.cost
             )
         })
         .collect();

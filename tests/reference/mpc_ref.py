@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Independent Python reference implementation of the mpclab controllers.
 
-Written from /work/shared/SPEC.md (sections 1, 2 and 6) and the thesis
+Written from the thesis' algorithm descriptions
 ("An Online-Computation Approach to Optimal Finite-Horizon State-Feedback
 Control of Nonlinear Stochastic Systems", 2006; Algorithms 2, 3, 4, 7, 8,
 Appendix C, D, F), NOT from the Rust sources.  Where the thesis has a
@@ -20,19 +20,30 @@ does it that way, so that it is an independent check of the fast Rust code:
   expectation by trapezoidal convolution and a grid scan + parabola for the
   minimum, instead of splines, the erf closed form and exact piecewise minima.
 
-Usage (one JSON document on stdout):
+Usage (control and run: one JSON document on stdout):
 
-  mpc_ref.py control --plant P --sigma S --controller C --x X1,X2,...
-                     [--a 2] [--c 0] [--horizon 5]
-  mpc_ref.py run --plant P --sigma S --controller C --x0 X
+  mpc_ref.py control (--plant P | --f0 EXPR) --sigma S --controller C
+                     --x X1,X2,... [--a 2] [--c 0] [--horizon 5]
+  mpc_ref.py run (--plant P | --f0 EXPR) --sigma S --controller C --x0 X
                  --noise w0,...,w_{T-1} [--a] [--c] [--horizon]
+  mpc_ref.py generate [--cases tests/reference/cases.json]
+                      [--out tests/reference/data] [--jobs NCPU]
 
-Controllers: init, spline, spline-ut, spline-ut-scaled, dp11, dp202, static, opt.
+Plants: sine (f0 = sin(3 pi x / 4)), shifted-sine (f0 = sqrt 2 sin(x + pi/4)
++ x/2 - 1), or --f0 EXPR, a plant given by an expression in x (its name is
+then `custom`): numbers, x, pi, e, + - * / ^ (right-associative, binds
+tighter than unary minus: -x^2 = -(x^2)), unary minus, parentheses and sin
+cos tan exp ln log (= ln) sqrt tanh sinh cosh atan asin acos abs; parsed
+and differentiated with sympy (parse_f0).  cases.json gives such plants as
+"f0": EXPR with a "plant" name as a label.
 
-Conventions (SPEC section 1): f(x,u) = f0(x) + u, g = 1/2((x-c)^2 + a u^2),
+Controllers: init, spline, spline-ut, spline-ut-scaled, dp11, dp202, static, opt;
+on a plant by expression not static and not the spline family.
+
+Conventions: f(x,u) = f0(x) + u, g = 1/2((x-c)^2 + a u^2),
 gN = 1/2 (x-c)^2, w ~ N(0, sigma^2).
 
-Readings taken where SPEC/thesis leave room (also noted at the code):
+Readings taken where the thesis leaves room (also noted at the code):
 * init: gamma_i = i/100 exactly; ||.|| is the 2-norm; a Newton step "fails"
   after 20 iterations without ||F|| < 1e-8, on a non-finite iterate or a
   singular R.  `fallbacks` = halvings + global_fallbacks (both are also given
@@ -41,8 +52,8 @@ Readings taken where SPEC/thesis leave room (also noted at the code):
 * value (4.6): the Hessian recursion uses (3.24) with H_uu = a inside the
   inverse (the printed (3.21) drops it).
 * G_k^init: on an exact distance tie the first (lowest) index of P_k is the
-  one replaced.  E_j integrates over [min G_{k+1}^ext, max G_{k+1}^ext] (SPEC;
-  the thesis' F.2.3 writes G_k^ext).
+  one replaced.  E_j integrates over [min G_{k+1}^ext, max G_{k+1}^ext] (read
+  so here; the thesis' F.2.3 writes G_k^ext).
 * dp11: ties -> first minimum (smallest u).  dp202: candidate successors are
   the stage-(k+1) points inside [min, max] of G_{k+1}^init INCLUSIVE with a
   1e-9-spacing tolerance (at stage 1 two points lie exactly on the bounds);
@@ -52,16 +63,34 @@ Readings taken where SPEC/thesis leave room (also noted at the code):
 * Discrete controllers also report `margin` (relative gap to the best other
   control) and `near_ties` (all controls within 1e-9 relative of the
   minimum); the spline family reports `local_minima` of the final V-spline.
+* opt reports `clamped` (the minimiser at the measured state on the border
+  of the successor range) and `clamped_in_build` (the same over all grid
+  states of stages 1..N-1).
+* Plants by expression: numbers are exact rationals for sympy (0.9 -> 9/10,
+  evaluated as the double nearest 0.9); ln = log = the natural logarithm;
+  abs' = sign, abs'' = 0 (the Dirac term dropped).  The ranges that the
+  thesis plants get from hand-derived bounds come from f0 itself, its range
+  over an interval by 20001 samples:
+  - opt's grid is I +- 10 sigma with I an interval holding c +- (1 + 2 sigma)
+    and the case's measured states, into which f0 maps the whole grid
+    with 1 + 2 sigma to spare (invariant_interval; an unbounded or
+    expanding f0 is refused).  So on such a plant opt's grid, and its
+    results at the 1e-6 level, depend on the x0 values a case lists;
+  - the DP grid of init's global minimiser is the thesis plants' hull,
+    enlarged N times by f0's range +- 1 (reach_hull).
 """
 
 import argparse
 import bisect
 import json
 import math
+import os
+import re
 import sys
 import warnings
 
 import numpy as np
+import scipy
 from scipy import integrate, optimize, stats
 from scipy.interpolate import CubicSpline
 from scipy.linalg import solve_triangular
@@ -75,43 +104,172 @@ SQRT2 = math.sqrt(2.0)
 
 
 class Plant:
-    """f0 and its first two derivatives; works on floats and numpy arrays."""
+    """f0 and its first two derivatives; works on floats and numpy arrays.
 
-    def __init__(self, name):
-        if name not in ("sine", "shifted-sine"):
-            raise SystemExit(f"unknown plant {name!r}")
+    Either one of the thesis' plants by name (`sine`, `shifted-sine`, hand
+    coded below) or, with `f0` given, a plant by expression (see parse_f0);
+    `name` is then only a label (`custom` on the command line)."""
+
+    def __init__(self, name, f0=None):
         self.name = name
+        self.expr = None
+        if f0 is None:
+            if name not in ("sine", "shifted-sine"):
+                raise SystemExit(f"unknown plant {name!r} (sine, shifted-sine, or give --f0 EXPR)")
+            return
+        self.expr = str(f0)
+        self.sym, self._vec, self._sca = parse_f0(self.expr)
+
+    @property
+    def custom(self):
+        return self.expr is not None
+
+    def _vec_eval(self, i, x):
+        # the numpy version, also the slow path of the scalar one: float arrays
+        # so that x^(3/2) at x < 0 is nan (not complex), 1/0 is inf (no raise)
+        xa = np.asarray(x, dtype=float)
+        with np.errstate(all="ignore"):
+            r = np.asarray(self._vec[i](xa), dtype=float)
+        if r.shape != xa.shape:  # a constant derivative comes back as a scalar
+            r = np.full(xa.shape, r, dtype=float)
+        return r[()] if r.ndim == 0 else r
+
+    def _sca_eval(self, i, x):
+        x = float(x)
+        try:
+            r = self._sca[i](x)
+        except (ValueError, OverflowError, ZeroDivisionError):
+            r = None  # math raises where numpy returns nan / inf
+        if type(r) is not float:  # also complex from a float ** fraction
+            r = float(self._vec_eval(i, x))
+        return r
 
     def f0(self, x):
+        if self.expr is not None:
+            return self._vec_eval(0, x)
         if self.name == "sine":
             return np.sin(Q_SINE * x)
         return SQRT2 * np.sin(x + math.pi / 4.0) + x / 2.0 - 1.0
 
     def df0(self, x):
+        if self.expr is not None:
+            return self._vec_eval(1, x)
         if self.name == "sine":
             return Q_SINE * np.cos(Q_SINE * x)
         return SQRT2 * np.cos(x + math.pi / 4.0) + 0.5
 
     def d2f0(self, x):
+        if self.expr is not None:
+            return self._vec_eval(2, x)
         if self.name == "sine":
             return -Q_SINE * Q_SINE * np.sin(Q_SINE * x)
         return -SQRT2 * np.sin(x + math.pi / 4.0)
 
     # scalar fast paths (math instead of numpy) for the Newton loop
     def f0_s(self, x):
+        if self.expr is not None:
+            return self._sca_eval(0, x)
         if self.name == "sine":
             return math.sin(Q_SINE * x)
         return SQRT2 * math.sin(x + math.pi / 4.0) + x / 2.0 - 1.0
 
     def df0_s(self, x):
+        if self.expr is not None:
+            return self._sca_eval(1, x)
         if self.name == "sine":
             return Q_SINE * math.cos(Q_SINE * x)
         return SQRT2 * math.cos(x + math.pi / 4.0) + 0.5
 
 
+# The expression language of user-defined plants: numbers (decimal, optional
+# exponent), x, pi, e, + - * / ^, unary minus, parentheses and the unary
+# functions below.  ^ is right-associative and binds tighter than unary minus
+# (-x^2 = -(x^2), 2^-x = 2^(-x)): exactly Python's **, so after checking every
+# token the text is evaluated as Python with sympy objects bound to the names.
+F0_FUNCTIONS = ("sin", "cos", "tan", "exp", "ln", "log", "sqrt", "tanh", "sinh",
+                "cosh", "atan", "asin", "acos", "abs")
+_F0_TOKEN = re.compile(r"\s*(?:(\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?)"
+                       r"|([A-Za-z_][A-Za-z0-9_]*)|(\^|[-+*/()])|(\S))")
+
+
+def parse_f0(text):
+    """f0 given as text -> (sympy expression, [f0, f0', f0''] vectorised with
+    numpy, [f0, f0', f0''] on floats with math).
+
+    Numbers become exact rationals (0.9 -> 9/10), so the derivatives are
+    exact; the printed code evaluates 9/10 as the double nearest 0.9.  ln and
+    log are the natural logarithm, abs is |.| with |.|' = sign and |.|'' = 0
+    (the Dirac term dropped: f0'' is used away from kinks only).  Anything
+    outside the language (other names, commas, **, unary plus, implicit
+    products such as 2x) is rejected, as is an expression that is not real
+    and finite as written (1/0, sqrt(-1))."""
+    try:
+        import sympy as sp
+    except ImportError:
+        raise SystemExit("plants by expression need sympy (tests/reference/requirements.txt)")
+    X = sp.Symbol("x", real=True)
+    names = {"x": X, "pi": sp.pi, "e": sp.E, "sin": sp.sin, "cos": sp.cos,
+             "tan": sp.tan, "exp": sp.exp, "ln": sp.log, "log": sp.log,
+             "sqrt": sp.sqrt, "tanh": sp.tanh, "sinh": sp.sinh, "cosh": sp.cosh,
+             "atan": sp.atan, "asin": sp.asin, "acos": sp.acos, "abs": sp.Abs}
+
+    def bad(why):
+        return SystemExit(f"f0 {text!r}: {why}")
+
+    code, pos, prev = [], 0, None
+    while pos < len(text):
+        m = _F0_TOKEN.match(text, pos)
+        if m is None:  # only trailing blanks are left
+            break
+        pos = m.end()
+        num, ident, op, other = m.groups()
+        if other is not None:
+            raise bad(f"unexpected character {other!r}")
+        nxt = _F0_TOKEN.match(text, pos)
+        nxt_tok = nxt.group(3) if nxt else None
+        if num is not None:
+            key = f"_n{len(names)}"
+            names[key] = sp.Rational(num)
+            code.append(key)
+        elif ident is not None:
+            if ident not in names or ident.startswith("_"):
+                raise bad(f"unknown name {ident!r} (x, pi, e, {', '.join(F0_FUNCTIONS)})")
+            if (ident in F0_FUNCTIONS) != (nxt_tok == "("):
+                raise bad(f"{ident!r} " + ("needs an argument in parentheses"
+                                           if ident in F0_FUNCTIONS else "is not a function"))
+            code.append(ident)
+        else:
+            if op == "+" and prev in (None, "(", "+", "-", "*", "/", "^"):
+                raise bad("unary plus is not part of the language")
+            if op == "*" and prev == "*":
+                raise bad("** is not an operator (powers are ^)")
+            code.append("**" if op == "^" else op)
+        prev = op if op is not None else "operand"
+    if not code:
+        raise bad("empty expression")
+    try:
+        expr = eval(" ".join(code), {"__builtins__": {}}, names)  # tokens checked above
+        expr = sp.sympify(expr)
+    except Exception as err:  # SyntaxError, TypeError from sympy, ...
+        raise bad(f"not an expression ({type(err).__name__}: {err})")
+    if not isinstance(expr, sp.Expr) or expr.free_symbols - {X}:
+        raise bad("not an expression in x")
+    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan, sp.I):
+        raise bad(f"not real and finite ({expr})")
+    derivs = [expr]
+    for _ in range(2):
+        d = sp.diff(derivs[-1], X).replace(sp.DiracDelta, lambda *a: sp.S.Zero)
+        if d.has(sp.Derivative):
+            raise bad(f"no closed-form derivative ({d})")
+        derivs.append(d)
+    vec = [sp.lambdify(X, d, modules="numpy") for d in derivs]
+    sca = [sp.lambdify(X, d, modules="math") for d in derivs]
+    return expr, vec, sca
+
+
 class Problem:
-    def __init__(self, plant, sigma, a=2.0, c=0.0, horizon=5):
-        self.plant = Plant(plant)
+    def __init__(self, plant, sigma, a=2.0, c=0.0, horizon=5, f0=None):
+        self.plant = Plant(plant, f0)
         self.sigma = float(sigma)
         self.a = float(a)
         self.c = float(c)
@@ -132,13 +290,82 @@ class Problem:
 
 
 # ---------------------------------------------------------------------------
+# State ranges for plants by expression (the thesis plants keep their own
+# hand-derived ranges at the controllers)
+# ---------------------------------------------------------------------------
+
+RANGE_SAMPLES = 20001   # f0's range over an interval: extremes of this many samples
+RANGE_MAX_STEPS = 50
+RANGE_MAX_WIDTH = 1e6
+
+
+def f0_range(plant, lo, hi):
+    """(min, max) of f0 over [lo, hi], by dense sampling (a narrow spike
+    between two samples can be missed; the margins of the callers absorb
+    the sampling error of a smooth f0)."""
+    v = plant.f0(np.linspace(lo, hi, RANGE_SAMPLES))
+    if not np.all(np.isfinite(v)):
+        raise SystemExit(f"f0 {plant.expr!r} is not finite everywhere on [{lo:g}, {hi:g}]")
+    return float(v.min()), float(v.max())
+
+
+def invariant_interval(plant, lo, hi, reach, margin, what):
+    """An interval I containing [lo, hi] with
+        f0(I widened by `reach`) widened by `margin`  inside  I,
+    i.e. every state within `reach` of I drifts into I, `margin` inside.
+
+    Search: T = f0-range(I +- reach) +- margin; if T lies in I, I is the
+    answer; otherwise each side of I that T passes moves out to T's bound,
+    the 1st, 2nd, 3rd, ... move of a side overshooting T's bound by 0, 1, 2,
+    4, ... times the shortfall (the distance by which T passes I).
+    The first move is thus the plain step I <- hull(I, T), which is all a
+    saturating f0 (tanh, a bump) needs.  The plain iteration alone would
+    only creep towards the fixed point of a contraction: for f0 = 0.9 x the
+    shortfall shrinks by 0.9 per step and is never zero; the doubling
+    overshoot passes the fixed point after a few steps, at the price of an
+    interval a few per cent wider than the least one.  An expanding f0
+    (2 x, exp(x)) has no such interval: its I runs away and the search
+    stops with SystemExit after RANGE_MAX_STEPS steps, beyond a width of
+    RANGE_MAX_WIDTH or where f0 is not finite."""
+    over_lo = over_hi = 0.0
+    for _ in range(RANGE_MAX_STEPS):
+        flo, fhi = f0_range(plant, lo - reach, hi + reach)
+        tlo, thi = flo - margin, fhi + margin
+        if tlo >= lo and thi <= hi:
+            return lo, hi
+        if tlo < lo:
+            lo = tlo - over_lo * (lo - tlo)
+            over_lo = max(1.0, 2.0 * over_lo)
+        if thi > hi:
+            hi = thi + over_hi * (thi - hi)
+            over_hi = max(1.0, 2.0 * over_hi)
+        if not hi - lo <= RANGE_MAX_WIDTH:
+            break
+    raise SystemExit(
+        f"{what}: f0 {plant.expr!r} maps no interval of width <= {RANGE_MAX_WIDTH:g} "
+        f"into itself within {RANGE_MAX_STEPS} enlargements (reach {reach:g}, margin "
+        f"{margin:g}); an unbounded or expanding f0 has no finite state range")
+
+
+def reach_hull(plant, lo, hi, steps, margin):
+    """[lo, hi] enlarged `steps` times by H <- hull(H, f0-range(H) +- margin).
+    A path that starts in [lo, hi] and whose every successor lies in the hull
+    of the current H and the drift f0(x), up to `margin`, stays inside for
+    `steps` steps."""
+    for _ in range(steps):
+        flo, fhi = f0_range(plant, lo, hi)
+        lo, hi = min(lo, flo - margin), max(hi, fhi + margin)
+    return lo, hi
+
+
+# ---------------------------------------------------------------------------
 # init: minimum principle + continuation (Algorithms 2, 3, 7; Appendix C, F.1)
 # ---------------------------------------------------------------------------
 
 NEWTON_TOL = 1e-8   # Algorithm 7, tolF
 NEWTON_MAXIT = 20   # Algorithm 7, MaxIt
 GAMMA_STEPS = 100   # gamma = 0.01, 0.02, ..., 1 (F.1.1, stepsize = 0.01)
-MAX_HALVINGS = 8    # SPEC section 6 safeguard: halve a failed step up to 8 times
+MAX_HALVINGS = 8    # safeguard beyond Algorithm 2: halve a failed step up to 8 times
 SQRT_EPS = math.sqrt(np.finfo(float).eps)
 
 
@@ -262,22 +489,32 @@ def noise_free_cost_and_grad(prob, x0, U):
 
 
 def global_minimiser(prob, x0, extra_starts, st):
-    """Fallback of SPEC section 6 where the continuation path folds before
-    gamma = 1: the global minimiser of the noise-free N-step cost J(U).
+    """Fallback of the continuation (safeguard added to Algorithm 2) where the
+    continuation path folds before gamma = 1: the global minimiser of the
+    noise-free N-step cost J(U).
 
     Method (documented, deliberately unlike a path follower):
     1. deterministic DP on a fine state grid: 3001 states uniformly on
-       [min(x0,c) - M, max(x0,c) + M], M = 3 + |x0 - c| (f0 of both plants maps
-       this hull into itself up to a bounded offset, so optimal trajectories
-       stay inside); a transition x -> s costs g(x, s - f0(x)); J_N = gN.
-       Its optimal grid path from x0 gives a start U_dp;
+       H = [min(x0,c) - M, max(x0,c) + M], M = 3 + |x0 - c| (f0 of both thesis
+       plants maps this hull into itself up to a bounded offset, so optimal
+       trajectories stay inside); a transition x -> s costs g(x, s - f0(x));
+       J_N = gN.  Its optimal grid path from x0 gives a start U_dp.
+       A plant by expression need not map H into itself, so there H is
+       enlarged N times by H <- hull(H, f0-range(H) +- 1) (reach_hull, f0's
+       range by sampling): an optimal successor lies near the stretch between
+       the drift f0(x) and the target c (further out both the stage cost and
+       the cost-to-go grow), so the optimal path from x0 stays on the grid
+       for the N steps; an explosive f0 may not be finite there (SystemExit);
     2. BFGS (exact gradient) from U_dp, the LQ solution, the last solution the
        continuation reached and U = 0; keep the lowest J;
     3. polish with Newton at gamma = 1 (||F|| < 1e-8) when that lowers/keeps J.
     """
     N, c, pl = prob.N, prob.c, prob.plant
     M = 3.0 + abs(x0 - c)
-    grid = np.linspace(min(x0, c) - M, max(x0, c) + M, 3001)
+    lo, hi = min(x0, c) - M, max(x0, c) + M
+    if pl.custom:
+        lo, hi = reach_hull(pl, lo, hi, N, 1.0)
+    grid = np.linspace(lo, hi, 3001)
     f0g = pl.f0(grid)
     Jn = prob.gN(grid)
     choice = []
@@ -316,7 +553,7 @@ def global_minimiser(prob, x0, extra_starts, st):
 
 def init_solve(prob, x0):
     """Algorithm 2: LQ at gamma = 0, then gamma = 0.01 .. 1 by Newton, with the
-    SPEC section 6 safeguard.  Returns (U, InitStats)."""
+    safeguard (halved steps, then the global minimiser).  Returns (U, InitStats)."""
     st = InitStats()
     U = lq_solution(prob, x0)
     for i in range(1, GAMMA_STEPS + 1):
@@ -331,7 +568,7 @@ def init_solve(prob, x0):
 
 
 def init_value(prob, x0, U):
-    """Approximate value (3.5)/(4.6) at gamma = 1, 1/2 convention of the SPEC:
+    """Approximate value (3.5)/(4.6) at gamma = 1, in the 1/2 convention of g:
         J0 = sum_{k=0}^{N-1} [g(x_k,u_k) + 1/2 sigma^2 h_{k+1}] + gN(x_N),
     along the noise-free trajectory (3.7) of U.
 
@@ -373,7 +610,7 @@ def init_value(prob, x0, U):
 
 
 # ---------------------------------------------------------------------------
-# Adaptive grid (SPEC section 2 spline steps 2-5; (3.52)-(3.54), (4.10), F.2)
+# Adaptive grid (spline controllers' steps 2-5; (3.52)-(3.54), (4.10), F.2)
 # ---------------------------------------------------------------------------
 
 P_OFFSETS = np.array([-1.5, -0.75, -0.375, 0.0, 0.375, 0.75, 1.5])
@@ -498,7 +735,7 @@ def spline_global_min(u, V):
 
 
 def spline_controller(prob, x0, U_init, variant="spline"):
-    """SPEC section 2, spline steps 1-8.  variant in {spline, spline-ut,
+    """Algorithms 4 and 8, steps 1-8.  variant in {spline, spline-ut,
     spline-ut-scaled}; they differ only in E_j (step 7)."""
     N, sig, pl = prob.N, prob.sigma, prob.plant
     G_init, G_ext = adaptive_grids(prob, x0, U_init)
@@ -586,7 +823,7 @@ def near_ties(V, u):
 
 
 def dp11_controller(prob, x0, U_init):
-    """Section 4.5.1 as the SPEC reads it: the 11 points of G_k^ext, the 7
+    """Section 4.5.1 as read here: the 11 points of G_k^ext, the 7
     candidate controls u = x_{k+1}^(j) - f0(x), x_{k+1}^(j) in G_{k+1}^init,
     E[J_{k+1}] = sum over the 11 points of G_{k+1}^ext of J_{k+1} times the
     Gaussian mass of the point's cell (midpoints, outer cells to +-inf),
@@ -614,7 +851,7 @@ DP202_POINTS = 202
 
 
 def dp202_controller(prob, x0, U_init):
-    """Section 4.5.3 as the SPEC fixes it: stage-k states = 202 points uniform
+    """Section 4.5.3 with the choices fixed here: stage-k states = 202 points uniform
     on [min G_k^ext, max G_k^ext] (k = 0: the measured state), J_N = gN; the
     candidate successors = stage-(k+1) points inside [min G_{k+1}^init,
     max G_{k+1}^init] (inclusive), reached by u = s - f0(x); E[J_{k+1}](s) =
@@ -648,7 +885,7 @@ def dp202_controller(prob, x0, U_init):
         Jn = V.min(axis=1)
 
 
-# Tables 4.1, 4.2 (SPEC section 2): (state interval, control interval)
+# Tables 4.1, 4.2: (state interval, control interval)
 STATIC_TABLE = {
     ("sine", 0.1): ((-1.0, 1.0), (-2.0, 2.0)),
     ("sine", 0.2): ((-1.1, 1.0), (-2.1, 2.0)),
@@ -711,11 +948,12 @@ class StaticController:
 
 
 # ---------------------------------------------------------------------------
-# opt: the exact N-step stochastic MPC policy (issue 3), discretised otherwise
+# opt: the exact N-step stochastic MPC policy, discretised otherwise
 # ---------------------------------------------------------------------------
 
 OPT_POINTS = 8001     # grid points of J_k
 OPT_WINDOW_SDS = 10.0  # Gaussian window of the expectation, +- sigma multiples
+OPT_MIN_SIGMA_STEPS = 10.0  # plants by expression: sigma >= this many grid steps
 OPT_CACHE = {}
 
 
@@ -737,13 +975,31 @@ class OptController:
     so the inner range [-(3 + 2 sigma), 3 + 2 sigma] around c holds every
     successor.  shifted-sine: f0(x) is within x/2 - 1 +- sqrt 2, so a grid
     [-L, L] + c with L = 2 (10 sigma + 2.42 + 2 + 2 sigma) keeps f0 of every
-    grid state inside the inner range [-L + 10 sigma, L - 10 sigma].  A
-    minimiser on the border of the inner range is counted (`clamped`)."""
+    grid state inside the inner range [-L + 10 sigma, L - 10 sigma].
+    A plant by expression: with m = 1 + 2 sigma and W = 10 sigma (the
+    window), the inner range is an interval I that contains c +- m and the
+    measured states the controller is built for (`states`: a case's x0
+    values), and into which f0 maps the whole grid with m to spare:
+    f0(I +- W) +- m inside I (invariant_interval); the grid is I +- W.  So
+    the drift of every grid state is at least m inside the successor range,
+    and so is the target c.  An f0 without such an interval (unbounded,
+    expanding) is refused (SystemExit), as is an I so wide that sigma would
+    be less than OPT_MIN_SIGMA_STEPS grid steps.
+    A minimiser on the border of the inner range is counted (`clamped` at
+    the measured state, `clamped_in_build` over all grid states and the
+    stages 1..N-1)."""
 
-    def __init__(self, prob):
+    def __init__(self, prob, states=()):
         key = (prob.plant.name, prob.sigma, prob.a, prob.c, prob.N)
+        rng = None
+        if prob.plant.custom:
+            m = 1.0 + 2.0 * prob.sigma
+            lo = min([prob.c - m] + [float(v) for v in states])
+            hi = max([prob.c + m] + [float(v) for v in states])
+            rng = (lo, hi)
+            key = key + (prob.plant.expr, rng)
         if key not in OPT_CACHE:
-            OPT_CACHE[key] = self._build(prob)
+            OPT_CACHE[key] = self._build(prob, rng)
         self.prob = prob
         self.s, self.q1, self.clamped_build = OPT_CACHE[key]
 
@@ -771,14 +1027,24 @@ class OptController:
         return out_s, out_v, border
 
     @classmethod
-    def _build(cls, prob):
+    def _build(cls, prob, rng=None):
         sig, c = prob.sigma, prob.c
         win = OPT_WINDOW_SDS * sig
-        if prob.plant.name == "sine":
-            half = 3.0 + 2.0 * sig + win
+        if prob.plant.custom:
+            lo, hi = invariant_interval(prob.plant, rng[0], rng[1], win,
+                                        1.0 + 2.0 * sig, "opt's grid")
+            x = np.linspace(lo - win, hi + win, OPT_POINTS)
+            if sig < OPT_MIN_SIGMA_STEPS * (x[1] - x[0]):
+                raise SystemExit(
+                    f"opt: the grid [{x[0]:g}, {x[-1]:g}] that f0 {prob.plant.expr!r} "
+                    f"needs is too wide for {OPT_POINTS} points at sigma = {sig:g} "
+                    f"(step {x[1] - x[0]:.3g} > sigma / {OPT_MIN_SIGMA_STEPS:g})")
         else:
-            half = 2.0 * (win + 2.42 + 2.0 + 2.0 * sig)
-        x = np.linspace(c - half, c + half, OPT_POINTS)
+            if prob.plant.name == "sine":
+                half = 3.0 + 2.0 * sig + win
+            else:
+                half = 2.0 * (win + 2.42 + 2.0 + 2.0 * sig)
+            x = np.linspace(c - half, c + half, OPT_POINTS)
         h = x[1] - x[0]
         d = int(math.ceil(win / h))
         k = np.arange(-d, d + 1) * h / sig
@@ -811,13 +1077,25 @@ class OptController:
 CONTROLLERS = ("init", "spline", "spline-ut", "spline-ut-scaled", "dp11", "dp202", "static", "opt")
 
 
+# not for plants by expression: static's grids are the thesis' tables, and
+# the spline family is not checked against this reference on such plants
+NOT_FOR_CUSTOM = ("static", "spline", "spline-ut", "spline-ut-scaled")
+
+
 class Controller:
-    def __init__(self, prob, name):
+    """`states`: the measured states the controller will see (opt's grid on a
+    plant by expression covers them)."""
+
+    def __init__(self, prob, name, states=()):
         if name not in CONTROLLERS:
             raise SystemExit(f"unknown controller {name!r}; one of {', '.join(CONTROLLERS)}")
+        if prob.plant.custom and name in NOT_FOR_CUSTOM:
+            raise SystemExit(f"controller {name!r} is not in the reference for a plant "
+                             f"given by expression (f0 = {prob.plant.expr!r}); "
+                             f"not for such plants: {', '.join(NOT_FOR_CUSTOM)}")
         self.prob, self.name = prob, name
         self.static = StaticController(prob) if name == "static" else None
-        self.opt = OptController(prob) if name == "opt" else None
+        self.opt = OptController(prob, states) if name == "opt" else None
 
     def control(self, x):
         x = float(x)
@@ -875,11 +1153,12 @@ def closed_loop(prob, ctrl, x0, noise):
 # CLI
 # ---------------------------------------------------------------------------
 
-LIST_OPTS = ("--x", "--noise", "--x0", "--sigma", "--a", "--c")
+LIST_OPTS = ("--x", "--noise", "--x0", "--sigma", "--a", "--c", "--f0")
 
 
 def _join_negative(argv):
-    """Make `--x -1,-0.8` work: argparse would take '-1,-0.8' for an option."""
+    """Make `--x -1,-0.8` (and `--f0 -x^2`) work: argparse would take
+    '-1,-0.8' for an option."""
     out, i = [], 0
     while i < len(argv):
         t = argv[i]
@@ -896,13 +1175,136 @@ def _floats(s):
     return [float(t) for t in s.split(",") if t.strip() != ""]
 
 
+def _in_worker(fn, case):
+    # SystemExit is no Exception: in a Pool worker it would end the process
+    # and leave pool.map waiting for the lost result
+    try:
+        return fn(case)
+    except SystemExit as err:
+        raise RuntimeError(f"{case.get('plant')} sigma={case.get('sigma')} "
+                           f"{case.get('controller')}: {err}") from None
+
+
+def _control_case(case):
+    prob = Problem(case["plant"], float(case["sigma"]), f0=case.get("f0"))
+    xs = [float(x) for x in case["x"]]
+    ctrl = Controller(prob, case["controller"], xs)
+    return dict(case, results=[ctrl.control(x) for x in xs])
+
+
+def _closed_loop_case(case):
+    prob = Problem(case["plant"], float(case["sigma"]), f0=case.get("f0"))
+    ctrl = Controller(prob, case["controller"], [case["x0"]])
+    return dict(case, cost=closed_loop(prob, ctrl, case["x0"], case["noise"])["cost"])
+
+
+def _control_task(case):
+    return _in_worker(_control_case, case)
+
+
+def _closed_loop_task(case):
+    return _in_worker(_closed_loop_case, case)
+
+
+def _write_json(path, doc):
+    """Atomically, one case per line, so that a diff of the stored files reads well."""
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write("{\n")
+        items = list(doc.items())
+        for i, (k, v) in enumerate(items):
+            sep = "," if i + 1 < len(items) else ""
+            if isinstance(v, list):
+                f.write(f"  {json.dumps(k)}: [\n")
+                for j, e in enumerate(v):
+                    esep = "," if j + 1 < len(v) else ""
+                    f.write(f"    {json.dumps(e, allow_nan=False)}{esep}\n")
+                f.write(f"  ]{sep}\n")
+            else:
+                f.write(f"  {json.dumps(k)}: {json.dumps(v, allow_nan=False)}{sep}\n")
+        f.write("}\n")
+    os.replace(tmp, path)
+
+
+def generate(cases_path, out_dir, jobs):
+    """Every case of `cases_path` (tests/reference/cases.json) through the
+    reference, into `out_dir`: the thesis plants' `control` cases to one
+    `control-<controller>.json` per controller and `closed_loop` to
+    `closed_loop.json`; the plants by expression (`control_custom`,
+    `closed_loop_custom`) to `custom-control-<controller>.json` and
+    `custom-closed_loop.json`. The Rust tests read these files."""
+    import multiprocessing
+
+    with open(cases_path) as f:
+        cases = json.load(f)
+    os.makedirs(out_dir, exist_ok=True)
+    control = [dict(plant=c["plant"], sigma=c["sigma"], controller=name, x=c["x"])
+               for name in CONTROLLERS for c in cases["control"][name]]
+    custom = cases.get("control_custom", {})
+    control_custom = [dict(plant=c["plant"], f0=c["f0"], sigma=c["sigma"],
+                           controller=name, x=c["x"])
+                      for name in custom for c in custom[name]]
+    loops = cases["closed_loop"]
+    loops_custom = cases.get("closed_loop_custom", [])
+    # the opt builds on plants by expression are the longest tasks: first, so
+    # that the short ones fill the gaps
+    tasks = ([(0, i, t) for i, t in enumerate(control)]
+             + [(1, i, t) for i, t in enumerate(control_custom)])
+    tasks.sort(key=lambda t: not (t[0] == 1 and t[2]["controller"] == "opt"))
+    loop_tasks = ([(0, i, t) for i, t in enumerate(loops)]
+                  + [(1, i, t) for i, t in enumerate(loops_custom)])
+    loop_tasks.sort(key=lambda t: not (t[0] == 1 and t[2]["controller"] == "opt"))
+    with multiprocessing.Pool(jobs) as pool:
+        done = pool.map(_control_task, [t[2] for t in tasks], chunksize=1)
+        runs = pool.map(_closed_loop_task, [t[2] for t in loop_tasks], chunksize=1)
+    done = {(t[0], t[1]): d for t, d in zip(tasks, done)}
+    runs = {(t[0], t[1]): r for t, r in zip(loop_tasks, runs)}
+    versions = {"numpy": np.__version__, "scipy": scipy.__version__}
+    stamp = "tests/reference/mpc_ref.py generate"
+    for name in CONTROLLERS:
+        _write_json(os.path.join(out_dir, f"control-{name}.json"), {
+            "generated_by": stamp,
+            "versions": versions,
+            "cases": [done[0, i] for i, c in enumerate(control) if c["controller"] == name],
+        })
+    _write_json(os.path.join(out_dir, "closed_loop.json"), {
+        "generated_by": stamp,
+        "versions": versions,
+        "runs": [runs[0, i] for i in range(len(loops))],
+    })
+    if not (control_custom or loops_custom):
+        return
+    import sympy
+    versions = dict(versions, sympy=sympy.__version__)
+    for name in custom:
+        _write_json(os.path.join(out_dir, f"custom-control-{name}.json"), {
+            "generated_by": stamp,
+            "versions": versions,
+            "cases": [done[1, i] for i, c in enumerate(control_custom)
+                      if c["controller"] == name],
+        })
+    if loops_custom:
+        _write_json(os.path.join(out_dir, "custom-closed_loop.json"), {
+            "generated_by": stamp,
+            "versions": versions,
+            "runs": [runs[1, i] for i in range(len(loops_custom))],
+        })
+
+
 def main(argv=None):
     argv = _join_negative(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate", help="write the stored reference outputs")
+    here = os.path.dirname(os.path.abspath(__file__))
+    g.add_argument("--cases", default=os.path.join(here, "cases.json"))
+    g.add_argument("--out", default=os.path.join(here, "data"))
+    g.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     for name in ("control", "run"):
         p = sub.add_parser(name)
-        p.add_argument("--plant", required=True, choices=["sine", "shifted-sine"])
+        which = p.add_mutually_exclusive_group(required=True)
+        which.add_argument("--plant", choices=["sine", "shifted-sine"])
+        which.add_argument("--f0", help="the plant by expression in x (its name is `custom`)")
         p.add_argument("--sigma", required=True, type=float)
         p.add_argument("--controller", required=True, choices=CONTROLLERS)
         p.add_argument("--a", type=float, default=2.0)
@@ -914,10 +1316,18 @@ def main(argv=None):
             p.add_argument("--x0", required=True, type=float)
             p.add_argument("--noise", required=True, type=_floats)
     args = ap.parse_args(argv)
-    prob = Problem(args.plant, args.sigma, args.a, args.c, args.horizon)
-    ctrl = Controller(prob, args.controller)
-    meta = {"plant": args.plant, "sigma": prob.sigma, "a": prob.a, "c": prob.c,
-            "horizon": prob.N, "controller": args.controller}
+    if args.cmd == "generate":
+        generate(args.cases, args.out, args.jobs)
+        return
+    plant = args.plant if args.f0 is None else "custom"
+    prob = Problem(plant, args.sigma, args.a, args.c, args.horizon, f0=args.f0)
+    states = args.x if args.cmd == "control" else [args.x0]
+    ctrl = Controller(prob, args.controller, states)
+    meta = {"plant": plant}
+    if args.f0 is not None:
+        meta["f0"] = args.f0
+    meta.update({"sigma": prob.sigma, "a": prob.a, "c": prob.c,
+                 "horizon": prob.N, "controller": args.controller})
     if args.cmd == "control":
         doc = dict(meta, results=[ctrl.control(x) for x in args.x])
     else:
