@@ -72,7 +72,11 @@ fn init_static_and_opt_run_costs_match_the_reference() {
     }
     let mut rows = Vec::new();
     for r in &runs {
-        assert_eq!(r.noise.len(), DEFAULT_STEPS, "a run is {DEFAULT_STEPS} steps");
+        assert_eq!(
+            r.noise.len(),
+            DEFAULT_STEPS,
+            "a run is {DEFAULT_STEPS} steps"
+        );
         let problem = Problem::thesis(r.plant, r.sigma).unwrap();
         let mut c = r.controller.build(&problem);
         let ours = closed_loop(c.as_mut(), r.x0, &r.noise).unwrap().cost;
