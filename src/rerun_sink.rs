@@ -17,7 +17,7 @@
 //!
 //! | entity | archetype |
 //! | --- | --- |
-//! | `/problem` | `TextDocument`: plant, sigma, N, a, c (static, the latest problem) |
+//! | `/problem` | `TextDocument`: plant, its f0, sigma, N, a, c (static, the latest problem) |
 //! | `/state/<name>/x0_<i>` | `Scalars` x_k; static `SeriesLines` in the controller's colour |
 //! | `/control/<name>/x0_<i>` | `Scalars` u_k |
 //! | `/stage_cost/<name>/x0_<i>` | `Scalars` g(x_k, u_k) |
@@ -697,8 +697,9 @@ impl fmt::Debug for RerunSink {
 
 fn problem_markdown(p: &Problem) -> String {
     format!(
-        "# Problem\n\n| | |\n|---|---|\n| plant | {} |\n| sigma | {} |\n| horizon N | {} |\n| a | {} |\n| c | {} |\n",
+        "# Problem\n\n| | |\n|---|---|\n| plant | {} |\n| f0(x) | `{}` |\n| sigma | {} |\n| horizon N | {} |\n| a | {} |\n| c | {} |\n",
         p.plant.name(),
+        p.plant.f0_source(),
         p.sigma,
         p.horizon,
         p.cost.a,
