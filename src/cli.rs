@@ -254,13 +254,15 @@ impl BenchArgs {
         };
         let problem = self.problem.problem(listed.clone())?;
         let x0 = listed.unwrap_or_else(|| problem.plant.x0_grid());
+        let controllers = parse_controllers(&self.controllers)?;
+        mpclab::controller::check_controllers(&problem, &controllers)?;
         bench_config(
             problem,
             x0,
             self.runs,
             self.steps,
             self.seed,
-            parse_controllers(&self.controllers)?,
+            controllers,
             self.threads,
             self.dp202_runs,
         )
@@ -577,12 +579,27 @@ struct ControlReport {
 pub fn control(args: &ControlArgs) -> Result<(), Error> {
     let problem = args.problem.problem(None)?;
     let kind = ControllerKind::from_name(&args.controller)?;
+    mpclab::controller::check_controllers(&problem, &[kind])?;
     if !args.x.is_finite() {
         return Err(Error::invalid("x", format!("{} (must be finite)", args.x)));
     }
     let mut ctrl = kind.build(&problem);
     let d = ctrl.decide(args.x);
     let fb = ctrl.fallbacks();
+    let f0 = problem.plant.f0(args.x);
+    if !(d.u.is_finite() && f0.is_finite()) {
+        return Err(Error::NonFinite {
+            plant: problem.plant.name().to_string(),
+            f0: problem.plant.f0_source().to_string(),
+            controller: kind.name().to_string(),
+            what: format!("f0(x) = {f0}, control u = {}", d.u),
+            x: args.x,
+        });
+    }
+    let d = mpclab::Decision {
+        value: d.value.filter(|v| v.is_finite()),
+        ..d
+    };
     let report = ControlReport {
         plant_f0: problem.plant.f0_source().to_string(),
         plant: problem.plant.clone(),

@@ -87,6 +87,7 @@ impl Fallbacks {
 /// of the drift, three noise standard deviations; [`static_dp::grid_ranges`]).
 /// A sampling check ([`crate::plant::Expr::check_on`]); a state that leaves
 /// the range during a run is still checked, by the closed loop.
+/// [`check_controllers`] adds what particular controllers need.
 pub fn check_plant(problem: &Problem) -> Result<()> {
     let ((lo, hi), _) = static_dp::grid_ranges(problem);
     if !(lo.is_finite() && hi.is_finite()) {
@@ -97,6 +98,15 @@ pub fn check_plant(problem: &Problem) -> Result<()> {
         )));
     }
     problem.plant.check_on(lo, hi)
+}
+
+/// [`check_plant`], and `opt`'s wider grid when `opt` is among `kinds`.
+pub fn check_controllers(problem: &Problem, kinds: &[ControllerKind]) -> Result<()> {
+    check_plant(problem)?;
+    if kinds.contains(&ControllerKind::Opt) {
+        opt::check_domain(problem)?;
+    }
+    Ok(())
 }
 
 /// A model predictive controller for one [`Problem`].

@@ -896,12 +896,45 @@ impl OptAccuracy {
     }
 }
 
+/// Checks that `f0` is finite on every state of `opt`'s default grid (the
+/// successor range and the noise tails around it, wider than where the
+/// states of a run go): the tabulated DP needs `f0` there.
+pub fn check_domain(problem: &Problem) -> Result<()> {
+    let config = OptConfig::default();
+    let plant = &problem.plant;
+    let (s_lo, s_hi) = successor_range(plant, problem.sigma, problem.cost.c, config.tail_sds);
+    let grid = StateGrid::with_points(s_lo, s_hi, config.points, problem.sigma, config.tail_sds)
+        .map_err(|e| {
+            Error::Plant(format!(
+                "plant '{}': opt cannot lay its grid: {e}",
+                plant.name()
+            ))
+        })?;
+    match (0..grid.len())
+        .map(|j| grid.x(j))
+        .find(|&x| !plant.f0(x).is_finite())
+    {
+        None => Ok(()),
+        Some(x) => {
+            let (lo, hi) = grid.range();
+            Err(Error::Plant(format!(
+                "plant '{}': opt needs f0 finite on its whole grid [{lo:.4}, {hi:.4}] \
+                 (the successor range and {} sigma around it), but f0 = {} is not finite at \
+                 x = {x:.4}; run the other controllers (--controllers without opt)",
+                plant.name(),
+                config.tail_sds,
+                plant.f0_source()
+            )))
+        }
+    }
+}
+
 /// The default-configuration table for `problem`, built on first use and
 /// cached for the process.
 ///
 /// # Panics
-/// If the build fails (only for non-finite problem data, which
-/// [`Problem::new`] rejects).
+/// If the build fails: a plant whose f0 is not finite on the grid, which
+/// [`check_domain`] reports as an error before any work.
 pub fn table_for(problem: &Problem) -> Arc<OptTable> {
     static CACHE: TableCache<OptTable> = TableCache::new();
     CACHE.get_or_build(problem, || {

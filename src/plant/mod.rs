@@ -403,16 +403,26 @@ impl Plant {
     /// times half the spacing, so that a maximum between two samples is
     /// covered as long as the slope changes little within a spacing (for the
     /// thesis' plants at the widths used here the widening exceeds the
-    /// sampling error by orders of magnitude).
+    /// sampling error by orders of magnitude). Samples where `f0` or `f0'` is
+    /// not finite (outside its domain) are left out; where it is not finite
+    /// matters to [`Plant::check_on`], not here.
     pub fn f0_range(&self, lo: f64, hi: f64) -> (f64, f64) {
         let n = RANGE_SAMPLES;
         let h = (hi - lo) / (n - 1) as f64;
         let (mut min, mut max, mut slope) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
         for i in 0..n {
             let (f, d1, _) = self.f0_derivs(lo + h * i as f64);
+            if !(f.is_finite() && d1.is_finite()) {
+                continue;
+            }
             min = min.min(f);
             max = max.max(f);
             slope = slope.max(d1.abs());
+        }
+        if min > max {
+            // Not finite anywhere: an empty range at the middle.
+            let mid = 0.5 * (lo + hi);
+            return (mid, mid);
         }
         let pad = 0.5 * slope * h;
         (min - pad, max + pad)
