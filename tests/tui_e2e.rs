@@ -1,6 +1,7 @@
 //! The real binary in a pseudo-terminal: the dashboard appears, answers keys
-//! (toggle, pause, help, view, resize), quits with exit status 0 and restores
-//! the terminal; without a terminal it refuses with exit status 2.
+//! (toggle, pause, help, view, resize, the f0 editor), quits with exit
+//! status 0 and restores the terminal; without a terminal it refuses with
+//! exit status 2.
 //!
 //! The pty output goes through a small terminal emulator ([`Screen`]), so the
 //! checks read the screen as a person would (ratatui only sends the cells
@@ -270,7 +271,7 @@ fn dashboard_answers_keys_and_quits_cleanly() {
     );
     t.wait_for("This episode");
     t.wait_for("Monte-Carlo cost");
-    t.wait_for("sine σ=0.2 N=5 a=2 c=0 x0=-1 seed=3");
+    t.wait_for("sine f0 = sin(3*pi/4*x) σ=0.2 N=5 a=2 c=0 x0=-1 seed=3");
     // Toggle init off: its row says so in both tables.
     t.send("1");
     t.wait_for("init off");
@@ -294,6 +295,32 @@ fn dashboard_answers_keys_and_quits_cleanly() {
     t.wait_for("Terminal too small");
     t.resize(100, 30);
     t.wait_for("Adaptive grid G_k (Fig 4.6)");
+    t.send("q");
+    let status = t.wait_exit();
+    assert!(exited_ok(status), "{status:?}");
+    t.assert_restored();
+}
+
+/// The f0 editor: `f` opens it on the plant's f0, a syntax error shows as
+/// you type, `q` is text there, Enter switches to the plant `custom`.
+#[test]
+fn f0_editor_switches_to_your_own_plant() {
+    let mut t = Tui::spawn(&["--controllers", "init"], 100, 30);
+    t.wait_for("sine f0 = sin(3*pi/4*x) σ=0.2");
+    t.send("f");
+    t.wait_for("f0(x) = sin(3*pi/4*x)");
+    t.wait_for(" ok · Enter runs it as plant custom");
+    // Backspace (DEL) over the whole text, then an unknown name.
+    t.send(&"\x7f".repeat("sin(3*pi/4*x)".len()));
+    t.send("x/2 + q");
+    t.wait_for("f0(x) = x/2 + q");
+    t.wait_for("unknown name 'q'");
+    t.send("\x7f");
+    t.send("tanh(x)");
+    t.wait_for(" ok · Enter runs it as plant custom");
+    t.send("\r");
+    t.wait_for("custom f0 = x/2 + tanh(x) σ=0.2");
+    t.wait_for("This episode");
     t.send("q");
     let status = t.wait_exit();
     assert!(exited_ok(status), "{status:?}");

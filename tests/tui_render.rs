@@ -6,6 +6,7 @@
 //! controller in `ControllerKind::ALL`) changes these snapshots; review them
 //! with `cargo insta review` (or `INSTA_UPDATE=always cargo test --test tui_render`).
 
+use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::backend::TestBackend;
 use ratatui::Terminal;
 
@@ -184,5 +185,129 @@ fn no_nan_on_screen_at_any_size() {
             let screen = render(&app, w, h);
             assert!(!screen.contains("NaN"), "{view:?} {w}x{h}:\n{screen}");
         }
+    }
+}
+
+fn keys(app: &mut App, codes: &[KeyCode]) {
+    for &code in codes {
+        app.on_key(KeyEvent::new(code, KeyModifiers::NONE));
+    }
+}
+
+fn type_text(app: &mut App, text: &str) {
+    keys(app, &text.chars().map(KeyCode::Char).collect::<Vec<_>>());
+}
+
+#[test]
+fn f0_editor_with_a_syntax_error_80x24() {
+    let mut app = app_after(Plant::sine(), 37, &[]);
+    // sin(3*pi/4*x) -> sin(3*pi/4*y)
+    keys(
+        &mut app,
+        &[
+            KeyCode::Char('f'),
+            KeyCode::Left,
+            KeyCode::Backspace,
+            KeyCode::Char('y'),
+        ],
+    );
+    let screen = render(&app, 80, 24);
+    let lines: Vec<&str> = screen.lines().collect();
+    let input = lines
+        .iter()
+        .position(|l| l.contains("f0(x) = sin(3*pi/4*y)"))
+        .expect(&screen);
+    // The caret sits under the y.
+    let col = lines[input].find('y').unwrap();
+    assert_eq!(lines[input + 1].find('^'), Some(col), "{screen}");
+    assert!(screen.contains("Esc: cancel"), "{screen}");
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn f0_editor_shows_why_the_plant_check_refused_and_ok_when_it_parses() {
+    let mut app = app_after(Plant::sine(), 5, &[]);
+    keys(&mut app, &[KeyCode::Char('f')]);
+    let screen = render(&app, 80, 24);
+    assert!(
+        screen.contains(" ok · Enter runs it as plant custom"),
+        "{screen}"
+    );
+    keys(&mut app, &[KeyCode::Home]);
+    keys(&mut app, &[KeyCode::Delete; 20]);
+    type_text(&mut app, "ln(x)");
+    keys(&mut app, &[KeyCode::Enter]);
+    let screen = render(&app, 80, 24);
+    assert!(app.editor.is_some());
+    assert!(screen.contains("f0(x) = ln(x)"), "{screen}");
+    assert!(screen.contains("plant 'custom'"), "{screen}");
+    assert!(
+        !screen.contains('^'),
+        "no caret without a syntax error:\n{screen}"
+    );
+    // The header still shows the running plant.
+    assert!(
+        screen
+            .lines()
+            .next()
+            .unwrap()
+            .contains("sine f0=sin(3*pi/4*x)"),
+        "{screen}"
+    );
+}
+
+#[test]
+fn f0_editor_scrolls_a_long_expression_to_the_cursor() {
+    let mut app = app_after(Plant::sine(), 5, &[]);
+    keys(&mut app, &[KeyCode::Char('f')]);
+    let long = (1..=30)
+        .map(|i| format!("{i}*x"))
+        .collect::<Vec<_>>()
+        .join("+");
+    keys(&mut app, &[KeyCode::Home]);
+    keys(&mut app, &[KeyCode::Delete; 20]);
+    type_text(&mut app, &long);
+    let screen = render(&app, 80, 24);
+    let input = screen
+        .lines()
+        .find(|l| l.contains("f0(x) = "))
+        .expect(&screen);
+    assert!(
+        input.contains("f0(x) = …") && input.contains("+30*x"),
+        "{screen}"
+    );
+    keys(&mut app, &[KeyCode::Home]);
+    let screen = render(&app, 80, 24);
+    let input = screen
+        .lines()
+        .find(|l| l.contains("f0(x) = "))
+        .expect(&screen);
+    assert!(
+        input.contains("f0(x) = 1*x+2*x") && input.contains('…'),
+        "{screen}"
+    );
+}
+
+#[test]
+fn header_cuts_a_long_f0_and_keeps_the_run_state() {
+    let mut app = app_after(Plant::sine(), 5, &[]);
+    let long = (1..=30)
+        .map(|i| format!("x/{i}"))
+        .collect::<Vec<_>>()
+        .join(" + ");
+    keys(&mut app, &[KeyCode::Char('f'), KeyCode::Home]);
+    keys(&mut app, &[KeyCode::Delete; 20]);
+    type_text(&mut app, &long);
+    keys(&mut app, &[KeyCode::Enter]);
+    assert_eq!(app.problem.plant.f0_source(), long);
+    for w in [80, 100, 160, 400] {
+        let screen = render(&app, w, 30);
+        let header = screen.lines().next().unwrap();
+        assert!(header.contains("custom f0"), "{w}: {header}");
+        assert!(
+            header.contains("seed=1 │ episode 1 k 0/10 │ ▶ 10/s"),
+            "{w}: {header}"
+        );
+        assert_eq!(header.contains('…'), w < 400, "{w}: {header}");
     }
 }

@@ -242,7 +242,8 @@ fn x0_list(t: &Table) -> std::result::Result<Vec<f64>, String> {
                 }
             };
             let (from, to, step) = (get("from")?, get("to")?, get("step")?);
-            if !(step > 0.0) || to < from {
+            // step is finite (checked above), so `<= 0.0` also covers what `!(> 0)` would.
+            if step <= 0.0 || to < from {
                 return Err(format!(
                     "key `x0`: from = {from}, to = {to}, step = {step}: need step > 0 and to >= from"
                 ));

@@ -77,8 +77,12 @@ struct Spec {
 #[derive(Clone, Debug)]
 pub struct Plant(Arc<Spec>);
 
-/// The plants compiled into mpclab: name, plant file, native drift.
-const BUILTINS: [(&str, &str, Option<fn() -> Drift>); 5] = [
+/// A built-in plant: its name, its plant file, and the hand-derived drift
+/// that replaces the file's expression (the thesis' two plants).
+type Builtin = (&'static str, &'static str, Option<fn() -> Drift>);
+
+/// The plants compiled into mpclab.
+const BUILTINS: [Builtin; 5] = [
     (
         "sine",
         include_str!("../../assets/plants/sine.toml"),

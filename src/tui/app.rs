@@ -901,3 +901,35 @@ fn round_tidy(v: f64) -> f64 {
         r
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn f0_editor_moves_and_edits_by_characters() {
+        let mut e = F0Editor::new("2*x");
+        assert_eq!((e.cursor, &e.verdict), (3, &Verdict::Parses));
+        e.move_to_end(false);
+        e.insert('π');
+        e.insert('*');
+        assert_eq!(e.text, "π*2*x");
+        assert_eq!(e.cursor, 2);
+        e.move_by(false);
+        e.backspace();
+        assert_eq!((e.text.as_str(), e.cursor), ("*2*x", 0));
+        e.backspace();
+        assert_eq!(e.text, "*2*x", "nothing before the cursor");
+        assert_eq!(e.error_span(), Some((0, 1)));
+        e.delete();
+        assert_eq!((e.text.as_str(), &e.verdict), ("2*x", &Verdict::Parses));
+        e.move_to_end(true);
+        e.delete();
+        e.move_by(true);
+        assert_eq!((e.text.as_str(), e.cursor), ("2*x", 3));
+        // A missing end: the caret goes after the text.
+        e.insert('*');
+        assert_eq!(e.error_span(), Some((4, 1)));
+        assert!(e.feedback().ends_with("    ^"), "{}", e.feedback());
+    }
+}

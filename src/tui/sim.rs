@@ -196,7 +196,7 @@ impl Simulation {
         }
         let kind = slot.kind;
         let t0 = Instant::now();
-        match catch_unwind(AssertUnwindSafe(|| kind.build(&problem))) {
+        match catch_unwind(AssertUnwindSafe(|| kind.build(problem))) {
             Ok(ctrl) => {
                 slot.ctrl = Some(ctrl);
                 out.push(Report::Built {

@@ -1097,7 +1097,7 @@ fn editor_message(app: &App, ed: &F0Editor, width: usize) -> Vec<Line<'static>> 
             Span::styled(" ok", THEME.ok),
             Span::styled(
                 format!(
-                    " · Enter runs it as plant custom: σ={}, x0 from {}",
+                    " · Enter runs it as plant custom: σ={}, the x0 grid of {}",
                     fmt_param(app.problem.sigma),
                     app.problem.plant.name()
                 ),
@@ -1220,5 +1220,34 @@ impl Widget for TooSmall {
             .alignment(Alignment::Center)
             .wrap(Wrap { trim: true })
             .render(r, buf);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn truncate_cuts_at_the_width_with_an_ellipsis() {
+        assert_eq!(truncate("sin(x)", 6), "sin(x)");
+        assert_eq!(truncate("sin(x)", 5), "sin(…");
+        assert_eq!(truncate("x + sin(x)", 4), "x +…");
+        assert_eq!(truncate("x + sin(x)", 3), "x…", "no space before the …");
+        assert_eq!(truncate("π*x*x", 3), "π*…");
+        assert!(str_width(&truncate("a very long expression", 7)) <= 7);
+    }
+
+    #[test]
+    fn one_line_collapses_whitespace() {
+        assert_eq!(one_line("  x\t+\n  1 "), "x + 1");
+        assert_eq!(one_line("sin(x)"), "sin(x)");
+    }
+
+    #[test]
+    fn wrap_breaks_between_words_and_at_newlines() {
+        assert_eq!(wrap("ab cd ef", 5), vec!["ab cd", "ef"]);
+        assert_eq!(wrap("ab\ncd", 10), vec!["ab", "cd"]);
+        assert_eq!(wrap("abcdefgh", 3), vec!["abc", "def", "gh"]);
+        assert_eq!(wrap("", 3), Vec::<String>::new());
     }
 }
