@@ -15,9 +15,14 @@ pub const INIT_POINTS: usize = 7;
 pub const EXT_POINTS: usize = 11;
 /// Offsets of `P_k` in standard deviations (F.1).
 pub const P_OFFSETS: [f64; INIT_POINTS] = [-1.5, -0.75, -0.375, 0.0, 0.375, 0.75, 1.5];
-/// First stage at which the target `c` replaces its nearest grid point
-/// (F.2.2, "heuristically chosen for system (4.1)").
-pub const TARGET_FROM_STAGE: usize = 3;
+/// First stage at which the target `c` replaces its nearest grid point: the
+/// second half of the horizon, `ceil(N / 2)`. The thesis chose stage 3 for
+/// N = 5 "heuristically for system (4.1)" (F.2.2); the rule gives the same
+/// there and depends on nothing but N, so it serves every plant: by then the
+/// controlled state is expected near the target, where resolving it pays.
+pub fn target_from_stage(horizon: usize) -> usize {
+    horizon.div_ceil(2)
+}
 
 /// `kappa_k` of the k-th prediction step (Section 3.2.3, n = 1): 2 for the
 /// first two steps, then `2.5 - 2k/N`, reaching 1/2 at k = N.
@@ -73,7 +78,7 @@ impl AdaptiveGrid {
             for (pi, off) in p.iter_mut().zip(P_OFFSETS) {
                 *pi = mean + sd * off;
             }
-            if k >= TARGET_FROM_STAGE && p[0] <= c && c <= p[INIT_POINTS - 1] {
+            if k >= target_from_stage(n) && p[0] <= c && c <= p[INIT_POINTS - 1] {
                 // (3.54), F.2.2: the nearest point of the unmodified P_k becomes c,
                 // its mirror image 2 mean - c keeps the set symmetric.
                 let mut i = 0;
@@ -241,15 +246,23 @@ mod tests {
                 let a = init[i] - g.mean(k);
                 let b = g.mean(k) - init[INIT_POINTS - 1 - i];
                 assert!(
-                    (a - b).abs() < 1e-9 * (1.0 + a.abs()) || k >= TARGET_FROM_STAGE,
+                    (a - b).abs() < 1e-9 * (1.0 + a.abs()) || k >= target_from_stage(5),
                     "stage {k}: {init:?}"
                 );
             }
-            if k >= TARGET_FROM_STAGE && init[0] <= 0.0 && 0.0 <= init[6] {
+            if k >= target_from_stage(5) && init[0] <= 0.0 && 0.0 <= init[6] {
                 assert!(init.contains(&0.0), "stage {k}: {init:?}");
             }
             assert!((e[0] - (init[0] - 9.0)).abs() < 1e-12);
             assert!((e[10] - (init[6] + 9.0)).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn the_target_stage_is_the_second_half_of_the_horizon() {
+        assert_eq!(target_from_stage(5), 3, "the thesis' choice for N = 5");
+        assert_eq!(target_from_stage(1), 1);
+        assert_eq!(target_from_stage(4), 2);
+        assert_eq!(target_from_stage(12), 6);
     }
 }
