@@ -16,40 +16,15 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use mpclab::controller::{ControllerKind, StaticTable};
 use mpclab::problem::{Plant, Problem};
 
-fn mpc_step(c: &mut Criterion) {
-    for (plant, sigma) in [(Plant::sine(), 0.2), (Plant::shifted_sine(), 3.0)] {
-        let grid = plant.x0_grid();
-        let problem = Problem::thesis(plant.clone(), sigma).expect("thesis problem");
-        let mut group = c.benchmark_group(format!("step/{plant}/{sigma}"));
-        group.warm_up_time(Duration::from_millis(500));
-        group.measurement_time(Duration::from_secs(3));
-        for kind in ControllerKind::ALL {
-            let mut ctrl = kind.build(&problem);
-            let mut i = 0;
-            group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
-                b.iter(|| {
-                    i = (i + 1) % grid.len();
-                    black_box(ctrl.decide(black_box(grid[i])))
-                })
-            });
-        }
-        group.finish();
-    }
-}
-
-fn expression_plant(c: &mut Criterion) {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/plants/sine-as-a-file.toml"
-    );
-    let plant = Plant::from_file(std::path::Path::new(path)).expect("plant file");
-    let grid = plant.x0_grid();
-    let problem = Problem::thesis(plant, 0.2).expect("problem");
-    let mut group = c.benchmark_group("step-expr/sine/0.2");
+/// One benchmark group: each of `kinds` on `problem`, one call per
+/// iteration at the next state of `grid`.
+fn step_group(c: &mut Criterion, name: String, problem: &Problem, kinds: &[ControllerKind]) {
+    let grid = problem.plant.x0_grid();
+    let mut group = c.benchmark_group(name);
     group.warm_up_time(Duration::from_millis(500));
     group.measurement_time(Duration::from_secs(3));
-    for kind in [ControllerKind::Init, ControllerKind::Spline] {
-        let mut ctrl = kind.build(&problem);
+    for &kind in kinds {
+        let mut ctrl = kind.build(problem);
         let mut i = 0;
         group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
             b.iter(|| {
@@ -59,6 +34,25 @@ fn expression_plant(c: &mut Criterion) {
         });
     }
     group.finish();
+}
+
+fn mpc_step(c: &mut Criterion) {
+    for (plant, sigma) in [(Plant::sine(), 0.2), (Plant::shifted_sine(), 3.0)] {
+        let name = format!("step/{plant}/{sigma}");
+        let problem = Problem::thesis(plant, sigma).expect("thesis problem");
+        step_group(c, name, &problem, &ControllerKind::ALL);
+    }
+}
+
+fn expression_plant(c: &mut Criterion) {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/plants/sine-as-a-file.toml"
+    );
+    let plant = Plant::from_file(std::path::Path::new(path)).expect("plant file");
+    let problem = Problem::thesis(plant, 0.2).expect("problem");
+    let kinds = [ControllerKind::Init, ControllerKind::Spline];
+    step_group(c, "step-expr/sine/0.2".to_string(), &problem, &kinds);
 }
 
 fn static_table(c: &mut Criterion) {

@@ -53,7 +53,8 @@ pub enum Claim {
     Similar,
 }
 
-/// One qualitative statement of SPEC §4 at one case.
+/// One qualitative statement of the thesis' Chapter 4 at one case
+/// (docs/ALGORITHMS.md#findings).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Finding {
     /// The thesis figure.
@@ -65,7 +66,8 @@ pub struct Finding {
     pub claim: Claim,
 }
 
-/// SPEC §4, one entry per (statement, case).
+/// The findings of the thesis' Chapter 4 (docs/ALGORITHMS.md#findings), one entry per
+/// (statement, case).
 pub fn thesis_findings() -> Vec<Finding> {
     use ControllerKind::*;
     let f = |figure, plant, sigma, a, b, claim| Finding {
@@ -293,7 +295,7 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
     }
     let _ = writeln!(s, "\nIn parentheses: the median per-step time inside the Monte-Carlo runs (all threads busy).\n");
 
-    let _ = writeln!(s, "## The thesis' findings (SPEC §4)\n");
+    let _ = writeln!(s, "## The thesis' findings (Chapter 4)\n");
     let _ = writeln!(
         s,
         "Paired differences on the common noise, averaged over the x0 grid: mean of cost(A) − cost(B) ± its \

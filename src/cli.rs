@@ -209,7 +209,7 @@ pub struct ControlArgs {
 pub struct BenchArgs {
     #[command(flatten)]
     pub problem: ProblemArgs,
-    /// Initial states, comma-separated (e.g. --x0=-1,0,1) [default: the thesis' grid of the plant].
+    /// Initial states, comma-separated (e.g. --x0=-1,0,1) [default: the plant's initial states].
     #[arg(long, allow_hyphen_values = true)]
     pub x0: Option<String>,
     /// Monte-Carlo runs per initial state (M >= 2).
@@ -230,7 +230,7 @@ pub struct BenchArgs {
     /// Runs for dp202 (the slowest controller), at most --runs [default: --runs].
     #[arg(long)]
     pub dp202_runs: Option<usize>,
-    /// Write the JSON report here (SPEC §5).
+    /// Write the JSON report here (its fields: docs/ALGORITHMS.md#report-schema).
     #[arg(long)]
     pub out: Option<std::path::PathBuf>,
     /// Write one CSV row per (controller, x0) here.

@@ -1,5 +1,5 @@
 //! SVG figures of the Monte-Carlo value-function estimates over x0, one per
-//! thesis figure of Chapter 4 (SPEC §4), drawn with plotters.
+//! thesis figure of Chapter 4 (docs/ALGORITHMS.md#findings), drawn with plotters.
 
 use plotters::prelude::*;
 
@@ -18,7 +18,7 @@ pub struct FigureSpec {
     pub controllers: [ControllerKind; 2],
 }
 
-/// The figures of SPEC §4.
+/// The thesis' Figures 4.4-4.18 whose findings are checked (docs/ALGORITHMS.md#findings).
 pub fn thesis_figures() -> Vec<FigureSpec> {
     use ControllerKind::*;
     let all = |p: Plant| p.sigma_sweep().to_vec();

@@ -8,7 +8,7 @@ use crate::error::{Error, Result};
 pub use crate::plant::Plant;
 
 /// Quadratic cost (4.5), (4.9): stage `g = 1/2 ((x - c)^2 + a u^2)`,
-/// terminal `gN = 1/2 (x - c)^2` (1/2 everywhere, see SPEC §1).
+/// terminal `gN = 1/2 (x - c)^2` (1/2 everywhere, see docs/ALGORITHMS.md#problem).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Cost {
     /// Control weight `a > 0`.

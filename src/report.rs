@@ -1,6 +1,7 @@
-//! The headless report (SPEC §5): one JSON document and one CSV table per
-//! (plant, sigma), built from a Monte-Carlo result, and written atomically
-//! (a temporary file in the target directory, renamed when complete).
+//! The headless report (docs/ALGORITHMS.md#report-schema): one JSON document
+//! and one CSV table per (plant, sigma), built from a Monte-Carlo result, and
+//! written atomically (a temporary file in the target directory, renamed when
+//! complete).
 
 use std::io::Write;
 use std::path::Path;

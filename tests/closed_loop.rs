@@ -1,4 +1,4 @@
-//! One closed-loop run (SPEC §1): bookkeeping and common random numbers.
+//! One closed-loop run (docs/ALGORITHMS.md#problem): bookkeeping and common random numbers.
 
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Plant, Problem};

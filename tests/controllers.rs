@@ -45,10 +45,10 @@ fn init_at_the_target_equilibrium_is_zero() {
 
 #[test]
 fn init_safeguard_keeps_stationarity_where_the_fixed_step_fails() {
-    // SPEC §6: the fixed 0.01 step fails from about |x| = 1.44 (sine) and
+    // The fixed 0.01 step fails from about |x| = 1.44 (sine) and
     // |x| = 12 (shifted-sine). The safeguarded continuation must still end
     // at a stationary point (or count a global fallback), and the control
-    // must stay bounded.
+    // must stay bounded (docs/ALGORITHMS.md#numerical-notes).
     for (plant, range) in [(Plant::sine(), 3.0), (Plant::shifted_sine(), 30.0)] {
         let problem = Problem::thesis(plant.clone(), plant.default_sigma()).unwrap();
         let mut init = Init::new(&problem);

@@ -1,4 +1,4 @@
-//! The thesis' qualitative findings (SPEC §4), asserted from paired
+//! The thesis' qualitative findings (docs/ALGORITHMS.md#findings), asserted from paired
 //! differences on the common noise at run counts where they are clear.
 //!
 //! Measured with `mpclab reproduce --runs 500 --dp202-runs 200` (seed 1):

@@ -1,4 +1,4 @@
-//! Accuracy checks of the reference controller `opt` (issue 3): grid
+//! Accuracy checks of the reference controller `opt`: grid
 //! refinement and widening, the expectation against independent quadrature,
 //! the linear-quadratic known answer, Monte-Carlo of the N-step policy, and
 //! robustness / allocation-freedom of `decide`.
@@ -162,7 +162,7 @@ fn gl_expectation(spline: &CubicSpline, mean: f64, sd: f64, rule: &[(f64, f64)])
 /// spline, at successor means within the x0 sweep +- 2 sigma, is off by up to
 /// (absolute) 1.1e-2 (shifted-sine/1, Q_1), 7.5e-3 (shifted-sine/5), 1e-4
 /// (shifted-sine/3), 9e-6 (sine/0.3): the kinks and sub-sigma ripples of
-/// `J_k` (SPEC §6).
+/// `J_k` (docs/ALGORITHMS.md#numerical-notes).
 #[test]
 fn expectation_is_exact_and_gauss_hermite_is_not() {
     let rule = legendre(20);

@@ -27,9 +27,9 @@
 //!   (relative), either is accepted (a tie, reported), never a loose tolerance.
 //! * spline-ut-scaled: its E_j = J + sigma^2/2 * (second difference of J) has
 //!   weights of +-1667, so it is sensitive to the init sequence in closed loop
-//!   (SPEC section 2).  For a single control call the cancellation costs only
-//!   ~1e-11, so we compare a few representative points per (plant, sigma)
-//!   with a looser 1e-5 (and the same tie rule).
+//!   (docs/ALGORITHMS.md#spline-ut-scaled).  For a single control call the
+//!   cancellation costs only ~1e-11, so we compare a few representative points
+//!   per (plant, sigma) with a looser 1e-5 (and the same tie rule).
 //! * dp11, dp202: the same discrete choice.  Their control is
 //!   u = (grid point of stage 1) - f0(x0) = U_0 + sigma * (fixed offset), so it
 //!   inherits init's agreement (measured: changing the finite-difference step

@@ -1,5 +1,5 @@
 //! `dp202`: dynamic programming on an adaptive grid with many points
-//! (Section 4.5.3, read as SPEC §2 fixes it).
+//! (Section 4.5.3, with the reading taken in docs/ALGORITHMS.md#dp202).
 //!
 //! Stage-k states: 202 points spaced uniformly on `[min G_k^ext, max G_k^ext]`
 //! (at k = 0 only the measured state). Candidate successors of a state: the

@@ -163,8 +163,9 @@ impl AdaptiveFront {
         self.init.problem()
     }
 
-    /// Steps 1-5 of SPEC §2 `spline`: init from the measured state `x`, then
-    /// the grids around its control sequence.
+    /// The first step of `spline`, `dp11` and `dp202`: init from the measured
+    /// state `x`, then the grids around its control sequence
+    /// (docs/ALGORITHMS.md#adaptive-grid).
     pub fn prepare(&mut self, x: f64) {
         let problem = self.init.problem().clone();
         self.plan.copy_from_slice(self.init.solve(x));

@@ -1,5 +1,5 @@
 //! `init`: the minimum principle solved by continuation (Algorithms 2, 3, 7;
-//! Appendix F.1), with the safeguards of SPEC §6.
+//! Appendix F.1), with the safeguards of docs/ALGORITHMS.md#safeguards.
 //!
 //! Along the noise-free propagation (3.7) the costates are `p_N = gN'(x_N)`,
 //! `p_k = g_x + p_{k+1} f_x` (3.11, 3.12), and the controls must satisfy the
@@ -16,13 +16,13 @@
 //! 0.01, each step solved by Newton from the previous solution (tolerance 1e-8
 //! on the Euclidean norm of F, at most 20 iterations, QR solve).
 //!
-//! Safeguards (SPEC §6): a step whose Newton iteration does not converge is
-//! retried as two half steps, recursively up to [`MAX_HALVINGS`] times; where
-//! the fixed step converges nothing changes, so the control is the thesis'
-//! control. If even the smallest step fails, the path has folded: the control
-//! sequence becomes the global minimiser of the noise-free N-step cost
-//! (deterministic DP on a fine grid, polished by Newton at gamma = 1). Both
-//! events are counted.
+//! Safeguards (docs/ALGORITHMS.md#safeguards): a step whose Newton iteration
+//! does not converge is retried as two half steps, recursively up to
+//! [`MAX_HALVINGS`] times; where the fixed step converges nothing changes, so
+//! the control is the thesis' control. If even the smallest step fails, the
+//! path has folded: the control sequence becomes the global minimiser of the
+//! noise-free N-step cost (deterministic DP on a fine grid, polished by Newton
+//! at gamma = 1). Both events are counted.
 
 use serde::Serialize;
 

@@ -39,10 +39,10 @@ pub struct Decision {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct Fallbacks {
     /// Continuation steps that failed at the fixed 0.01 step and were retried
-    /// with halved steps (SPEC §6).
+    /// with halved steps (docs/ALGORITHMS.md#safeguards).
     pub halved_steps: u64,
     /// Calls where the continuation path folded and the global minimiser of
-    /// the noise-free N-step cost was used instead (SPEC §6).
+    /// the noise-free N-step cost was used instead (docs/ALGORITHMS.md#safeguards).
     pub global: u64,
     /// Calls where a DP stage failed numerically (degenerate grid, spline fit)
     /// and `init`'s control was applied instead.
@@ -160,7 +160,7 @@ impl ControllerKind {
         ControllerKind::Opt,
     ];
 
-    /// The thesis' controllers (SPEC §2), without the reference.
+    /// The thesis' controllers (Chapters 3 and 4), without the reference.
     pub const THESIS: [ControllerKind; 7] = [
         ControllerKind::Init,
         ControllerKind::Spline,
@@ -242,7 +242,7 @@ impl std::str::FromStr for ControllerKind {
     }
 }
 
-/// Builds a controller by name (the factory of SPEC §2).
+/// Builds a controller by its name (`init`, `spline`, ...; docs/ALGORITHMS.md).
 pub fn build(name: &str, problem: &Problem) -> Result<Box<dyn Controller>> {
     Ok(ControllerKind::from_name(name)?.build(problem))
 }

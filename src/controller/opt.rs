@@ -1,15 +1,15 @@
-//! `opt`: the reference optimum (issue 3) — the exact stochastic N-step MPC
+//! `opt`: the reference optimum — the exact stochastic N-step MPC
 //! policy, computed offline to numerical precision, so that every report can
 //! show each controller's gap to it.
 //!
 //! # What it computes
 //!
 //! At each measured state `x` it applies the first control of the optimal
-//! N-step stochastic policy of SPEC §1:
+//! N-step stochastic policy (docs/ALGORITHMS.md#problem):
 //! `J_N = gN`, `J_k(x) = min_u g(x, u) + E[J_{k+1}(f0(x) + u + w)]`,
 //! `w ~ N(0, sigma^2)`, `u` continuous and unconstrained. `Decision::value` is
 //! `J_0(x)`, the N-step expected cost. (This is not a lower bound of the
-//! 10-step closed-loop cost, SPEC §4.)
+//! 10-step closed-loop cost; see docs/ALGORITHMS.md#opt.)
 //!
 //! The plants are input-affine, so substitute the successor mean
 //! `s = f0(x) + u`:
@@ -35,19 +35,21 @@
 //!
 //! `S` ([`successor_range`]) is the smallest interval (found by a monotone
 //! fixed-point iteration) that contains `c +- m`, `m = 1 + 2 sigma`, and the
-//! drift envelope `f0([lo, hi])` widened by `m`, where the grid `[lo, hi]` is
-//! `S +- K sigma` joined with the thesis' x0 sweep. The drift envelope is
-//! `[-1, 1]` for `sine` and `[lo/2 - 1 - sqrt 2, hi/2 - 1 + sqrt 2]` for
-//! `shifted-sine` (slope 1/2 on average, so the iteration converges: for
-//! `c = 0` the fixed point is `S = [-(K sigma + 4.83 + 2m), K sigma + 0.83 + 2m]`).
+//! drift range `f0([lo, hi])` widened by `m`, where the grid `[lo, hi]` is
+//! `S +- K sigma` joined with the plant's initial states. The drift range is
+//! sampled ([`crate::plant::Plant::f0_range`]: 4097 points and a slope margin),
+//! so the rule needs nothing but f0. For a drift that grows more slowly than
+//! the identity far out (both thesis plants: sine is bounded, shifted-sine has
+//! slope 1/2 on average) the iteration settles; otherwise it stops at
+//! [`MAX_GROWTH`] times its starting width and border hits are counted.
 //! The optimal successor of a state lies between its drift `f0(x)` and the
 //! region near `c` where `Q` is smallest, up to the ripples of `Q`: `m` is
 //! slack for those. So every grid state's minimiser lies inside `S` and
 //! every value on the grid is the unconstrained DP value. This is checked, not
 //! assumed: each stage counts the states whose minimiser lands on a border of
 //! `S` ([`OptTable::clamped`]), and the tests require zero for the thesis'
-//! problems. Default grids ([`DEFAULT_POINTS`] = 3001 points, `h` below
-//! `0.025 sigma` for all six thesis cases; for a sigma tiny against the range
+//! problems and the shipped examples. Default grids ([`DEFAULT_POINTS`] =
+//! 3001 points, `h` below `0.025 sigma` for all six thesis cases; for a sigma tiny against the range
 //! the spacing exceeds sigma — sine/0.001 has `h = 1.3 sigma` — and the
 //! accuracy degrades gracefully: 3001 vs 6001 points differ by 3e-7 in `J_0`):
 //!
@@ -56,9 +58,9 @@
 //! | sine/0.1 | [-3.1, 3.1] | [-2.2, 2.2] | 0.021 |
 //! | sine/0.2 | [-4.2, 4.2] | [-2.4, 2.4] | 0.014 |
 //! | sine/0.3 | [-5.3, 5.3] | [-2.6, 2.6] | 0.012 |
-//! | shifted-sine/1 | [-28.8, 24.8] | [-19.8, 15.8] | 0.018 |
-//! | shifted-sine/3 | [-72.8, 68.9] | [-45.8, 41.9] | 0.016 |
-//! | shifted-sine/5 | [-116.8, 112.9] | [-71.8, 67.9] | 0.015 |
+//! | shifted-sine/1 | [-25.1, 22.3] | [-16.1, 13.3] | 0.016 |
+//! | shifted-sine/3 | [-69.1, 66.4] | [-42.1, 39.3] | 0.015 |
+//! | shifted-sine/5 | [-113.2, 110.4] | [-68.1, 65.4] | 0.015 |
 //!
 //! The closed loops of `init` and `spline` from the thesis' x0 sweeps stay in
 //! `[-1.6, 1.6]` (sine/0.3) and `[-25, 21]` (shifted-sine/5), and their
@@ -76,9 +78,10 @@
 //! values, and `Q_{k+1}` is the *exact* Gaussian expectation of that spline at
 //! the successor grid points ([`Expectation`]). Gauss-Hermite is not used: the
 //! value functions ripple on scales below sigma and have kinks, and 40 nodes
-//! are off by ~1e-2 there (SPEC §6; `tests/opt.rs` shows it). On the uniform
-//! grid the expectation is a discrete convolution: with piece `p` of the spline
-//! written `sum_k c_{p,k} t^k`, `t = y - x_p` in `[0, h]`,
+//! are off by ~1e-2 there (docs/ALGORITHMS.md#numerical-notes; `tests/opt.rs`
+//! shows it). On the uniform grid the expectation is a discrete convolution:
+//! with piece `p` of the spline written `sum_k c_{p,k} t^k`, `t = y - x_p` in
+//! `[0, h]`,
 //!
 //! ```text
 //! Q(x_i) = sum_{d=-D}^{D-1} sum_{k=0}^{3} c_{i+d,k} W_k(d),
@@ -120,7 +123,7 @@
 //! minimum that is global at some `x` between two grid states `h` apart but
 //! is not among the local minima at either of them would have to be born and
 //! become global within `h`: not a concern at this spacing. Outside the grid
-//! the whole of `S` is scanned (a few microseconds). Allocation-free.
+//! the whole of `S` is scanned (the slower path). Allocation-free.
 //!
 //! # Accuracy (tests/opt.rs, measured)
 //!
@@ -143,10 +146,6 @@
 //!   2.1 standard errors; `init`, `spline` and `dp202` run as receding-horizon
 //!   policies over the same N steps on the same noise are worse (they ignore
 //!   that the horizon shrinks, so part of the gap is structural).
-//!
-//! Build time: 50-75 ms per (plant, sigma) for the default grid (all N
-//! stages; 2 cores shared with other work). One `decide` call: 0.1-0.25
-//! microseconds on closed-loop states.
 
 use std::sync::Arc;
 use std::time::Instant;

@@ -1,5 +1,5 @@
-//! Simulation: one closed-loop run (SPEC §1) and the common random numbers
-//! that make runs of different controllers comparable.
+//! Simulation: one closed-loop run (docs/ALGORITHMS.md#problem) and the common
+//! random numbers that make runs of different controllers comparable.
 
 pub mod montecarlo;
 pub mod noise;

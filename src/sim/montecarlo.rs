@@ -1,4 +1,5 @@
-//! Monte-Carlo closed-loop simulation on common random numbers (SPEC §1, §3):
+//! Monte-Carlo closed-loop simulation on common random numbers
+//! (docs/ALGORITHMS.md#monte-carlo-protocol, with the timing pass of Table 4.3):
 //! M runs per initial state, every selected controller on the same noise,
 //! in parallel, with results bit-identical whatever the number of threads.
 //!

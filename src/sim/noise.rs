@@ -1,8 +1,9 @@
-//! Common random numbers (SPEC §1): run m of a given (plant, sigma, x0 index)
-//! uses the same noise sequence for every controller, derived only from
-//! (seed, plant, sigma, x0 index, m), so results do not depend on threads or
-//! on which controllers are selected. The plant enters by its noise id
-//! ([`Plant::noise_id`]): the same name and expression give the same noise.
+//! Common random numbers (docs/ALGORITHMS.md#monte-carlo-protocol): run m of a
+//! given (plant, sigma, x0 index) uses the same noise sequence for every
+//! controller, derived only from (seed, plant, sigma, x0 index, m), so results
+//! do not depend on threads or on which controllers are selected. The plant
+//! enters by its noise id ([`Plant::noise_id`]): the same name and expression
+//! give the same noise.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

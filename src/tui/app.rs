@@ -834,16 +834,22 @@ impl App {
         }
     }
 
-    /// The x0 step of the plant's thesis grid (0.2 for sine, 2 for shifted-sine).
+    /// The x0 step of the plant's grid (0.2 for sine, 2 for shifted-sine).
     fn x0_step(&self) -> f64 {
         let g = self.problem.plant.x0_grid();
-        g[1] - g[0]
+        // A plant may list one initial state, or several unevenly: then a
+        // tenth of its scale.
+        match g.as_slice() {
+            [a, b, ..] if (b - a).abs() > 0.0 => (b - a).abs(),
+            _ => 0.1 * g.iter().fold(1.0f64, |m, x| m.max(x.abs())),
+        }
     }
 
-    /// `x0` and `c` stay within twice the thesis' x0 range.
+    /// `x0` and `c` stay within twice the plant's largest |x0| (at least 2).
     fn state_limit(&self) -> f64 {
         let g = self.problem.plant.x0_grid();
-        2.0 * g[0].abs().max(g[g.len() - 1].abs())
+        let scale = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        2.0 * if scale > 0.0 { scale } else { 1.0 }
     }
 
     fn step_x0(&mut self, dir: f64) {

@@ -1,4 +1,4 @@
-//! The live dashboard (issue 4): every selected controller driven by the same
+//! The live dashboard: every selected controller driven by the same
 //! noise, sparklines, the execution-time table and the value-function view.
 //!
 //! - [`app`]: the state (plain data; keys, ticks and worker reports change it);

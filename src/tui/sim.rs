@@ -73,7 +73,7 @@ pub struct StepResult {
     pub value: Option<f64>,
     /// Grids and value functions of this call (spline family).
     pub stages: Option<Vec<StageView>>,
-    /// Fallback events so far (SPEC §6).
+    /// Fallback events so far (docs/ALGORITHMS.md#counters).
     pub fallbacks: u64,
 }
 

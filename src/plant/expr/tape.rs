@@ -270,7 +270,7 @@ impl<const N: usize> Stack<f64> for ValueStack<N> {
 
 /// Jets stored field by field: copying whole 24-byte jets made the compiler
 /// emit 16-byte loads straddling two earlier stores, which defeats
-/// store-to-load forwarding and cost about 15 ns per push.
+/// store-to-load forwarding and slowed every push down measurably.
 pub(super) struct JetStack<const N: usize> {
     v: [f64; N],
     d1: [f64; N],
