@@ -36,6 +36,7 @@ pub mod bench;
 pub mod controller;
 pub mod error;
 pub mod math;
+pub mod palette;
 pub mod plant;
 pub mod plots;
 pub mod problem;

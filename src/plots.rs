@@ -61,22 +61,8 @@ pub fn thesis_figures() -> Vec<FigureSpec> {
     ]
 }
 
-/// The colour of a controller, the same in every figure (and the dashboard).
-pub fn rgb(kind: ControllerKind) -> (u8, u8, u8) {
-    match kind {
-        ControllerKind::Init => (31, 119, 180),
-        ControllerKind::Spline => (214, 39, 40),
-        ControllerKind::SplineUt => (255, 127, 14),
-        ControllerKind::SplineUtScaled => (148, 103, 189),
-        ControllerKind::Dp11 => (140, 86, 75),
-        ControllerKind::Dp202 => (44, 160, 44),
-        ControllerKind::Static => (23, 190, 207),
-        ControllerKind::Opt => (90, 90, 90),
-    }
-}
-
 fn color(kind: ControllerKind) -> RGBColor {
-    let (r, g, b) = rgb(kind);
+    let (r, g, b) = crate::palette::rgb(kind);
     RGBColor(r, g, b)
 }
 

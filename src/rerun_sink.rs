@@ -87,7 +87,7 @@ use rerun::{
 
 use crate::controller::{ControllerKind, StageView};
 use crate::error::{Error, Result};
-use crate::plots::rgb;
+use crate::palette::rgb;
 use crate::problem::Problem;
 use crate::sink::{McSummary, Sink, StepEvent};
 

@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use mpclab::controller::{ControllerKind, StageView};
-use mpclab::plots::rgb;
+use mpclab::palette::rgb;
 use mpclab::problem::{Plant, Problem};
 use mpclab::rerun_sink::{self, RerunTarget};
 use mpclab::sim::montecarlo::{self, McConfig, McResult};

@@ -2,6 +2,9 @@
 
 use ratatui::style::{Color, Modifier, Style};
 
+use crate::controller::ControllerKind;
+use crate::palette::{self, Named};
+
 /// Styles of the dashboard. Named terminal colours only, so it reads the same
 /// in 16-colour terminals, tmux and true-colour ones.
 pub struct Theme {
@@ -28,17 +31,25 @@ pub struct Theme {
     pub ok: Style,
     /// The f0 editor's cursor cell.
     pub cursor: Style,
-    /// One colour per controller, by position in `ControllerKind::ALL`,
-    /// used for its name, sparklines and chart lines everywhere.
-    pub controllers: [Color; 10],
     /// One colour per stage k of the value view.
     pub stages: [Color; 7],
 }
 
 impl Theme {
-    /// The colour of controller `i` (its position in `ControllerKind::ALL`).
+    /// The colour of controller `i` (its position in `ControllerKind::ALL`),
+    /// from the shared palette ([`crate::palette`]).
     pub fn controller(&self, i: usize) -> Color {
-        self.controllers[i % self.controllers.len()]
+        let kinds = ControllerKind::ALL;
+        match palette::colour(kinds[i % kinds.len()]).named {
+            Named::Cyan => Color::Cyan,
+            Named::Yellow => Color::Yellow,
+            Named::LightMagenta => Color::LightMagenta,
+            Named::LightGreen => Color::LightGreen,
+            Named::LightRed => Color::LightRed,
+            Named::LightBlue => Color::LightBlue,
+            Named::Magenta => Color::Magenta,
+            Named::White => Color::White,
+        }
     }
 
     /// The colour of stage `k` in the value view.
@@ -80,18 +91,6 @@ pub const THEME: Theme = Theme {
     popup: Style::new().fg(Color::White).bg(Color::Black),
     ok: Style::new().fg(Color::Green),
     cursor: Style::new().fg(Color::Black).bg(Color::White),
-    controllers: [
-        Color::Cyan,
-        Color::Yellow,
-        Color::LightMagenta,
-        Color::LightGreen,
-        Color::LightRed,
-        Color::LightBlue,
-        Color::White,
-        Color::Magenta,
-        Color::Green,
-        Color::Red,
-    ],
     stages: [
         Color::LightBlue,
         Color::Cyan,
