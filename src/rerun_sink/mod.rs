@@ -62,31 +62,28 @@
 //! a temporary file next to it that [`Sink::finish`] flushes, syncs and
 //! renames, so the path holds a complete file or nothing.
 
+mod draw;
+mod link;
+mod target;
+
+use draw::{problem_markdown, stage_draw, LastStep, PendingStages};
+use link::{connect, connection_usable, Link};
+pub use target::RerunTarget;
+
 use std::collections::{HashMap, HashSet};
 use std::fmt;
-use std::io::ErrorKind;
-use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::os::unix::fs::PermissionsExt as _;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::str::FromStr;
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rerun::blueprint::{
     Blueprint, BlueprintActivation, ContainerLike, Grid, Horizontal, Spatial2DView,
     TextDocumentView, TimePanel, TimeSeriesView, Vertical,
 };
-use rerun::external::re_uri::{ProxyUri, RedapUri};
-use rerun::log::LogMsg;
-use rerun::sink::{FileSink, GrpcSink, GrpcSinkConnectionState, LogSink, SinkFlushError};
 use rerun::{
-    Color, LineStrips2D, Points2D, RecordingStream, RecordingStreamBuilder, Scalars, SeriesLines,
-    TextDocument, Transform3D,
+    Color, LineStrips2D, Points2D, RecordingStream, Scalars, SeriesLines, TextDocument, Transform3D,
 };
 
 use crate::controller::{ControllerKind, StageView};
-use crate::error::{Error, Result};
 use crate::palette::rgb;
 use crate::problem::Problem;
 use crate::sink::{McSummary, Sink, StepEvent};
@@ -115,87 +112,6 @@ const FLUSH_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Samples per spline strip.
 const SPLINE_SAMPLES: usize = 96;
-
-/// Where `--rerun` sends the stream.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum RerunTarget {
-    /// Start a viewer (`rerun` on PATH), or reuse one on the default port.
-    Spawn,
-    /// Stream to a running viewer or server at this gRPC URL
-    /// (`rerun+http://HOST:PORT/proxy`, default [`DEFAULT_URL`]).
-    Connect(String),
-    /// Record to an `.rrd` file, written atomically.
-    Save(PathBuf),
-}
-
-impl FromStr for RerunTarget {
-    type Err = Error;
-
-    fn from_str(s: &str) -> Result<Self> {
-        const EXPECTED: &str = "expected spawn, connect, connect=URL or save=PATH";
-        let (head, value) = match s.split_once('=') {
-            Some((h, v)) => (h, Some(v)),
-            None => (s, None),
-        };
-        match (head, value) {
-            ("spawn", None) => Ok(RerunTarget::Spawn),
-            ("spawn", Some(_)) => Err(Error::invalid("--rerun", "spawn takes no value")),
-            ("connect", None) => Ok(RerunTarget::Connect(DEFAULT_URL.to_string())),
-            ("connect", Some(url)) => {
-                proxy_uri(url)?;
-                Ok(RerunTarget::Connect(url.to_string()))
-            }
-            ("save", Some(path)) if !path.is_empty() => Ok(RerunTarget::Save(PathBuf::from(path))),
-            ("save", _) => Err(Error::invalid("--rerun", "save needs a path: save=PATH")),
-            _ => Err(Error::invalid("--rerun", format!("'{s}': {EXPECTED}"))),
-        }
-    }
-}
-
-impl fmt::Display for RerunTarget {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            RerunTarget::Spawn => write!(f, "spawn"),
-            RerunTarget::Connect(url) => write!(f, "connect={url}"),
-            RerunTarget::Save(path) => write!(f, "save={}", path.display()),
-        }
-    }
-}
-
-impl RerunTarget {
-    /// Fails early, before any work, if the stream could not be delivered for
-    /// a reason the user must fix: a save path that is a directory, or whose
-    /// directory does not exist or does not accept a new file. (A viewer that
-    /// is not there is only warned about, by [`open`].)
-    pub fn check(&self) -> Result<()> {
-        let RerunTarget::Save(path) = self else {
-            return Ok(());
-        };
-        if path.is_dir() || path.as_os_str().to_string_lossy().ends_with('/') {
-            return Err(Error::invalid(
-                "--rerun save path",
-                format!("{} is a directory", path.display()),
-            ));
-        }
-        let dir = parent_dir(path);
-        if !dir.is_dir() {
-            return Err(Error::invalid(
-                "--rerun save path",
-                format!(
-                    "{}: the directory {} does not exist",
-                    path.display(),
-                    dir.display()
-                ),
-            ));
-        }
-        reserve_temp(path).map(drop).map_err(|e| {
-            Error::invalid(
-                "--rerun save path",
-                format!("{}: cannot write there: {e}", path.display()),
-            )
-        })
-    }
-}
 
 /// Opens the stream; never fails. When no viewer can be spawned or reached
 /// (or the save file cannot be created) it prints one warning to stderr and
@@ -232,227 +148,6 @@ pub fn open_with_warnings(
         }
     }
 }
-
-/// How the stream reaches its destination.
-enum Link {
-    /// A gRPC client; its state tells whether the viewer is still there.
-    Grpc(Arc<GrpcSink>),
-    /// A recording to `temp`, renamed to `path` by `finish`.
-    File {
-        temp: tempfile::TempPath,
-        path: PathBuf,
-    },
-}
-
-fn connect(
-    target: &RerunTarget,
-    app_id: &str,
-) -> std::result::Result<(RecordingStream, Option<Link>), String> {
-    let builder = RecordingStreamBuilder::new(rerun::ApplicationId::new_or_unknown(app_id))
-        .recording_name(app_id.to_string());
-    match target {
-        RerunTarget::Save(path) => {
-            let temp =
-                reserve_temp(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-            let file = FileSink::new(temp.to_path_buf())
-                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-            let rec = stream_with_sink(builder, Box::new(file))?;
-            let link = Link::File {
-                temp,
-                path: path.clone(),
-            };
-            Ok((rec, Some(link)))
-        }
-        RerunTarget::Connect(url) => {
-            let uri = proxy_uri(url).map_err(|e| e.to_string())?;
-            probe(&uri).map_err(|e| format!("no Rerun viewer at {url} ({e})"))?;
-            grpc_stream(builder, uri)
-        }
-        RerunTarget::Spawn => {
-            let uri = proxy_uri(DEFAULT_URL).map_err(|e| e.to_string())?;
-            if probe(&uri).is_err() {
-                spawn_viewer()?;
-            }
-            grpc_stream(builder, uri)
-        }
-    }
-}
-
-fn grpc_stream(
-    builder: RecordingStreamBuilder,
-    uri: ProxyUri,
-) -> std::result::Result<(RecordingStream, Option<Link>), String> {
-    let grpc = Arc::new(GrpcSink::new(uri));
-    let rec = stream_with_sink(
-        builder,
-        Box::new(WatchedGrpc {
-            inner: Arc::clone(&grpc),
-        }),
-    )?;
-    Ok((rec, Some(Link::Grpc(grpc))))
-}
-
-fn stream_with_sink(
-    builder: RecordingStreamBuilder,
-    sink: Box<dyn LogSink>,
-) -> std::result::Result<RecordingStream, String> {
-    let (_enabled, store_info, properties, batcher, hooks, _blueprint) = builder.into_args();
-    RecordingStream::new(store_info, properties, batcher, hooks, sink)
-        .map_err(|e| format!("cannot start the recording: {e}"))
-}
-
-/// Parses a gRPC proxy URL the way the SDK does.
-fn proxy_uri(url: &str) -> Result<ProxyUri> {
-    match url.parse::<RedapUri>() {
-        Ok(RedapUri::Proxy(uri)) => Ok(uri),
-        Ok(_) => Err(Error::invalid(
-            "--rerun connect URL",
-            format!("'{url}' is not a viewer's address (expected rerun+http://HOST:PORT/proxy)"),
-        )),
-        Err(e) => Err(Error::invalid(
-            "--rerun connect URL",
-            format!("'{url}': {e}"),
-        )),
-    }
-}
-
-/// Is something listening at the URL's address? The SDK's client retries
-/// for ever and blocks once its queue is full, so a refused connection is
-/// caught here, before any data is queued.
-fn probe(uri: &ProxyUri) -> std::io::Result<()> {
-    let host = uri.origin.host.to_string();
-    let host = host.trim_start_matches('[').trim_end_matches(']');
-    let addrs: Vec<SocketAddr> = (host, uri.origin.port).to_socket_addrs()?.collect();
-    let mut last = std::io::Error::new(ErrorKind::NotFound, "the host has no address");
-    for addr in addrs {
-        match TcpStream::connect_timeout(&addr, PROBE_TIMEOUT) {
-            Ok(_) => return Ok(()),
-            Err(e) => last = e,
-        }
-    }
-    Err(last)
-}
-
-/// Starts `rerun` from PATH on the default port, its output discarded (it
-/// would garble the dashboard), in its own process group (so Ctrl-C in the
-/// terminal leaves it open), and waits until it listens.
-fn spawn_viewer() -> std::result::Result<(), String> {
-    use std::os::unix::process::CommandExt as _;
-    let mut child = Command::new("rerun")
-        .arg(format!("--port={DEFAULT_PORT}"))
-        .arg("--memory-limit=75%")
-        .arg("--expect-data-soon")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .process_group(0)
-        .spawn()
-        .map_err(|e| match e.kind() {
-            ErrorKind::NotFound => format!(
-                "no `rerun` viewer on PATH (install it: pip install rerun-sdk=={RERUN_SDK_VERSION})"
-            ),
-            _ => format!("cannot start the `rerun` viewer: {e}"),
-        })?;
-    let addr = SocketAddr::from(([127, 0, 0, 1], DEFAULT_PORT));
-    let t0 = Instant::now();
-    while t0.elapsed() < SPAWN_TIMEOUT {
-        if let Ok(Some(status)) = child.try_wait() {
-            // The launcher may fork the viewer and exit; only a failure counts.
-            if !status.success() {
-                return Err(format!(
-                    "the `rerun` viewer exited at start ({status}; no display?)"
-                ));
-            }
-        }
-        if TcpStream::connect_timeout(&addr, PROBE_TIMEOUT).is_ok() {
-            return Ok(());
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    Err(format!(
-        "the `rerun` viewer did not listen on port {DEFAULT_PORT} within {} s",
-        SPAWN_TIMEOUT.as_secs()
-    ))
-}
-
-/// A temporary file next to `path`, deleted unless persisted.
-fn reserve_temp(path: &Path) -> std::io::Result<tempfile::TempPath> {
-    let dir = parent_dir(path);
-    let stem = path
-        .file_name()
-        .map_or_else(|| "recording".into(), |n| n.to_string_lossy());
-    Ok(tempfile::Builder::new()
-        .prefix(&format!(".{stem}."))
-        .suffix(".part")
-        .tempfile_in(dir)?
-        .into_temp_path())
-}
-
-fn parent_dir(path: &Path) -> &Path {
-    match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    }
-}
-
-/// Forwards to the gRPC client while its connection is usable and drops
-/// messages once it is not, so a vanished viewer never blocks the stream.
-struct WatchedGrpc {
-    inner: Arc<GrpcSink>,
-}
-
-impl WatchedGrpc {
-    fn usable(&self) -> bool {
-        connection_usable(self.inner.status())
-    }
-}
-
-fn connection_usable(state: GrpcSinkConnectionState) -> bool {
-    match state {
-        GrpcSinkConnectionState::Connected => true,
-        GrpcSinkConnectionState::Connecting { started } => started.elapsed() < CONNECT_GRACE,
-        GrpcSinkConnectionState::Disconnected(_) => false,
-    }
-}
-
-impl LogSink for WatchedGrpc {
-    fn send(&self, msg: LogMsg) {
-        if self.usable() {
-            self.inner.send(msg);
-        }
-    }
-
-    fn flush_blocking(&self, timeout: Duration) -> std::result::Result<(), SinkFlushError> {
-        if self.usable() {
-            self.inner.flush_blocking(timeout)
-        } else {
-            Err(SinkFlushError::failed("the viewer is gone"))
-        }
-    }
-
-    fn default_batcher_config(&self) -> rerun::log::ChunkBatcherConfig {
-        self.inner.default_batcher_config()
-    }
-}
-
-/// One stage of a spline-family call, ready to log.
-struct StageDraw {
-    k: usize,
-    grid: Vec<[f32; 2]>,
-    init: Vec<[f32; 2]>,
-    spline: Vec<[f32; 2]>,
-}
-
-/// The stages of one call, waiting for the step that tells their x0 (the
-/// benchmark reports a call's stages before its step).
-struct PendingStages {
-    episode: u64,
-    step: usize,
-    stages: Vec<StageDraw>,
-}
-
-/// The latest step of a controller: (episode, step, x0 index).
-type LastStep = (u64, usize, usize);
 
 /// The Rerun sink: see the module docs for what it logs where.
 pub struct RerunSink {
@@ -692,53 +387,6 @@ impl fmt::Debug for RerunSink {
         f.debug_struct("RerunSink")
             .field("active", &self.rec.is_some())
             .finish_non_exhaustive()
-    }
-}
-
-fn problem_markdown(p: &Problem) -> String {
-    format!(
-        "# Problem\n\n| | |\n|---|---|\n| plant | {} |\n| f0(x) | `{}` |\n| sigma | {} |\n| horizon N | {} |\n| a | {} |\n| c | {} |\n",
-        p.plant.name(),
-        p.plant.f0_source(),
-        p.sigma,
-        p.horizon,
-        p.cost.a,
-        p.cost.c
-    )
-}
-
-fn stage_draw(s: &StageView) -> StageDraw {
-    let pt = |x: f64, y: f64| [x as f32, y as f32];
-    let grid = s
-        .points
-        .iter()
-        .zip(&s.values)
-        .filter(|(x, y)| x.is_finite() && y.is_finite())
-        .map(|(&x, &y)| pt(x, y))
-        .collect();
-    let (init, spline) = if s.has_spline() {
-        let (lo, hi) = s.spline.domain();
-        let init = s
-            .init
-            .iter()
-            .filter(|x| (lo..=hi).contains(*x))
-            .map(|&x| pt(x, s.spline.eval(x)))
-            .filter(|p| p[1].is_finite())
-            .collect();
-        let spline = (0..SPLINE_SAMPLES)
-            .map(|i| lo + (hi - lo) * i as f64 / (SPLINE_SAMPLES - 1) as f64)
-            .map(|x| pt(x, s.spline.eval(x)))
-            .filter(|p| p[1].is_finite())
-            .collect();
-        (init, spline)
-    } else {
-        (Vec::new(), Vec::new())
-    };
-    StageDraw {
-        k: s.k,
-        grid,
-        init,
-        spline,
     }
 }
 
