@@ -4,7 +4,7 @@
 use std::fmt;
 
 use super::compile::MAX_STACK;
-use super::parse::format_number;
+use super::print::format_number;
 use super::tape::{run, Jet, Op};
 use super::Expr;
 

@@ -53,6 +53,7 @@
 mod check;
 mod compile;
 mod parse;
+mod print;
 mod tape;
 #[cfg(test)]
 mod tests;
