@@ -6,7 +6,7 @@
 //! the outer cells to +-inf), centred at the successor mean. Minimum over the
 //! candidates, no interpolation.
 
-use super::grid::{AdaptiveFront, EXT_POINTS, INIT_POINTS};
+use super::grid::{AdaptiveFront, AdaptiveGrid, EXT_POINTS, INIT_POINTS};
 use super::{better, Controller, Decision, Fallbacks};
 use crate::math::gauss;
 use crate::problem::Problem;
@@ -28,53 +28,54 @@ impl Dp11 {
             values: vec![[0.0; EXT_POINTS]; n + 1],
         }
     }
+}
 
-    fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = self.front.problem().clone();
-        let (n, cost, plant, sigma) =
-            (problem.horizon, problem.cost, &problem.plant, problem.sigma);
-        for (v, &x) in self.values[n].iter_mut().zip(self.front.grid().ext(n)) {
-            *v = cost.terminal(x);
-        }
-        let mut masses = [0.0; EXT_POINTS];
-        let mut e = [0.0; INIT_POINTS];
-        for k in (0..n).rev() {
-            let next_init = *self.front.grid().init(k + 1);
-            let next_ext = self.front.grid().ext(k + 1);
-            for (ej, &xj) in e.iter_mut().zip(&next_init) {
-                gauss::cell_masses(next_ext, xj, sigma, &mut masses);
-                *ej = masses
-                    .iter()
-                    .zip(&self.values[k + 1])
-                    .map(|(m, v)| m * v)
-                    .sum();
-            }
-            let states: &[f64] = if k == 0 {
-                std::slice::from_ref(&x0)
-            } else {
-                self.front.grid().ext(k)
-            };
-            for (i, &xi) in states.iter().enumerate() {
-                let drift = plant.f0(xi);
-                let (mut best_v, mut best_u) = (f64::INFINITY, f64::NAN);
-                for j in 0..INIT_POINTS {
-                    let u = next_init[j] - drift;
-                    let v = cost.stage(xi, u) + e[j];
-                    if better(v, u, best_v, best_u) {
-                        (best_v, best_u) = (v, u);
-                    }
-                }
-                if !best_v.is_finite() {
-                    return None;
-                }
-                if k == 0 {
-                    return Some((best_u, best_v));
-                }
-                self.values[k][i] = best_v;
-            }
-        }
-        None
+/// The DP of `dp11` from the measured state `x0` on `grid`, with `J_k` kept in
+/// `values`: the control and its value; `None` on numerical failure.
+fn dynamic_programming(
+    values: &mut [[f64; EXT_POINTS]],
+    problem: &Problem,
+    grid: &AdaptiveGrid,
+    x0: f64,
+) -> Option<(f64, f64)> {
+    let (n, cost, plant, sigma) = (problem.horizon, problem.cost, &problem.plant, problem.sigma);
+    for (v, &x) in values[n].iter_mut().zip(grid.ext(n)) {
+        *v = cost.terminal(x);
     }
+    let mut masses = [0.0; EXT_POINTS];
+    let mut e = [0.0; INIT_POINTS];
+    for k in (0..n).rev() {
+        let next_init = *grid.init(k + 1);
+        let next_ext = grid.ext(k + 1);
+        for (ej, &xj) in e.iter_mut().zip(&next_init) {
+            gauss::cell_masses(next_ext, xj, sigma, &mut masses);
+            *ej = masses.iter().zip(&values[k + 1]).map(|(m, v)| m * v).sum();
+        }
+        let states: &[f64] = if k == 0 {
+            std::slice::from_ref(&x0)
+        } else {
+            grid.ext(k)
+        };
+        for (i, &xi) in states.iter().enumerate() {
+            let drift = plant.f0(xi);
+            let (mut best_v, mut best_u) = (f64::INFINITY, f64::NAN);
+            for j in 0..INIT_POINTS {
+                let u = next_init[j] - drift;
+                let v = cost.stage(xi, u) + e[j];
+                if better(v, u, best_v, best_u) {
+                    (best_v, best_u) = (v, u);
+                }
+            }
+            if !best_v.is_finite() {
+                return None;
+            }
+            if k == 0 {
+                return Some((best_u, best_v));
+            }
+            values[k][i] = best_v;
+        }
+    }
+    None
 }
 
 impl Controller for Dp11 {
@@ -87,9 +88,10 @@ impl Controller for Dp11 {
     }
 
     fn decide(&mut self, x: f64) -> Decision {
-        self.front.prepare(x);
-        let dp = self.dynamic_programming(x);
-        self.front.decision(dp)
+        let values = &mut self.values;
+        self.front.decide(x, |problem, grid| {
+            dynamic_programming(values, problem, grid, x)
+        })
     }
 
     fn plan(&self) -> Option<&[f64]> {

@@ -29,6 +29,12 @@ pub const POINTS: usize = 202;
 #[derive(Clone, Debug)]
 pub struct Dp202 {
     front: AdaptiveFront,
+    work: Workspace,
+}
+
+/// The DP's working memory, allocated once per controller.
+#[derive(Clone, Debug)]
+struct Workspace {
     /// Stage-(k+1) points and `J_{k+1}` there; stage-k values being built.
     next_pts: Vec<f64>,
     cur_pts: Vec<f64>,
@@ -49,22 +55,32 @@ impl Dp202 {
     pub fn new(problem: &Problem) -> Dp202 {
         Dp202 {
             front: AdaptiveFront::new(problem),
-            next_pts: vec![0.0; POINTS],
-            cur_pts: vec![0.0; POINTS],
-            next_val: vec![0.0; POINTS],
-            cur_val: vec![0.0; POINTS],
-            kernel: vec![0.0; 2 * POINTS - 1],
-            tail: vec![0.0; POINTS],
-            vals: vec![0.0; POINTS],
-            expect: vec![0.0; POINTS],
+            work: Workspace {
+                next_pts: vec![0.0; POINTS],
+                cur_pts: vec![0.0; POINTS],
+                next_val: vec![0.0; POINTS],
+                cur_val: vec![0.0; POINTS],
+                kernel: vec![0.0; 2 * POINTS - 1],
+                tail: vec![0.0; POINTS],
+                vals: vec![0.0; POINTS],
+                expect: vec![0.0; POINTS],
+            },
         }
     }
+}
 
-    fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = self.front.problem().clone();
+impl Workspace {
+    /// The DP from the measured state `x0` on the adaptive grid: the control
+    /// and its value; `None` on numerical failure.
+    fn dynamic_programming(
+        &mut self,
+        problem: &Problem,
+        grid: &AdaptiveGrid,
+        x0: f64,
+    ) -> Option<(f64, f64)> {
         let (n, cost, plant, sigma) =
             (problem.horizon, problem.cost, &problem.plant, problem.sigma);
-        let mut h = stage_points(self.front.grid(), n, &mut self.next_pts);
+        let mut h = stage_points(grid, n, &mut self.next_pts);
         for (v, &x) in self.next_val.iter_mut().zip(&self.next_pts) {
             *v = cost.terminal(x);
         }
@@ -77,7 +93,7 @@ impl Dp202 {
             for d in 1..POINTS {
                 self.kernel[last - d] = self.kernel[last + d];
             }
-            let init = self.front.grid().init(k + 1);
+            let init = grid.init(k + 1);
             let (slo, shi) = (init[0], init[INIT_POINTS - 1]);
             // Inside up to rounding: at stage 1 the variance is exactly sigma^2 and the
             // G^init bounds fall exactly on points 67 and 134 in exact arithmetic.
@@ -98,7 +114,7 @@ impl Dp202 {
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
             } else {
-                h = stage_points(self.front.grid(), k, &mut self.cur_pts);
+                h = stage_points(grid, k, &mut self.cur_pts);
                 &self.cur_pts
             };
             let succ = &self.next_pts[jlo..=jhi];
@@ -187,9 +203,10 @@ impl Controller for Dp202 {
     }
 
     fn decide(&mut self, x: f64) -> Decision {
-        self.front.prepare(x);
-        let dp = self.dynamic_programming(x);
-        self.front.decision(dp)
+        let work = &mut self.work;
+        self.front.decide(x, |problem, grid| {
+            work.dynamic_programming(problem, grid, x)
+        })
     }
 
     fn plan(&self) -> Option<&[f64]> {

@@ -163,6 +163,21 @@ impl AdaptiveFront {
         self.init.problem()
     }
 
+    /// One call of `spline`, `dp11` or `dp202` from the measured state `x`:
+    /// init and the grids around its control sequence ([`AdaptiveFront::prepare`]),
+    /// then the controller's own dynamic programming `dp` on those grids
+    /// (`Some((u, value))`, `None` where it failed numerically), then the
+    /// decision ([`AdaptiveFront::decision`]).
+    pub fn decide(
+        &mut self,
+        x: f64,
+        dp: impl FnOnce(&Problem, &AdaptiveGrid) -> Option<(f64, f64)>,
+    ) -> Decision {
+        self.prepare(x);
+        let solved = dp(self.init.problem(), &self.grid);
+        self.decision(solved)
+    }
+
     /// The first step of `spline`, `dp11` and `dp202`: init from the measured
     /// state `x`, then the grids around its control sequence
     /// (docs/ALGORITHMS.md#adaptive-grid).

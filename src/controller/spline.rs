@@ -64,8 +64,14 @@ impl StageView {
 /// The spline-family controller and its workspace.
 #[derive(Clone, Debug)]
 pub struct SplineDp {
-    rule: ExpectationRule,
     front: AdaptiveFront,
+    work: Workspace,
+}
+
+/// The DP's working memory, allocated once per controller, and its rule.
+#[derive(Clone, Debug)]
+struct Workspace {
+    rule: ExpectationRule,
     stages: Vec<StageView>,
     vfit: CubicSpline,
     /// Sigma-point offsets (in units of sigma) and weights of the UT rules.
@@ -94,12 +100,14 @@ impl SplineDp {
             })
             .collect();
         SplineDp {
-            rule,
             front: AdaptiveFront::new(problem),
-            stages,
-            vfit: CubicSpline::with_capacity(INIT_POINTS),
-            ut_offsets: sp.points,
-            ut_weights: sp.weights_mean,
+            work: Workspace {
+                rule,
+                stages,
+                vfit: CubicSpline::with_capacity(INIT_POINTS),
+                ut_offsets: sp.points,
+                ut_weights: sp.weights_mean,
+            },
         }
     }
 
@@ -107,9 +115,10 @@ impl SplineDp {
     pub fn grid(&self) -> &AdaptiveGrid {
         self.front.grid()
     }
+}
 
-    fn expectation(&self, j_next: &CubicSpline, mean: f64, lo: f64, hi: f64) -> f64 {
-        let sigma = self.front.problem().sigma;
+impl Workspace {
+    fn expectation(&self, j_next: &CubicSpline, mean: f64, sigma: f64, lo: f64, hi: f64) -> f64 {
         match self.rule {
             ExpectationRule::Exact => j_next.gaussian_integral(mean, sigma, lo, hi),
             _ => self
@@ -123,20 +132,24 @@ impl SplineDp {
 
     /// Algorithm 8 from the measured state `x0`: the control and `J_0(x0)`;
     /// `None` on numerical failure.
-    fn dynamic_programming(&mut self, x0: f64) -> Option<(f64, f64)> {
-        let problem = self.front.problem().clone();
+    fn dynamic_programming(
+        &mut self,
+        problem: &Problem,
+        grid: &AdaptiveGrid,
+        x0: f64,
+    ) -> Option<(f64, f64)> {
         let n = problem.horizon;
         let cost = problem.cost;
-        let plant = problem.plant;
+        let plant = &problem.plant;
         for (k, st) in self.stages.iter_mut().enumerate() {
             st.init.clear();
-            st.init.extend_from_slice(self.front.grid().init(k));
+            st.init.extend_from_slice(grid.init(k));
             st.points.clear();
             st.values.clear();
         }
         {
             let last = &mut self.stages[n];
-            last.points.extend_from_slice(self.front.grid().ext(n));
+            last.points.extend_from_slice(grid.ext(n));
             last.values
                 .extend(last.points.iter().map(|&x| cost.terminal(x)));
             last.spline.fit(&last.points, &last.values).ok()?;
@@ -145,11 +158,11 @@ impl SplineDp {
         let mut us = [0.0; INIT_POINTS];
         let mut vs = [0.0; INIT_POINTS];
         for k in (0..n).rev() {
-            let next_init = *self.front.grid().init(k + 1);
-            let next_ext = self.front.grid().ext(k + 1);
+            let next_init = *grid.init(k + 1);
+            let next_ext = grid.ext(k + 1);
             let (lo, hi) = (next_ext[0], next_ext[EXT_POINTS - 1]);
             for (ej, &xj) in e.iter_mut().zip(&next_init) {
-                *ej = self.expectation(&self.stages[k + 1].spline, xj, lo, hi);
+                *ej = self.expectation(&self.stages[k + 1].spline, xj, problem.sigma, lo, hi);
                 if !ej.is_finite() {
                     return None;
                 }
@@ -157,7 +170,7 @@ impl SplineDp {
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
             } else {
-                self.front.grid().ext(k)
+                grid.ext(k)
             };
             let mut u0 = (f64::NAN, f64::NAN);
             let st = &mut self.stages[k];
@@ -187,7 +200,7 @@ impl SplineDp {
 
 impl Controller for SplineDp {
     fn name(&self) -> &'static str {
-        match self.rule {
+        match self.work.rule {
             ExpectationRule::Exact => "spline",
             ExpectationRule::Unscented => "spline-ut",
             ExpectationRule::ScaledUnscented => "spline-ut-scaled",
@@ -199,9 +212,10 @@ impl Controller for SplineDp {
     }
 
     fn decide(&mut self, x: f64) -> Decision {
-        self.front.prepare(x);
-        let dp = self.dynamic_programming(x);
-        self.front.decision(dp)
+        let work = &mut self.work;
+        self.front.decide(x, |problem, grid| {
+            work.dynamic_programming(problem, grid, x)
+        })
     }
 
     fn plan(&self) -> Option<&[f64]> {
@@ -213,6 +227,6 @@ impl Controller for SplineDp {
     }
 
     fn stages(&self) -> Option<&[StageView]> {
-        Some(&self.stages)
+        Some(&self.work.stages)
     }
 }
