@@ -7,7 +7,7 @@ use serde::Serialize;
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Cost, Plant, Problem};
 use mpclab::report::{self, Report};
-use mpclab::sim::montecarlo::{McConfig, McResult};
+use mpclab::sim::montecarlo::{McConfig, McOptions, McResult};
 use mpclab::sink::{NullSink, Sink};
 use mpclab::Error;
 use mpclab::{bench, plots};
@@ -254,71 +254,19 @@ impl BenchArgs {
         };
         let problem = self.problem.problem(listed.clone())?;
         let x0 = listed.unwrap_or_else(|| problem.plant.x0_grid());
-        let controllers = parse_controllers(&self.controllers)?;
-        mpclab::controller::check_controllers(&problem, &controllers)?;
-        bench_config(
+        McConfig::new(
             problem,
             x0,
-            self.runs,
-            self.steps,
-            self.seed,
-            controllers,
-            self.threads,
-            self.dp202_runs,
+            McOptions {
+                runs: self.runs,
+                steps: self.steps,
+                seed: self.seed,
+                controllers: parse_controllers(&self.controllers)?,
+                threads: self.threads,
+                dp202_runs: self.dp202_runs,
+            },
         )
     }
-}
-
-/// Validates the Monte-Carlo flags shared by `bench` and `reproduce`.
-#[allow(clippy::too_many_arguments)]
-pub fn bench_config(
-    problem: Problem,
-    x0: Vec<f64>,
-    runs: usize,
-    steps: usize,
-    seed: u64,
-    controllers: Vec<ControllerKind>,
-    threads: Option<usize>,
-    dp202_runs: Option<usize>,
-) -> Result<McConfig, Error> {
-    if runs < 2 {
-        return Err(Error::invalid(
-            "runs",
-            format!("{runs} (at least 2: a standard error needs two runs)"),
-        ));
-    }
-    if steps == 0 || steps > 10_000 {
-        return Err(Error::invalid(
-            "steps",
-            format!("{steps} (must be between 1 and 10000)"),
-        ));
-    }
-    let threads = match threads {
-        Some(0) => return Err(Error::invalid("threads", "0 (must be at least 1)")),
-        Some(t) if t > 256 => return Err(Error::invalid("threads", format!("{t} (at most 256)"))),
-        Some(t) => t,
-        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
-    };
-    let mut limited_runs = Vec::new();
-    if let Some(r) = dp202_runs {
-        if r < 2 {
-            return Err(Error::invalid("dp202-runs", format!("{r} (at least 2)")));
-        }
-        limited_runs.push((ControllerKind::Dp202, r.min(runs)));
-    }
-    let config = McConfig {
-        problem,
-        x0,
-        runs,
-        steps,
-        seed,
-        controllers,
-        threads,
-        limited_runs,
-        record_runs: 0,
-    };
-    config.validate()?;
-    Ok(config)
 }
 
 /// Parses a comma-separated list of finite numbers (not empty).
@@ -394,15 +342,17 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
     for (plant, sigma) in bench::thesis_cases() {
         let x0 = plant.x0_grid();
         let problem = Problem::thesis(plant, sigma)?;
-        configs.push(bench_config(
+        configs.push(McConfig::new(
             problem,
             x0,
-            args.runs,
-            mpclab::sim::DEFAULT_STEPS,
-            args.seed,
-            controllers.clone(),
-            args.threads,
-            Some(args.dp202_runs),
+            McOptions {
+                runs: args.runs,
+                steps: mpclab::sim::DEFAULT_STEPS,
+                seed: args.seed,
+                controllers: controllers.clone(),
+                threads: args.threads,
+                dp202_runs: Some(args.dp202_runs),
+            },
         )?);
     }
     let mut cases = Vec::new();

@@ -51,8 +51,84 @@ pub struct McConfig {
     pub record_runs: usize,
 }
 
+/// The Monte-Carlo settings as a front end gives them (`bench`, `reproduce`),
+/// before [`McConfig::new`] validates them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct McOptions {
+    /// Runs per initial state (M >= 2: a standard error needs two).
+    pub runs: usize,
+    /// Closed-loop steps per run (T, 1..=10000).
+    pub steps: usize,
+    pub seed: u64,
+    pub controllers: Vec<ControllerKind>,
+    /// Worker threads (1..=256); `None`: the number of cores.
+    pub threads: Option<usize>,
+    /// Runs for dp202, the slowest controller (>= 2, capped at `runs`);
+    /// `None`: all `runs`.
+    pub dp202_runs: Option<usize>,
+}
+
 impl McConfig {
-    /// Checks the configuration (the problem is valid by construction).
+    /// The validated configuration: the plant checked where the selected
+    /// controllers need it, then every setting, before any work. Errors name
+    /// the flag (`runs`, `steps`, `threads`, `dp202-runs`, ...), which the
+    /// command line reports as usage errors. Nothing is recorded for a sink
+    /// (`record_runs` 0).
+    pub fn new(problem: Problem, x0: Vec<f64>, options: McOptions) -> Result<McConfig> {
+        let McOptions {
+            runs,
+            steps,
+            seed,
+            controllers,
+            threads,
+            dp202_runs,
+        } = options;
+        crate::controller::check_controllers(&problem, &controllers)?;
+        if runs < 2 {
+            return Err(Error::invalid(
+                "runs",
+                format!("{runs} (at least 2: a standard error needs two runs)"),
+            ));
+        }
+        if steps == 0 || steps > 10_000 {
+            return Err(Error::invalid(
+                "steps",
+                format!("{steps} (must be between 1 and 10000)"),
+            ));
+        }
+        let threads = match threads {
+            Some(0) => return Err(Error::invalid("threads", "0 (must be at least 1)")),
+            Some(t) if t > 256 => {
+                return Err(Error::invalid("threads", format!("{t} (at most 256)")))
+            }
+            Some(t) => t,
+            None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        };
+        let mut limited_runs = Vec::new();
+        if let Some(r) = dp202_runs {
+            if r < 2 {
+                return Err(Error::invalid("dp202-runs", format!("{r} (at least 2)")));
+            }
+            limited_runs.push((ControllerKind::Dp202, r.min(runs)));
+        }
+        let config = McConfig {
+            problem,
+            x0,
+            runs,
+            steps,
+            seed,
+            controllers,
+            threads,
+            limited_runs,
+            record_runs: 0,
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks the configuration (the problem is valid by construction): the
+    /// invariants [`run`] needs, for configurations written as a literal.
+    /// [`McConfig::new`] applies it after its own, stricter checks.
     pub fn validate(&self) -> Result<()> {
         if self.x0.is_empty() {
             return Err(Error::invalid("x0", "the list of initial states is empty"));
