@@ -7,10 +7,10 @@ use serde::Serialize;
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Cost, Plant, Problem};
 use mpclab::report::{self, Report};
+use mpclab::reproduce::{Progress, ReproduceOptions};
 use mpclab::sim::montecarlo::{McConfig, McOptions, McResult};
 use mpclab::sink::{NullSink, Sink};
 use mpclab::Error;
-use mpclab::{bench, plots};
 
 /// Stochastic model predictive control, side by side on the same noise.
 #[derive(Debug, Parser)]
@@ -269,6 +269,19 @@ impl BenchArgs {
     }
 }
 
+impl ReproduceArgs {
+    /// The options of `reproduce` (validated when it starts, before any work).
+    pub fn options(&self) -> ReproduceOptions {
+        ReproduceOptions {
+            out: self.out.clone(),
+            runs: self.runs,
+            dp202_runs: self.dp202_runs,
+            seed: self.seed,
+            threads: self.threads,
+        }
+    }
+}
+
 /// Parses a comma-separated list of finite numbers (not empty).
 pub fn parse_floats(what: &'static str, list: &str) -> Result<Vec<f64>, Error> {
     if list.trim().is_empty() {
@@ -286,20 +299,43 @@ pub fn parse_floats(what: &'static str, list: &str) -> Result<Vec<f64>, Error> {
         .collect()
 }
 
-/// A progress bar on stderr, hidden when stderr is not a terminal or when quiet.
-fn progress_bar(quiet: bool, label: String) -> Option<indicatif::ProgressBar> {
-    use std::io::IsTerminal;
-    if quiet || !std::io::stderr().is_terminal() {
-        return None;
+/// The progress bar of one Monte-Carlo case on stderr, hidden when stderr is
+/// not a terminal or when quiet.
+struct CaseBar(Option<indicatif::ProgressBar>);
+
+impl CaseBar {
+    fn new(quiet: bool, config: &McConfig) -> CaseBar {
+        use std::io::IsTerminal;
+        if quiet || !std::io::stderr().is_terminal() {
+            return CaseBar(None);
+        }
+        let bar = indicatif::ProgressBar::new(1);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {pos}/{len} runs  {elapsed_precise} (eta {eta})",
+        ) {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        bar.set_prefix(format!("{}/{}", config.problem.plant, config.problem.sigma));
+        CaseBar(Some(bar))
     }
-    let bar = indicatif::ProgressBar::new(1);
-    if let Ok(style) = indicatif::ProgressStyle::with_template(
-        "{prefix} [{bar:40}] {pos}/{len} runs  {elapsed_precise} (eta {eta})",
-    ) {
-        bar.set_style(style.progress_chars("=> "));
+
+    /// (runs done, runs total), redrawn every 16 runs.
+    fn update(&self, done: usize, total: usize) {
+        if let Some(b) = &self.0 {
+            if done == 1 {
+                b.set_length(total as u64);
+            }
+            if done % 16 == 0 || done == total {
+                b.set_position(done as u64);
+            }
+        }
     }
-    bar.set_prefix(label);
-    Some(bar)
+
+    fn finish(self) {
+        if let Some(b) = self.0 {
+            b.finish_and_clear();
+        }
+    }
 }
 
 /// Runs one Monte-Carlo case with a progress bar.
@@ -308,103 +344,34 @@ fn run_case(
     sink: &mut dyn Sink,
     quiet: bool,
 ) -> Result<(Report, McResult), Error> {
-    let label = format!("{}/{}", config.problem.plant, config.problem.sigma);
-    let bar = progress_bar(quiet, label);
-    let out = bench::run_case(config, sink, &mut |done, total| {
-        if let Some(b) = &bar {
-            if done == 1 {
-                b.set_length(total as u64);
-            }
-            if done % 16 == 0 || done == total {
-                b.set_position(done as u64);
-            }
-        }
-    });
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    let bar = CaseBar::new(quiet, config);
+    let out = mpclab::bench::run_case(config, sink, &mut |done, total| bar.update(done, total));
+    bar.finish();
     out
 }
 
 /// `mpclab reproduce`.
 pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
-    let t0 = std::time::Instant::now();
-    std::fs::create_dir_all(&args.out).map_err(|e| {
-        Error::invalid(
-            "out",
-            format!("{}: cannot create the directory: {e}", args.out.display()),
-        )
-    })?;
-    let summary_path = args.out.join("summary.md");
-    report::check_writable(&summary_path)?;
-    let controllers = ControllerKind::ALL.to_vec();
-    let mut configs = Vec::new();
-    for (plant, sigma) in bench::thesis_cases() {
-        let x0 = plant.x0_grid();
-        let problem = Problem::thesis(plant, sigma)?;
-        configs.push(McConfig::new(
-            problem,
-            x0,
-            McOptions {
-                runs: args.runs,
-                steps: mpclab::sim::DEFAULT_STEPS,
-                seed: args.seed,
-                controllers: controllers.clone(),
-                threads: args.threads,
-                dp202_runs: Some(args.dp202_runs),
-            },
-        )?);
-    }
-    let mut cases = Vec::new();
-    for config in &configs {
-        let (report, result) = run_case(config, &mut NullSink, args.quiet)?;
-        let stem = format!("{}-{}", config.problem.plant, config.problem.sigma);
-        report::write_atomic(
-            &args.out.join(format!("{stem}.json")),
-            report.to_json()?.as_bytes(),
-        )?;
-        report::write_atomic(
-            &args.out.join(format!("{stem}.csv")),
-            report.to_csv()?.as_bytes(),
-        )?;
-        if !args.quiet {
-            eprintln!("{stem}: {:.1} s", report.elapsed_s);
+    let mut bar: Option<CaseBar> = None;
+    let mut progress = |p: Progress| match p {
+        Progress::CaseStarted(config) => bar = Some(CaseBar::new(args.quiet, config)),
+        Progress::Runs { done, total } => {
+            if let Some(b) = &bar {
+                b.update(done, total);
+            }
         }
-        cases.push(bench::CaseOutcome {
-            problem: config.problem.clone(),
-            report,
-            result,
-        });
-    }
-    let figures = args.out.join("figures");
-    std::fs::create_dir_all(&figures).map_err(|e| Error::Io {
-        path: figures.clone(),
-        source: e,
-    })?;
-    for spec in plots::thesis_figures() {
-        let svg = plots::render(&spec, &cases)?;
-        report::write_atomic(&figures.join(plots::file_name(&spec)), svg.as_bytes())?;
-    }
-    let threads = configs.first().map_or(1, |c| c.threads);
-    let settings = format!(
-        "Settings: M = {} runs per x0 (dp202: {} runs — it is ~30x slower than init in the thesis; paired \
-         comparisons with it use its runs only), T = {} steps, N = 5, a = 2, c = 0, seed {}, {} worker threads.",
-        args.runs,
-        args.dp202_runs.min(args.runs),
-        mpclab::sim::DEFAULT_STEPS,
-        args.seed,
-        threads
-    );
-    let md = bench::summary_markdown(&cases, &settings, t0.elapsed().as_secs_f64());
-    report::write_atomic(&summary_path, md.as_bytes())?;
-    if !args.quiet {
-        eprintln!(
-            "wrote {} in {:.1} s",
-            args.out.display(),
-            t0.elapsed().as_secs_f64()
-        );
-    }
-    Ok(())
+        Progress::CaseFinished => {
+            if let Some(b) = bar.take() {
+                b.finish();
+            }
+        }
+    };
+    let mut log = |line: &str| {
+        if !args.quiet {
+            eprintln!("{line}");
+        }
+    };
+    mpclab::reproduce::reproduce(&args.options(), &mut progress, &mut log)
 }
 
 /// The sink for `--rerun TARGET`: validated before any work (an unwritable

@@ -40,6 +40,7 @@ pub mod plant;
 pub mod plots;
 pub mod problem;
 pub mod report;
+pub mod reproduce;
 #[cfg(feature = "rerun")]
 pub mod rerun_sink;
 pub mod sim;

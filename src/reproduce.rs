@@ -1,0 +1,153 @@
+//! `reproduce`: the thesis' Chapter 4 in one go. The six (plant, sigma)
+//! cases with every controller, each written as `<plant>-<sigma>.json` and
+//! `.csv`, then `summary.md` (the findings checked with paired differences)
+//! and the SVG figures under `figures/`. Front ends watch through the two
+//! callbacks and do no work of their own.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use crate::bench::{self, CaseOutcome};
+use crate::controller::ControllerKind;
+use crate::error::{Error, Result};
+use crate::plots;
+use crate::problem::Problem;
+use crate::report;
+use crate::sim::montecarlo::{McConfig, McOptions};
+use crate::sink::NullSink;
+
+/// What `reproduce` runs and where it writes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReproduceOptions {
+    /// Output directory (created if missing).
+    pub out: PathBuf,
+    /// Monte-Carlo runs per initial state (M >= 2).
+    pub runs: usize,
+    /// Runs for dp202, the slowest controller (capped at `runs`).
+    pub dp202_runs: usize,
+    /// Seed of the common random numbers.
+    pub seed: u64,
+    /// Worker threads; `None`: the number of cores.
+    pub threads: Option<usize>,
+}
+
+/// Where `reproduce` is, for a progress display.
+#[derive(Clone, Copy, Debug)]
+pub enum Progress<'a> {
+    /// A case starts its Monte-Carlo runs.
+    CaseStarted(&'a McConfig),
+    /// (items done, items total) of the current case's runs.
+    Runs { done: usize, total: usize },
+    /// The current case is finished (runs, timing pass and accuracy check).
+    CaseFinished,
+}
+
+/// Runs the six thesis cases and writes every file. Every setting of every
+/// case is validated, and the output directory made and checked writable,
+/// before any work. `progress` follows the cases; `log` gets one line per
+/// finished case and one at the end.
+pub fn reproduce(
+    options: &ReproduceOptions,
+    progress: &mut dyn FnMut(Progress),
+    log: &mut dyn FnMut(&str),
+) -> Result<()> {
+    let t0 = Instant::now();
+    let out = &options.out;
+    std::fs::create_dir_all(out).map_err(|e| {
+        Error::invalid(
+            "out",
+            format!("{}: cannot create the directory: {e}", out.display()),
+        )
+    })?;
+    let summary_path = out.join("summary.md");
+    report::check_writable(&summary_path)?;
+    let configs = thesis_configs(options)?;
+    let mut cases = Vec::new();
+    for config in &configs {
+        progress(Progress::CaseStarted(config));
+        let run = bench::run_case(config, &mut NullSink, &mut |done, total| {
+            progress(Progress::Runs { done, total })
+        });
+        progress(Progress::CaseFinished);
+        let (report, result) = run?;
+        let stem = format!("{}-{}", config.problem.plant, config.problem.sigma);
+        report::write_atomic(
+            &out.join(format!("{stem}.json")),
+            report.to_json()?.as_bytes(),
+        )?;
+        report::write_atomic(
+            &out.join(format!("{stem}.csv")),
+            report.to_csv()?.as_bytes(),
+        )?;
+        log(&format!("{stem}: {:.1} s", report.elapsed_s));
+        cases.push(CaseOutcome {
+            problem: config.problem.clone(),
+            report,
+            result,
+        });
+    }
+    write_figures(&out.join("figures"), &cases)?;
+    let threads = configs.first().map_or(1, |c| c.threads);
+    let md = bench::summary_markdown(
+        &cases,
+        &settings_line(options, threads),
+        t0.elapsed().as_secs_f64(),
+    );
+    report::write_atomic(&summary_path, md.as_bytes())?;
+    log(&format!(
+        "wrote {} in {:.1} s",
+        out.display(),
+        t0.elapsed().as_secs_f64()
+    ));
+    Ok(())
+}
+
+/// The validated configuration of each thesis case, in the order of
+/// [`bench::thesis_cases`].
+pub fn thesis_configs(options: &ReproduceOptions) -> Result<Vec<McConfig>> {
+    bench::thesis_cases()
+        .into_iter()
+        .map(|(plant, sigma)| {
+            let x0 = plant.x0_grid();
+            let problem = Problem::thesis(plant, sigma)?;
+            McConfig::new(
+                problem,
+                x0,
+                McOptions {
+                    runs: options.runs,
+                    steps: crate::sim::DEFAULT_STEPS,
+                    seed: options.seed,
+                    controllers: ControllerKind::ALL.to_vec(),
+                    threads: options.threads,
+                    dp202_runs: Some(options.dp202_runs),
+                },
+            )
+        })
+        .collect()
+}
+
+/// The thesis' figures as SVG files in `dir` (created if missing).
+fn write_figures(dir: &std::path::Path, cases: &[CaseOutcome]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::Io {
+        path: dir.to_path_buf(),
+        source: e,
+    })?;
+    for spec in plots::thesis_figures() {
+        let svg = plots::render(&spec, cases)?;
+        report::write_atomic(&dir.join(plots::file_name(&spec)), svg.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// The summary's settings line.
+fn settings_line(options: &ReproduceOptions, threads: usize) -> String {
+    format!(
+        "Settings: M = {} runs per x0 (dp202: {} runs — it is ~30x slower than init in the thesis; paired \
+         comparisons with it use its runs only), T = {} steps, N = 5, a = 2, c = 0, seed {}, {} worker threads.",
+        options.runs,
+        options.dp202_runs.min(options.runs),
+        crate::sim::DEFAULT_STEPS,
+        options.seed,
+        threads
+    )
+}
