@@ -246,9 +246,7 @@ pub fn run(
     config.validate()?;
     sink.on_problem(&config.problem);
     let t0 = Instant::now();
-    let nx = config.x0.len();
-    let nc = config.controllers.len();
-    let total = config.runs * nx;
+    let total = config.runs * config.x0.len();
     let runs_of: Vec<usize> = config
         .controllers
         .iter()
@@ -257,18 +255,7 @@ pub fn run(
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
     let (tx, rx) = channel::bounded::<Result<ItemResult>>(4 * config.threads.max(1));
-
-    let mut cost = vec![vec![Welford::default(); nx]; nc];
-    let mut pairs: Vec<PairResult> = Vec::new();
-    for a in 0..nc {
-        for b in a + 1..nc {
-            pairs.push(PairResult {
-                a: config.controllers[a],
-                b: config.controllers[b],
-                diff: vec![Welford::default(); nx],
-            });
-        }
-    }
+    let mut collector = Collector::new(config);
 
     let worker_out = crossbeam::thread::scope(|scope| -> Result<Vec<WorkerStats>> {
         let mut handles = Vec::new();
@@ -278,51 +265,14 @@ pub fn run(
             handles.push(scope.spawn(move |_| worker(config, runs_of, next, failed, total, tx)));
         }
         drop(tx);
-        // Collect in item order.
-        let mut pending: BTreeMap<usize, (Vec<f64>, Option<Recorded>)> = BTreeMap::new();
-        let mut done = 0;
         let mut first_error = None;
         for msg in rx.iter() {
             match msg {
-                Ok(r) => {
-                    pending.insert(r.item, (r.costs, r.recorded));
-                }
+                Ok(r) => collector.accept(r, sink, &mut *progress),
                 Err(e) => {
                     failed.store(true, Ordering::Relaxed);
                     first_error.get_or_insert(e);
-                    continue;
                 }
-            }
-            while let Some((costs, recorded)) = pending.remove(&done) {
-                let i = done % nx;
-                if let Some(rec) = recorded {
-                    let m = (done / nx) as u64;
-                    for (kind, stages) in &rec.stages {
-                        sink.on_stages(*kind, m, 0, stages);
-                    }
-                    for ev in &rec.steps {
-                        sink.on_step(ev);
-                    }
-                    for (a, &kind) in config.controllers.iter().enumerate() {
-                        if costs[a].is_finite() {
-                            sink.on_episode_end(kind, m, costs[a]);
-                        }
-                    }
-                }
-                let mut p = 0;
-                for a in 0..nc {
-                    if costs[a].is_finite() {
-                        cost[a][i].push(costs[a]);
-                    }
-                    for b in a + 1..nc {
-                        if costs[a].is_finite() && costs[b].is_finite() {
-                            pairs[p].diff[i].push(costs[a] - costs[b]);
-                        }
-                        p += 1;
-                    }
-                }
-                done += 1;
-                progress(done, total);
             }
         }
         let mut out = Vec::new();
@@ -339,23 +289,7 @@ pub fn run(
     })
     .map_err(|_| Error::Numerical("a worker thread panicked".into()))??;
 
-    let mut controllers: Vec<ControllerResult> = Vec::with_capacity(nc);
-    for (a, &kind) in config.controllers.iter().enumerate() {
-        let mut step_times = TimeHistogram::default();
-        let mut fallbacks = Fallbacks::default();
-        for w in &worker_out {
-            step_times.merge(&w[a].0);
-            fallbacks.add(&w[a].1);
-        }
-        controllers.push(ControllerResult {
-            kind,
-            cost: std::mem::take(&mut cost[a]),
-            u0: first_controls(&config.problem, kind, &config.x0),
-            step_times,
-            fallbacks,
-            runs: runs_of[a],
-        });
-    }
+    let controllers = controller_results(config, collector.cost, &worker_out, &runs_of);
     for c in &controllers {
         let mean: Vec<f64> = c.cost.iter().map(|w| w.mean()).collect();
         let stderr: Vec<f64> = c.cost.iter().map(|w| w.stderr()).collect();
@@ -369,15 +303,133 @@ pub fn run(
     }
     Ok(McResult {
         controllers,
-        pairs,
+        pairs: collector.pairs,
         elapsed: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Per controller: its reduced costs, the workers' step times and fallback
+/// counts merged, and its first controls.
+fn controller_results(
+    config: &McConfig,
+    cost: Vec<Vec<Welford>>,
+    worker_out: &[WorkerStats],
+    runs_of: &[usize],
+) -> Vec<ControllerResult> {
+    config
+        .controllers
+        .iter()
+        .zip(cost)
+        .enumerate()
+        .map(|(a, (&kind, cost))| {
+            let mut step_times = TimeHistogram::default();
+            let mut fallbacks = Fallbacks::default();
+            for w in worker_out {
+                step_times.merge(&w[a].0);
+                fallbacks.add(&w[a].1);
+            }
+            ControllerResult {
+                kind,
+                cost,
+                u0: first_controls(&config.problem, kind, &config.x0),
+                step_times,
+                fallbacks,
+                runs: runs_of[a],
+            }
+        })
+        .collect()
+}
+
+/// The collecting side of [`run`]: reduces the finished items strictly in
+/// item order (the reorder buffer holds the early arrivals), so that the
+/// sums do not depend on the thread count.
+struct Collector<'c> {
+    config: &'c McConfig,
+    /// Cost statistics per controller and x0.
+    cost: Vec<Vec<Welford>>,
+    /// Every unordered pair, a before b in the configured order.
+    pairs: Vec<PairResult>,
+    pending: BTreeMap<usize, (Vec<f64>, Option<Recorded>)>,
+    /// Items reduced so far; the next one to reduce.
+    done: usize,
+}
+
+impl<'c> Collector<'c> {
+    fn new(config: &'c McConfig) -> Self {
+        let nx = config.x0.len();
+        let nc = config.controllers.len();
+        let mut pairs: Vec<PairResult> = Vec::new();
+        for a in 0..nc {
+            for b in a + 1..nc {
+                pairs.push(PairResult {
+                    a: config.controllers[a],
+                    b: config.controllers[b],
+                    diff: vec![Welford::default(); nx],
+                });
+            }
+        }
+        Collector {
+            config,
+            cost: vec![vec![Welford::default(); nx]; nc],
+            pairs,
+            pending: BTreeMap::new(),
+            done: 0,
+        }
+    }
+
+    /// Buffers one finished item, then reduces every item that is now next
+    /// in order: the recorded runs to the sink, the costs into the sums.
+    fn accept(
+        &mut self,
+        r: ItemResult,
+        sink: &mut dyn Sink,
+        progress: &mut dyn FnMut(usize, usize),
+    ) {
+        let config = self.config;
+        let nx = config.x0.len();
+        let nc = config.controllers.len();
+        let total = config.runs * nx;
+        self.pending.insert(r.item, (r.costs, r.recorded));
+        while let Some((costs, recorded)) = self.pending.remove(&self.done) {
+            let i = self.done % nx;
+            if let Some(rec) = recorded {
+                let m = (self.done / nx) as u64;
+                for (kind, stages) in &rec.stages {
+                    sink.on_stages(*kind, m, 0, stages);
+                }
+                for ev in &rec.steps {
+                    sink.on_step(ev);
+                }
+                for (a, &kind) in config.controllers.iter().enumerate() {
+                    if costs[a].is_finite() {
+                        sink.on_episode_end(kind, m, costs[a]);
+                    }
+                }
+            }
+            let mut p = 0;
+            for a in 0..nc {
+                if costs[a].is_finite() {
+                    self.cost[a][i].push(costs[a]);
+                }
+                for b in a + 1..nc {
+                    if costs[a].is_finite() && costs[b].is_finite() {
+                        self.pairs[p].diff[i].push(costs[a] - costs[b]);
+                    }
+                    p += 1;
+                }
+            }
+            self.done += 1;
+            progress(self.done, total);
+        }
+    }
 }
 
 /// Per controller: the worker's step-time histogram and fallback counters.
 type WorkerStats = Vec<(TimeHistogram, Fallbacks)>;
 
 /// One worker: its own controller instances, items from the shared counter.
+// One function: the per-item loop shares the noise buffer, the cached first
+// steps and the histograms across controllers, which helpers would thread through.
 fn worker(
     config: &McConfig,
     runs_of: &[usize],
