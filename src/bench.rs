@@ -68,6 +68,7 @@ pub struct Finding {
 
 /// The findings of the thesis' Chapter 4 (docs/ALGORITHMS.md#findings), one entry per
 /// (statement, case).
+// Long only because it is a table: one entry per line as rustfmt lays it out.
 pub fn thesis_findings() -> Vec<Finding> {
     use ControllerKind::*;
     let f = |figure, plant, sigma, a, b, claim| Finding {
@@ -258,12 +259,28 @@ fn case_table_header(s: &mut String, first: &[&str], cases: &[CaseOutcome]) {
     s.push('\n');
 }
 
-/// The markdown summary of `reproduce`.
+/// The markdown summary of `reproduce`: the settings, then one section each
+/// for the relative times, the findings, the gap to `opt` (when it ran) and
+/// the mean costs.
 pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# mpclab reproduce: the thesis' Chapter 4\n");
     let _ = writeln!(s, "{settings}\n\nTotal wall time: {elapsed:.1} s.\n");
+    let kinds: Vec<ControllerKind> = cases
+        .first()
+        .map(|c| c.result.controllers.iter().map(|r| r.kind).collect())
+        .unwrap_or_default();
+    relative_time_section(&mut s, cases, &kinds);
+    findings_section(&mut s, cases);
+    if kinds.contains(&ControllerKind::Opt) {
+        gap_section(&mut s, cases, &kinds);
+    }
+    cost_section(&mut s, cases);
+    s
+}
 
+/// Table 4.3: each controller's median call time relative to init's, per case.
+fn relative_time_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind]) {
     let _ = writeln!(s, "## Relative execution time (Table 4.3)\n");
     let _ = writeln!(
         s,
@@ -271,12 +288,8 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
          (the x0 grid and the states init visits from it), relative to init. The thesis measured the sine plant \
          in MATLAB 7.1; `static` is a look-up (its table is built once per case, offline).\n"
     );
-    let kinds: Vec<ControllerKind> = cases
-        .first()
-        .map(|c| c.result.controllers.iter().map(|r| r.kind).collect())
-        .unwrap_or_default();
-    case_table_header(&mut s, &["controller", "thesis"], cases);
-    for &k in &kinds {
+    case_table_header(s, &["controller", "thesis"], cases);
+    for &k in kinds {
         let thesis = k
             .thesis_relative_time()
             .map_or("—".into(), |t| format!("{t:.2}"));
@@ -294,7 +307,10 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
         s.push('\n');
     }
     let _ = writeln!(s, "\nIn parentheses: the median per-step time inside the Monte-Carlo runs (all threads busy).\n");
+}
 
+/// Every finding of [`thesis_findings`] whose case ran, with its evidence and verdict.
+fn findings_section(s: &mut String, cases: &[CaseOutcome]) {
     let _ = writeln!(s, "## The thesis' findings (Chapter 4)\n");
     let _ = writeln!(
         s,
@@ -345,38 +361,43 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
             }
         }
     }
+}
 
-    if kinds.contains(&ControllerKind::Opt) {
-        let _ = writeln!(s, "\n## Gap to the optimum\n");
-        let _ = writeln!(
-            s,
-            "Mean over x0 of 100 (cost − cost_opt) / cost_opt, from paired differences. `opt` is the exact 5-step \
-             stochastic MPC, not a bound on the 10-step closed-loop cost: a controller may beat it slightly.\n"
-        );
-        case_table_header(&mut s, &["controller"], cases);
-        for &k in &kinds {
-            let _ = write!(s, "| {k} |");
-            for c in cases {
-                let cell = c
-                    .report
-                    .controller(k)
-                    .and_then(|r| {
-                        r.gap_to_opt_pct
-                            .as_ref()
-                            .zip(r.gap_to_opt_stderr_pct.as_ref())
-                    })
-                    .map_or("—".into(), |(g, se)| {
-                        let n = g.len() as f64;
-                        let mean = g.iter().sum::<f64>() / n;
-                        let se = se.iter().map(|x| x * x).sum::<f64>().sqrt() / n;
-                        format!("{mean:+.2} ± {se:.2}")
-                    });
-                let _ = write!(s, " {cell} |");
-            }
-            s.push('\n');
+/// The mean gap of each controller to `opt`, per case.
+fn gap_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind]) {
+    let _ = writeln!(s, "\n## Gap to the optimum\n");
+    let _ = writeln!(
+        s,
+        "Mean over x0 of 100 (cost − cost_opt) / cost_opt, from paired differences. `opt` is the exact 5-step \
+         stochastic MPC, not a bound on the 10-step closed-loop cost: a controller may beat it slightly.\n"
+    );
+    case_table_header(s, &["controller"], cases);
+    for &k in kinds {
+        let _ = write!(s, "| {k} |");
+        for c in cases {
+            let cell = c
+                .report
+                .controller(k)
+                .and_then(|r| {
+                    r.gap_to_opt_pct
+                        .as_ref()
+                        .zip(r.gap_to_opt_stderr_pct.as_ref())
+                })
+                .map_or("—".into(), |(g, se)| {
+                    let n = g.len() as f64;
+                    let mean = g.iter().sum::<f64>() / n;
+                    let se = se.iter().map(|x| x * x).sum::<f64>().sqrt() / n;
+                    format!("{mean:+.2} ± {se:.2}")
+                });
+            let _ = write!(s, " {cell} |");
         }
+        s.push('\n');
     }
+}
 
+/// Per case: the mean closed-loop cost of every controller at every x0, and
+/// the numerical events.
+fn cost_section(s: &mut String, cases: &[CaseOutcome]) {
     let _ = writeln!(s, "\n## Mean closed-loop cost per x0\n");
     for c in cases {
         let _ = writeln!(s, "### {}/{}\n", c.problem.plant, c.problem.sigma);
@@ -413,5 +434,4 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
         }
         s.push('\n');
     }
-    s
 }

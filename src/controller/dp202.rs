@@ -72,6 +72,9 @@ impl Dp202 {
 impl Workspace {
     /// The DP from the measured state `x0` on the adaptive grid: the control
     /// and its value; `None` on numerical failure.
+    // One function: the stage loop swaps the stage buffers and keeps the
+    // kernel, the successor window and the ties in step; split, they would
+    // need the whole workspace passed around.
     fn dynamic_programming(
         &mut self,
         problem: &Problem,

@@ -300,6 +300,8 @@ fn sample_points(lo: f64, hi: f64) -> Vec<f64> {
     xs
 }
 
+// One function: the single left-to-right scan decides which finding is
+// reported first (the order is the contract), so its cases stay together.
 pub(super) fn check_on(e: &Expr, lo: f64, hi: f64) -> Result<(), DomainIssue> {
     if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
         return Err(DomainIssue {

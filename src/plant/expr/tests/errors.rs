@@ -2,6 +2,7 @@
 
 use super::*;
 
+// Long only because it is a table of cases.
 #[test]
 fn error_messages_and_positions() {
     // (input, expected substrings, position, len)
