@@ -4,7 +4,7 @@
 use std::fmt;
 
 use super::compile::MAX_STACK;
-use super::parse::format_number;
+use super::print::format_number;
 use super::tape::{run, Jet, Op};
 use super::Expr;
 
@@ -300,6 +300,8 @@ fn sample_points(lo: f64, hi: f64) -> Vec<f64> {
     xs
 }
 
+// One function: the single left-to-right scan decides which finding is
+// reported first (the order is the contract), so its cases stay together.
 pub(super) fn check_on(e: &Expr, lo: f64, hi: f64) -> Result<(), DomainIssue> {
     if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
         return Err(DomainIssue {
