@@ -11,6 +11,7 @@ use serde::Serialize;
 
 use crate::controller::{Controller, Decision};
 use crate::error::{Error, Result};
+use crate::problem::Problem;
 
 /// Closed-loop steps of the thesis (Section 4.1).
 pub const DEFAULT_STEPS: usize = 10;
@@ -44,21 +45,17 @@ pub fn closed_loop(controller: &mut dyn Controller, x0: f64, noise: &[f64]) -> R
         step_time: Vec::with_capacity(noise.len()),
         cost: 0.0,
     };
+    // x_T; NaN for a run of no steps.
+    let mut last = f64::NAN;
     traj.cost = run(controller, x0, noise, |step| {
         traj.x.push(step.x);
         traj.u.push(step.u);
         traj.stage_cost.push(step.stage_cost);
         traj.step_time.push(step.seconds);
+        last = step.x_next;
     })?;
-    traj.x.push(final_state(controller, &traj, noise));
+    traj.x.push(last);
     Ok(traj)
-}
-
-fn final_state(controller: &dyn Controller, traj: &Trajectory, noise: &[f64]) -> f64 {
-    match (traj.x.last(), traj.u.last(), noise.last()) {
-        (Some(&x), Some(&u), Some(&w)) => controller.problem().plant.f(x, u) + w,
-        _ => f64::NAN,
-    }
 }
 
 /// One step of a closed-loop run, as seen by an observer.
@@ -76,10 +73,67 @@ pub struct Step {
     pub seconds: f64,
     /// The controller's value estimate at `x_k`, if it has one.
     pub value: Option<f64>,
+    /// `x_{k+1} = f(x_k, u_k) + w_k`.
+    pub x_next: f64,
+}
+
+/// Step `k` of a closed loop: the controller decides at `x` (only this call
+/// is timed, so `seconds` is the controller's own time), and the plant moves
+/// to `f(x, u) + w`.
+///
+/// Fails if the control, the stage cost or the next state is non-finite,
+/// with an error naming plant, controller and state.
+pub fn step(
+    controller: &mut dyn Controller,
+    problem: &Problem,
+    k: usize,
+    x: f64,
+    w: f64,
+) -> Result<Step> {
+    let t0 = Instant::now();
+    let decision = controller.decide(x);
+    let seconds = t0.elapsed().as_secs_f64();
+    apply(controller, problem, k, x, w, decision, seconds)
+}
+
+/// The rest of [`step`] once the decision is made (also for a decision
+/// reused from an earlier run, see [`FirstStep`]).
+fn apply(
+    controller: &dyn Controller,
+    problem: &Problem,
+    k: usize,
+    x: f64,
+    w: f64,
+    d: Decision,
+    seconds: f64,
+) -> Result<Step> {
+    if !d.u.is_finite() {
+        return Err(non_finite(
+            controller,
+            problem,
+            "the control became non-finite",
+            x,
+        ));
+    }
+    let stage_cost = problem.cost.stage(x, d.u);
+    let x_next = problem.plant.f(x, d.u) + w;
+    if !(x_next.is_finite() && stage_cost.is_finite()) {
+        return Err(successor_non_finite(controller, problem, k, x, d.u));
+    }
+    Ok(Step {
+        k,
+        x,
+        u: d.u,
+        stage_cost,
+        seconds,
+        value: d.value,
+        x_next,
+    })
 }
 
 /// Runs the closed loop, handing every step to `on_step`, and returns the run
 /// cost. Allocates nothing itself (the controllers' workspaces exist).
+/// A step that fails ([`step`]) is not handed on: the run ends with its error.
 pub fn run(
     controller: &mut dyn Controller,
     x0: f64,
@@ -114,50 +168,24 @@ pub fn run_from(
     let mut x = x0;
     let mut total = 0.0;
     for (k, &w) in noise.iter().enumerate() {
-        let (d, seconds) = match first {
-            Some(f) if k == 0 => (f.decision, f.seconds),
-            _ => {
-                let t0 = Instant::now();
-                let d = controller.decide(x);
-                (d, t0.elapsed().as_secs_f64())
-            }
+        let s = match first {
+            Some(f) if k == 0 => apply(controller, &problem, k, x, w, f.decision, f.seconds)?,
+            _ => step(controller, &problem, k, x, w)?,
         };
-        if !d.u.is_finite() {
-            return Err(non_finite(
-                controller,
-                &problem,
-                "the control became non-finite",
-                x,
-            ));
+        on_step(s);
+        total += s.stage_cost;
+        // Finite stage costs can still sum to infinity.
+        if !total.is_finite() {
+            return Err(successor_non_finite(controller, &problem, k, x, s.u));
         }
-        let g = problem.cost.stage(x, d.u);
-        on_step(Step {
-            k,
-            x,
-            u: d.u,
-            stage_cost: g,
-            seconds,
-            value: d.value,
-        });
-        total += g;
-        let next = problem.plant.f(x, d.u) + w;
-        if !(next.is_finite() && total.is_finite()) {
-            let what = format!("f0(x) + u + w became non-finite at step {k} (u = {})", d.u);
-            return Err(non_finite(controller, &problem, &what, x));
-        }
-        x = next;
+        x = s.x_next;
     }
     Ok(total + problem.cost.terminal(x))
 }
 
 /// The error of a run that left the finite numbers: names plant, controller
 /// and state, so that no NaN reaches a report or the screen silently.
-fn non_finite(
-    controller: &dyn Controller,
-    problem: &crate::problem::Problem,
-    what: &str,
-    x: f64,
-) -> Error {
+fn non_finite(controller: &dyn Controller, problem: &Problem, what: &str, x: f64) -> Error {
     Error::NonFinite {
         plant: problem.plant.name().to_string(),
         f0: problem.plant.f0_source().to_string(),
@@ -165,4 +193,16 @@ fn non_finite(
         what: what.to_string(),
         x,
     }
+}
+
+/// [`non_finite`] for a step whose successor (or cost) left the finite numbers.
+fn successor_non_finite(
+    controller: &dyn Controller,
+    problem: &Problem,
+    k: usize,
+    x: f64,
+    u: f64,
+) -> Error {
+    let what = format!("f0(x) + u + w became non-finite at step {k} (u = {u})");
+    non_finite(controller, problem, &what, x)
 }
