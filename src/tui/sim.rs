@@ -15,7 +15,7 @@ use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError}
 
 use crate::controller::{Controller, ControllerKind, StageView};
 use crate::problem::Problem;
-use crate::sim::noise;
+use crate::sim::{self, noise};
 use crate::sink::{Sink, StepEvent};
 
 /// Name of the worker thread (the panic hook keeps its panics off the screen;
@@ -218,7 +218,9 @@ impl Simulation {
         }
     }
 
-    /// One controller's step `k` from `slot.x`; `None` if it failed.
+    /// One controller's step `k` from `slot.x`; `None` if it failed (a
+    /// panic, or the library's non-finite error): then the controller is
+    /// reported failed and stays off, and the others run on.
     fn step_slot(&mut self, i: usize, k: usize, out: &mut Vec<Report>) -> Option<StepResult> {
         if !self.ensure_built(i, out) {
             return None;
@@ -228,44 +230,41 @@ impl Simulation {
         let slot = &mut self.slots[i];
         let x = slot.x;
         let ctrl = slot.ctrl.as_mut()?;
-        let t0 = Instant::now();
-        let decided = catch_unwind(AssertUnwindSafe(|| ctrl.decide(x)));
-        let seconds = t0.elapsed().as_secs_f64();
-        let failure = match &decided {
-            Ok(d) if d.u.is_finite() => {
-                let x_next = problem.plant.f(x, d.u) + w;
-                (!x_next.is_finite()).then(|| format!("state became non-finite at step {k}"))
-            }
-            Ok(d) => Some(format!("non-finite control {} at step {k}", d.u)),
-            Err(payload) => Some(panic_message(payload.as_ref())),
+        let stepped = catch_unwind(AssertUnwindSafe(|| {
+            sim::step(ctrl.as_mut(), problem, k, x, w)
+        }));
+        let s = match stepped {
+            Ok(Ok(s)) => s,
+            Ok(Err(e)) => return self.fail(i, e.to_string(), out),
+            Err(payload) => return self.fail(i, panic_message(payload.as_ref()), out),
         };
-        if let Some(message) = failure {
-            slot.failed = true;
-            slot.ctrl = None;
-            out.push(Report::Failed {
-                generation: self.config.generation,
-                kind: slot.kind,
-                message,
-            });
-            return None;
-        }
-        let d = decided.ok()?;
-        let g = problem.cost.stage(x, d.u);
-        let x_next = problem.plant.f(x, d.u) + w;
-        slot.x = x_next;
-        slot.cost += g;
+        slot.x = s.x_next;
+        slot.cost += s.stage_cost;
         Some(StepResult {
             kind: slot.kind,
             k,
             x,
-            u: d.u,
-            stage_cost: g,
-            x_next,
-            seconds,
-            value: d.value,
+            u: s.u,
+            stage_cost: s.stage_cost,
+            x_next: s.x_next,
+            seconds: s.seconds,
+            value: s.value,
             stages: ctrl.stages().map(<[StageView]>::to_vec),
             fallbacks: ctrl.fallbacks().total(),
         })
+    }
+
+    /// Marks controller `i` failed with `message` (dropping it) and reports it.
+    fn fail(&mut self, i: usize, message: String, out: &mut Vec<Report>) -> Option<StepResult> {
+        let slot = &mut self.slots[i];
+        slot.failed = true;
+        slot.ctrl = None;
+        out.push(Report::Failed {
+            generation: self.config.generation,
+            kind: slot.kind,
+            message,
+        });
+        None
     }
 
     /// One closed-loop step of every enabled controller; after the T-th step
