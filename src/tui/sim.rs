@@ -428,6 +428,35 @@ struct Pace {
     next: Instant,
 }
 
+impl Pace {
+    /// The next command, or `Timeout` when a step is due first (at once when
+    /// running as fast as possible; never while paused).
+    fn wait(&self, commands: &Receiver<Command>) -> Result<Command, RecvTimeoutError> {
+        if self.paused {
+            return commands.recv().map_err(|_| RecvTimeoutError::Disconnected);
+        }
+        match self.speed {
+            None => commands.try_recv().map_err(|e| match e {
+                TryRecvError::Empty => RecvTimeoutError::Timeout,
+                TryRecvError::Disconnected => RecvTimeoutError::Disconnected,
+            }),
+            Some(_) => commands.recv_deadline(self.next),
+        }
+    }
+
+    /// Schedules the step after the one just done.
+    fn stepped(&mut self) {
+        if let Some(s) = self.speed {
+            let now = Instant::now();
+            self.next += Duration::from_secs_f64(1.0 / s);
+            // After a stall (a slow build), do not burst to catch up.
+            if self.next + Duration::from_millis(100) < now {
+                self.next = now;
+            }
+        }
+    }
+}
+
 fn worker_loop(
     config: SimConfig,
     speed: Option<f64>,
@@ -449,76 +478,67 @@ fn worker_loop(
         return;
     }
     loop {
-        // Wait for a command, or until the next step is due.
-        let first = if pace.paused {
-            commands.recv().map_err(|_| RecvTimeoutError::Disconnected)
-        } else {
-            match pace.speed {
-                None => match commands.try_recv() {
-                    Ok(c) => Ok(c),
-                    Err(TryRecvError::Empty) => Err(RecvTimeoutError::Timeout),
-                    Err(TryRecvError::Disconnected) => Err(RecvTimeoutError::Disconnected),
-                },
-                Some(_) => commands.recv_deadline(pace.next),
-            }
-        };
-        match first {
+        match pace.wait(commands) {
             Ok(cmd) => {
-                // Apply everything queued; of several resets only the last
-                // counts, so a burst of key presses rebuilds once.
                 let mut queue = vec![cmd];
                 queue.extend(commands.try_iter());
-                let last_reset = queue.iter().rposition(|c| matches!(c, Command::Reset(_)));
-                let mut steps = 0;
-                for (i, cmd) in queue.into_iter().enumerate() {
-                    match cmd {
-                        Command::Reset(cfg) if Some(i) == last_reset => {
-                            sink.on_problem(&cfg.problem);
-                            sim = Simulation::new(cfg);
-                            steps = 0;
-                            pace.next = Instant::now();
-                        }
-                        Command::Reset(_) => {}
-                        Command::Enable(kind, on) => {
-                            if last_reset.is_some_and(|r| r > i) {
-                                continue; // superseded by the reset's list
-                            }
-                            sim.set_enabled(kind, on, &mut out);
-                        }
-                        Command::Speed(s) => {
-                            pace.speed = s;
-                            pace.next = Instant::now();
-                        }
-                        Command::Pause(p) => {
-                            pace.paused = p;
-                            pace.next = Instant::now();
-                        }
-                        Command::Step => steps += 1,
-                    }
-                }
-                if last_reset.is_some() {
-                    sim.build_enabled(&mut out);
-                }
-                for _ in 0..steps {
-                    sim.step(&mut out);
-                }
+                apply_commands(queue, &mut sim, &mut pace, &mut out, sink);
             }
             Err(RecvTimeoutError::Timeout) => {
                 sim.step(&mut out);
-                if let Some(s) = pace.speed {
-                    let now = Instant::now();
-                    pace.next += Duration::from_secs_f64(1.0 / s);
-                    // After a stall (a slow build), do not burst to catch up.
-                    if pace.next + Duration::from_millis(100) < now {
-                        pace.next = now;
-                    }
-                }
+                pace.stepped();
             }
             Err(RecvTimeoutError::Disconnected) => return,
         }
         if !flush(&mut out, reports, sink) {
             return;
         }
+    }
+}
+
+/// Applies every queued command in order; of several resets only the last
+/// counts (and the commands before it that it supersedes), so a burst of
+/// key presses rebuilds once. Single steps run after the rest.
+fn apply_commands(
+    queue: Vec<Command>,
+    sim: &mut Simulation,
+    pace: &mut Pace,
+    out: &mut Vec<Report>,
+    sink: &mut dyn Sink,
+) {
+    let last_reset = queue.iter().rposition(|c| matches!(c, Command::Reset(_)));
+    let mut steps = 0;
+    for (i, cmd) in queue.into_iter().enumerate() {
+        match cmd {
+            Command::Reset(cfg) if Some(i) == last_reset => {
+                sink.on_problem(&cfg.problem);
+                *sim = Simulation::new(cfg);
+                steps = 0;
+                pace.next = Instant::now();
+            }
+            Command::Reset(_) => {}
+            Command::Enable(kind, on) => {
+                if last_reset.is_some_and(|r| r > i) {
+                    continue; // superseded by the reset's list
+                }
+                sim.set_enabled(kind, on, out);
+            }
+            Command::Speed(s) => {
+                pace.speed = s;
+                pace.next = Instant::now();
+            }
+            Command::Pause(p) => {
+                pace.paused = p;
+                pace.next = Instant::now();
+            }
+            Command::Step => steps += 1,
+        }
+    }
+    if last_reset.is_some() {
+        sim.build_enabled(out);
+    }
+    for _ in 0..steps {
+        sim.step(out);
     }
 }
 
