@@ -15,6 +15,7 @@ use super::TuiOptions;
 use crate::controller::{check_plant, ControllerKind, StageView};
 use crate::plant::{Expr, ExprError, Origin};
 use crate::problem::{Cost, Plant, Problem, MAX_HORIZON};
+use crate::sim::stats::{self, Welford};
 
 /// Closed-loop steps per second, slow to fast; `None` is "as fast as possible".
 pub const SPEEDS: [Option<f64>; 10] = [
@@ -60,30 +61,30 @@ impl View {
     }
 }
 
-/// Running mean and standard error (Welford).
+/// The library's running mean ([`Welford`]) as the table reads it: `None`
+/// instead of NaN where there are too few samples, so that the screen shows
+/// "—".
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RunningMean {
+    /// Samples so far (the `n` column).
     pub n: u64,
-    mean: f64,
-    m2: f64,
+    welford: Welford,
 }
 
 impl RunningMean {
     pub fn push(&mut self, x: f64) {
         self.n += 1;
-        let d = x - self.mean;
-        self.mean += d / self.n as f64;
-        self.m2 += d * (x - self.mean);
+        self.welford.push(x);
     }
 
     /// The mean, once there is a sample.
     pub fn mean(&self) -> Option<f64> {
-        (self.n > 0).then_some(self.mean)
+        (self.n > 0).then(|| self.welford.mean())
     }
 
     /// Standard error `sd / sqrt(n)`, from two samples on.
     pub fn standard_error(&self) -> Option<f64> {
-        (self.n > 1).then(|| (self.m2 / (self.n - 1) as f64 / self.n as f64).sqrt())
+        (self.n > 1).then(|| self.welford.stderr())
     }
 }
 
@@ -165,14 +166,8 @@ impl ControllerRow {
         if self.times.is_empty() {
             return None;
         }
-        let mut t: Vec<f64> = self.times.iter().copied().collect();
-        t.sort_by(f64::total_cmp);
-        let n = t.len();
-        Some(if n % 2 == 1 {
-            t[n / 2]
-        } else {
-            0.5 * (t[n / 2 - 1] + t[n / 2])
-        })
+        let times: Vec<f64> = self.times.iter().copied().collect();
+        Some(stats::median(&times))
     }
 
     fn apply(&mut self, episode: u64, r: StepResult, steps: usize, cost: &Cost) {

@@ -137,7 +137,12 @@ fn fmt_param(v: f64) -> String {
     }
 }
 
-/// A duration in seconds, in µs, ms or s.
+/// A duration in seconds, in µs, ms or s, with no space before the unit.
+///
+/// Not [`crate::report::duration`]: that one writes "80.0 µs" and goes down
+/// to ns, for reports; the dashboard's 7-cell step and build columns want
+/// this narrower form ("80.0µs", and "120µs" without the decimal from 100 µs
+/// on), which the snapshots pin.
 pub fn fmt_time(s: Option<f64>) -> String {
     match s {
         Some(s) if s.is_finite() && s >= 0.0 => {
