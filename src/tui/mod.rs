@@ -1,17 +1,24 @@
 //! The live dashboard: every selected controller driven by the same
 //! noise, sparklines, the execution-time table and the value-function view.
 //!
-//! - [`app`]: the state (plain data; keys, ticks and worker reports change it);
-//! - [`ui`]: rendering, `impl Widget for &App`, one widget per view;
-//! - [`sim`]: the closed loop on common noise and the worker thread running it;
+//! - [`app`]: the state (plain data; keys, clicks, ticks and worker reports
+//!   change it), with [`keys`] (what each key does) and [`editor`] (the f0
+//!   editor's state);
+//! - [`ui`]: rendering, `impl Widget for &App`, one widget per view, and the
+//!   regions a click can hit;
+//! - [`sim`]: the dashboard's worker: every controller on common noise, one
+//!   [`crate::sim::step`] at a time, on its own thread;
 //! - [`theme`]: the one `THEME`.
 //!
 //! [`run`] owns the terminal: it checks that stdout is one, restores it on
 //! quit, on error and on panic (raw mode turns Ctrl-C into a key, which
 //! quits), polls input with a frame-length timeout so drawing never waits on
-//! a controller, and forwards the app's commands to the worker.
+//! a controller, resolves clicks against the layout (so that `app` needs no
+//! `ui`), and forwards the app's commands to the worker.
 
 pub mod app;
+pub mod editor;
+pub mod keys;
 pub mod sim;
 pub mod theme;
 pub mod ui;
@@ -24,9 +31,11 @@ use std::time::{Duration, Instant};
 
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 
-use crossterm::event::{self, DisableMouseCapture, EnableMouseCapture, Event};
+use crossterm::event::{
+    self, DisableMouseCapture, EnableMouseCapture, Event, MouseButton, MouseEvent, MouseEventKind,
+};
 use crossterm::execute;
-use ratatui::layout::Rect;
+use ratatui::layout::{Position, Rect};
 
 pub use app::{App, View};
 pub use sim::{Command, Report, SimConfig, Simulation, Worker};
@@ -134,6 +143,32 @@ fn install_panic_hook() {
         let _ = execute!(std::io::stdout(), DisableMouseCapture);
         previous(info);
     }));
+}
+
+impl App {
+    /// A mouse event on a screen of size [`App::screen`]: a click is resolved
+    /// here against the layout of that size ([`ui::click_regions`]) and
+    /// handed to [`App::on_click`]; the wheel changes the speed.
+    ///
+    /// It lives with the event loop, not in [`app`], so that the state does
+    /// not depend on the rendering.
+    pub fn on_mouse(&mut self, ev: MouseEvent) {
+        match ev.kind {
+            MouseEventKind::Down(MouseButton::Left) => {
+                let at = Position::new(ev.column, ev.row);
+                let target = ui::click_regions(self.screen, self)
+                    .into_iter()
+                    .find(|(r, _)| r.contains(at))
+                    .map(|(_, t)| t);
+                if let Some(t) = target {
+                    self.on_click(t);
+                }
+            }
+            MouseEventKind::ScrollUp => self.on_wheel(true),
+            MouseEventKind::ScrollDown => self.on_wheel(false),
+            _ => {}
+        }
+    }
 }
 
 /// Frame timing over the last second.

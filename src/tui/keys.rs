@@ -1,0 +1,262 @@
+//! What the keys do: the key map ([`App::on_key`]), and the actions only
+//! keys reach — the f0 editor's keys and Enter, and the steps of the
+//! problem's parameters (each restarts the run).
+
+use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+
+use super::app::{App, View, SIGMAS};
+use super::editor::{F0Editor, Verdict};
+use crate::controller::check_plant;
+use crate::plant::Origin;
+use crate::problem::{Cost, Plant, Problem, MAX_HORIZON};
+
+impl App {
+    /// Handles one key press.
+    pub fn on_key(&mut self, key: KeyEvent) {
+        if key.kind != KeyEventKind::Press {
+            return;
+        }
+        let ctrl = key.modifiers.contains(KeyModifiers::CONTROL);
+        if ctrl && key.code == KeyCode::Char('c') {
+            self.should_quit = true;
+            return;
+        }
+        if self.editor.is_some() {
+            self.on_editor_key(key);
+            return;
+        }
+        match key.code {
+            KeyCode::Char('q') => self.should_quit = true,
+            KeyCode::Esc if self.help => self.help = false,
+            KeyCode::Esc => self.should_quit = true,
+            KeyCode::Char('?') | KeyCode::F(1) => self.help = !self.help,
+            KeyCode::Tab | KeyCode::Char('v') => self.next_view(1),
+            KeyCode::BackTab => self.next_view(View::ALL.len() - 1),
+            KeyCode::Char(' ') => self.set_paused(!self.paused),
+            KeyCode::Char('.') => self.single_step(),
+            KeyCode::Char('r') => {
+                self.restart();
+                self.say("reset: episode 1, statistics cleared");
+            }
+            KeyCode::Char('e') => {
+                self.seed = self.seed.wrapping_add(1);
+                self.restart();
+                self.say(format!("new seed {}", self.seed));
+            }
+            KeyCode::Char('p') => self.next_plant(),
+            KeyCode::Char('f') => self.open_editor(),
+            KeyCode::Char('s') => self.step_sigma(false),
+            KeyCode::Char('S') => self.step_sigma(true),
+            KeyCode::Char('x') => self.step_x0(-1.0),
+            KeyCode::Char('X') => self.step_x0(1.0),
+            KeyCode::Char('a') => self.scale_a(0.5),
+            KeyCode::Char('A') => self.scale_a(2.0),
+            KeyCode::Char('c') => self.step_c(-1.0),
+            KeyCode::Char('C') => self.step_c(1.0),
+            KeyCode::Char('n') => self.step_horizon(false),
+            KeyCode::Char('N') => self.step_horizon(true),
+            KeyCode::Char('-') | KeyCode::Char('_') => self.set_speed(self.speed.saturating_sub(1)),
+            KeyCode::Char('+') | KeyCode::Char('=') => self.set_speed(self.speed + 1),
+            KeyCode::Left | KeyCode::Char('[') => self.cycle_selected(false),
+            KeyCode::Right | KeyCode::Char(']') => self.cycle_selected(true),
+            KeyCode::Char(d @ '0'..='9') => {
+                // 1..9 are the first nine controllers, 0 the tenth.
+                let i = (d as usize + 10 - '1' as usize) % 10;
+                if i < self.rows.len() {
+                    self.toggle(i);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// `f`: the f0 editor on the current plant's expression.
+    fn open_editor(&mut self) {
+        self.help = false;
+        self.editor = Some(F0Editor::new(self.problem.plant.f0_source()));
+    }
+
+    /// A key while the editor is open: editing, Enter (switch plant) or Esc.
+    fn on_editor_key(&mut self, key: KeyEvent) {
+        let Some(ed) = self.editor.as_mut() else {
+            return;
+        };
+        let plain = !key
+            .modifiers
+            .intersects(KeyModifiers::CONTROL | KeyModifiers::ALT | KeyModifiers::SUPER);
+        match key.code {
+            KeyCode::Esc => {
+                self.editor = None;
+                self.say("f0 unchanged");
+            }
+            KeyCode::Enter => self.apply_editor(),
+            KeyCode::Backspace => ed.backspace(),
+            KeyCode::Delete => ed.delete(),
+            KeyCode::Left => ed.move_by(false),
+            KeyCode::Right => ed.move_by(true),
+            KeyCode::Home => ed.move_to_end(false),
+            KeyCode::End => ed.move_to_end(true),
+            KeyCode::Char(c) if plain && !c.is_control() => ed.insert(c),
+            _ => {}
+        }
+    }
+
+    /// Enter in the editor: the plant `custom` with the edited f0, the
+    /// current sigma and the current plant's initial states, if the text
+    /// parses and the plant check accepts it (else the editor stays open and
+    /// says why). Replaces an earlier `custom` in the plant menu.
+    fn apply_editor(&mut self) {
+        let Some(ed) = self.editor.as_mut() else {
+            return;
+        };
+        if matches!(ed.verdict, Verdict::Syntax(_)) {
+            return;
+        }
+        let p = &self.problem;
+        let problem = Plant::inline(&ed.text, Some(p.sigma), Some(p.plant.x0_grid()))
+            .and_then(|plant| Problem::new(plant, p.sigma, p.horizon, p.cost))
+            .and_then(|problem| check_plant(&problem).map(|()| problem));
+        let problem = match problem {
+            Ok(problem) => problem,
+            Err(e) => {
+                ed.verdict = Verdict::Rejected(e.to_string());
+                return;
+            }
+        };
+        self.editor = None;
+        let plant = problem.plant.clone();
+        let custom = |q: &Plant| q.name() == plant.name() && *q.origin() == Origin::Inline;
+        match self.plants.iter().position(custom) {
+            Some(i) => self.plants[i] = plant.clone(),
+            None => self.plants.push(plant.clone()),
+        }
+        self.problem = problem;
+        self.restart();
+        self.say(format!(
+            "plant {plant}: f0 = {}, sigma {}, x0 {}",
+            plant.f0_source(),
+            self.problem.sigma,
+            self.x0
+        ));
+    }
+
+    /// Replaces the problem if it is valid, restarting; else says why not.
+    fn set_problem(&mut self, plant: Plant, sigma: f64, horizon: usize, cost: Cost) {
+        match Problem::new(plant, sigma, horizon, cost) {
+            Ok(p) => {
+                self.problem = p;
+                self.restart();
+            }
+            Err(e) => self.say(e.to_string()),
+        }
+    }
+
+    fn next_plant(&mut self) {
+        let i = self
+            .plants
+            .iter()
+            .position(|p| *p == self.problem.plant)
+            .unwrap_or(0);
+        let plant = self.plants[(i + 1) % self.plants.len()].clone();
+        // The new plant's own scale: its default sigma and first x0 (as the
+        // command line defaults).
+        self.x0 = plant.x0_grid()[0];
+        let p = self.problem.clone();
+        let sigma = plant.default_sigma();
+        self.set_problem(plant.clone(), sigma, p.horizon, p.cost);
+        self.say(format!(
+            "plant {plant}: sigma {}, x0 {}",
+            self.problem.sigma, self.x0
+        ));
+    }
+
+    fn step_sigma(&mut self, up: bool) {
+        let s = self.problem.sigma;
+        let next = if up {
+            SIGMAS.iter().copied().find(|&v| v > s * (1.0 + 1e-9))
+        } else {
+            SIGMAS.iter().rev().copied().find(|&v| v < s * (1.0 - 1e-9))
+        };
+        match next {
+            Some(v) => {
+                let p = self.problem.clone();
+                self.set_problem(p.plant.clone(), v, p.horizon, p.cost);
+                self.say(format!("sigma {v}"));
+            }
+            None => self.say(format!("sigma stays {s} (end of the list)")),
+        }
+    }
+
+    /// The x0 step of the plant's grid (0.2 for sine, 2 for shifted-sine).
+    fn x0_step(&self) -> f64 {
+        let g = self.problem.plant.x0_grid();
+        // A plant may list one initial state, or several unevenly: then a
+        // tenth of its scale.
+        match g.as_slice() {
+            [a, b, ..] if (b - a).abs() > 0.0 => (b - a).abs(),
+            _ => 0.1 * g.iter().fold(1.0f64, |m, x| m.max(x.abs())),
+        }
+    }
+
+    /// `x0` and `c` stay within twice the plant's largest |x0| (at least 2).
+    fn state_limit(&self) -> f64 {
+        let g = self.problem.plant.x0_grid();
+        let scale = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        2.0 * if scale > 0.0 { scale } else { 1.0 }
+    }
+
+    fn step_x0(&mut self, dir: f64) {
+        let step = self.x0_step();
+        let lim = self.state_limit();
+        let x0 = round_tidy(self.x0 + dir * step).clamp(-lim, lim);
+        if x0 != self.x0 {
+            self.x0 = x0;
+            self.restart();
+        }
+        self.say(format!("x0 {}", self.x0));
+    }
+
+    fn scale_a(&mut self, factor: f64) {
+        let a = (self.problem.cost.a * factor).clamp(1.0 / 64.0, 64.0);
+        let p = self.problem.clone();
+        if a != p.cost.a {
+            self.set_problem(p.plant.clone(), p.sigma, p.horizon, Cost { a, ..p.cost });
+        }
+        self.say(format!("a {}", self.problem.cost.a));
+    }
+
+    fn step_c(&mut self, dir: f64) {
+        let step = self.x0_step() / 2.0;
+        let lim = self.state_limit();
+        let p = self.problem.clone();
+        let c = round_tidy(p.cost.c + dir * step).clamp(-lim, lim);
+        if c != p.cost.c {
+            self.set_problem(p.plant.clone(), p.sigma, p.horizon, Cost { c, ..p.cost });
+        }
+        self.say(format!("c {}", self.problem.cost.c));
+    }
+
+    fn step_horizon(&mut self, up: bool) {
+        let p = self.problem.clone();
+        let n = if up {
+            (p.horizon + 1).min(MAX_HORIZON)
+        } else {
+            p.horizon.saturating_sub(1).max(1)
+        };
+        if n != p.horizon {
+            self.set_problem(p.plant.clone(), p.sigma, n, p.cost);
+        }
+        self.say(format!("horizon N {}", self.problem.horizon));
+    }
+}
+
+/// `v` rounded to 6 decimals, so repeated steps of 0.2 print as 0.6, not
+/// 0.6000000000000001.
+fn round_tidy(v: f64) -> f64 {
+    let r = (v * 1e6).round() / 1e6;
+    if r == 0.0 {
+        0.0
+    } else {
+        r
+    }
+}

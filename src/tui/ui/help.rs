@@ -1,0 +1,126 @@
+//! Help: the overlay listing every key (and how the UI itself performs),
+//! and the hint bar at the bottom (with the status message).
+
+use ratatui::buffer::Buffer;
+use ratatui::layout::{Alignment, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, BorderType, Borders, Clear, Paragraph, Widget};
+
+use crate::tui::app::App;
+use crate::tui::theme::THEME;
+
+pub(super) fn render_hints(app: &App, area: Rect, buf: &mut Buffer) {
+    let n = app.rows.len();
+    let toggle = if n >= 10 {
+        "0-9".to_string()
+    } else {
+        format!("1-{n}")
+    };
+    let hints: [(&str, &str); 12] = [
+        ("?", "help"),
+        ("q", "quit"),
+        ("space", "pause"),
+        (".", "step"),
+        (&toggle, "toggle"),
+        ("Tab", "view"),
+        ("p", "plant"),
+        ("s/S", "σ"),
+        ("n/N", "horizon"),
+        ("-/+", "speed"),
+        ("r", "reset"),
+        ("f", "f0"),
+    ];
+    let mut spans = Vec::new();
+    for (k, what) in hints {
+        spans.push(Span::styled(format!(" {k} "), THEME.key));
+        spans.push(Span::styled(format!(" {what} "), THEME.hint));
+    }
+    Line::from(spans).render(area, buf);
+    if let Some(msg) = &app.message {
+        let text = format!(" {msg} ");
+        let w = (text.chars().count() as u16).min(area.width);
+        let r = Rect::new(area.right() - w, area.y, w, 1);
+        Clear.render(r, buf);
+        Line::styled(text, THEME.message)
+            .alignment(Alignment::Right)
+            .render(r, buf);
+    }
+}
+
+/// Every key, as the help overlay lists it.
+pub const KEYS: [(&str, &str); 18] = [
+    ("q  Esc  Ctrl-C", "quit (Esc closes help first)"),
+    ("?  F1", "show / hide this help"),
+    ("Tab  v", "switch view (live / value function)"),
+    ("space", "pause / resume"),
+    (".", "single step (pauses)"),
+    ("1-9, 0", "switch controller 1..10 on / off"),
+    ("p", "switch plant (the built-ins, then yours); resets"),
+    ("f", "edit f0: your own plant 'custom' (Enter runs it)"),
+    ("s  S", "noise sigma down / up; resets"),
+    ("x  X", "initial state x0 down / up; resets"),
+    ("a  A", "control weight a halve / double; resets"),
+    ("c  C", "target state c down / up; resets"),
+    ("n  N", "horizon N down / up (1..12); resets"),
+    ("-  +", "slower / faster (1 step/s .. max)"),
+    ("r", "reset: episode 1, statistics cleared"),
+    ("e", "new seed (fresh noise), reset"),
+    ("←  →  [  ]", "value view: previous / next controller"),
+    (
+        "mouse",
+        "click a row: switch it; a tab: open it; wheel: speed",
+    ),
+];
+
+/// The help overlay: every key, and how the UI itself is doing.
+pub struct HelpOverlay<'a>(pub &'a App);
+
+impl Widget for HelpOverlay<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        let ui = &self.0.ui;
+        let w = area.width.min(78);
+        let h = (KEYS.len() as u16 + 4).min(area.height);
+        let popup = Rect::new(
+            area.x + (area.width - w) / 2,
+            area.y + (area.height - h) / 2,
+            w,
+            h,
+        );
+        Clear.render(popup, buf);
+        let mut lines: Vec<Line> = KEYS
+            .iter()
+            .map(|(k, what)| {
+                Line::from(vec![
+                    Span::styled(format!(" {k:<16}"), THEME.message),
+                    Span::styled(*what, THEME.popup),
+                ])
+            })
+            .collect();
+        let ms = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.1} ms"));
+        lines.push(Line::styled(
+            format!(
+                " UI: {} fps, worst frame gap {}, last key to screen {}",
+                ui.fps
+                    .map_or_else(|| "—".to_string(), |f| format!("{f:.0}")),
+                ms(ui.worst_frame_ms),
+                ms(ui.key_latency_ms),
+            ),
+            THEME.header,
+        ));
+        lines.push(Line::styled(
+            " gap: vs the best mean · ×init: step time / init's · thesis: Table 4.3",
+            THEME.header,
+        ));
+        Paragraph::new(lines)
+            .style(THEME.popup)
+            .block(
+                Block::new()
+                    .borders(Borders::ALL)
+                    .border_type(BorderType::Double)
+                    .border_style(THEME.message)
+                    .title(Line::styled(" mpclab keys ", THEME.title))
+                    .title_bottom(Line::styled(" ? or Esc closes ", THEME.dim)),
+            )
+            .render(popup, buf);
+    }
+}
