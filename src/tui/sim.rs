@@ -15,7 +15,7 @@ use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError}
 
 use crate::controller::{Controller, ControllerKind, StageView};
 use crate::problem::Problem;
-use crate::sim::noise;
+use crate::sim::{self, noise};
 use crate::sink::{Sink, StepEvent};
 
 /// Name of the worker thread (the panic hook keeps its panics off the screen;
@@ -218,7 +218,9 @@ impl Simulation {
         }
     }
 
-    /// One controller's step `k` from `slot.x`; `None` if it failed.
+    /// One controller's step `k` from `slot.x`; `None` if it failed (a
+    /// panic, or the library's non-finite error): then the controller is
+    /// reported failed and stays off, and the others run on.
     fn step_slot(&mut self, i: usize, k: usize, out: &mut Vec<Report>) -> Option<StepResult> {
         if !self.ensure_built(i, out) {
             return None;
@@ -228,44 +230,41 @@ impl Simulation {
         let slot = &mut self.slots[i];
         let x = slot.x;
         let ctrl = slot.ctrl.as_mut()?;
-        let t0 = Instant::now();
-        let decided = catch_unwind(AssertUnwindSafe(|| ctrl.decide(x)));
-        let seconds = t0.elapsed().as_secs_f64();
-        let failure = match &decided {
-            Ok(d) if d.u.is_finite() => {
-                let x_next = problem.plant.f(x, d.u) + w;
-                (!x_next.is_finite()).then(|| format!("state became non-finite at step {k}"))
-            }
-            Ok(d) => Some(format!("non-finite control {} at step {k}", d.u)),
-            Err(payload) => Some(panic_message(payload.as_ref())),
+        let stepped = catch_unwind(AssertUnwindSafe(|| {
+            sim::step(ctrl.as_mut(), problem, k, x, w)
+        }));
+        let s = match stepped {
+            Ok(Ok(s)) => s,
+            Ok(Err(e)) => return self.fail(i, e.to_string(), out),
+            Err(payload) => return self.fail(i, panic_message(payload.as_ref()), out),
         };
-        if let Some(message) = failure {
-            slot.failed = true;
-            slot.ctrl = None;
-            out.push(Report::Failed {
-                generation: self.config.generation,
-                kind: slot.kind,
-                message,
-            });
-            return None;
-        }
-        let d = decided.ok()?;
-        let g = problem.cost.stage(x, d.u);
-        let x_next = problem.plant.f(x, d.u) + w;
-        slot.x = x_next;
-        slot.cost += g;
+        slot.x = s.x_next;
+        slot.cost += s.stage_cost;
         Some(StepResult {
             kind: slot.kind,
             k,
             x,
-            u: d.u,
-            stage_cost: g,
-            x_next,
-            seconds,
-            value: d.value,
+            u: s.u,
+            stage_cost: s.stage_cost,
+            x_next: s.x_next,
+            seconds: s.seconds,
+            value: s.value,
             stages: ctrl.stages().map(<[StageView]>::to_vec),
             fallbacks: ctrl.fallbacks().total(),
         })
+    }
+
+    /// Marks controller `i` failed with `message` (dropping it) and reports it.
+    fn fail(&mut self, i: usize, message: String, out: &mut Vec<Report>) -> Option<StepResult> {
+        let slot = &mut self.slots[i];
+        slot.failed = true;
+        slot.ctrl = None;
+        out.push(Report::Failed {
+            generation: self.config.generation,
+            kind: slot.kind,
+            message,
+        });
+        None
     }
 
     /// One closed-loop step of every enabled controller; after the T-th step
@@ -429,6 +428,35 @@ struct Pace {
     next: Instant,
 }
 
+impl Pace {
+    /// The next command, or `Timeout` when a step is due first (at once when
+    /// running as fast as possible; never while paused).
+    fn wait(&self, commands: &Receiver<Command>) -> Result<Command, RecvTimeoutError> {
+        if self.paused {
+            return commands.recv().map_err(|_| RecvTimeoutError::Disconnected);
+        }
+        match self.speed {
+            None => commands.try_recv().map_err(|e| match e {
+                TryRecvError::Empty => RecvTimeoutError::Timeout,
+                TryRecvError::Disconnected => RecvTimeoutError::Disconnected,
+            }),
+            Some(_) => commands.recv_deadline(self.next),
+        }
+    }
+
+    /// Schedules the step after the one just done.
+    fn stepped(&mut self) {
+        if let Some(s) = self.speed {
+            let now = Instant::now();
+            self.next += Duration::from_secs_f64(1.0 / s);
+            // After a stall (a slow build), do not burst to catch up.
+            if self.next + Duration::from_millis(100) < now {
+                self.next = now;
+            }
+        }
+    }
+}
+
 fn worker_loop(
     config: SimConfig,
     speed: Option<f64>,
@@ -450,76 +478,67 @@ fn worker_loop(
         return;
     }
     loop {
-        // Wait for a command, or until the next step is due.
-        let first = if pace.paused {
-            commands.recv().map_err(|_| RecvTimeoutError::Disconnected)
-        } else {
-            match pace.speed {
-                None => match commands.try_recv() {
-                    Ok(c) => Ok(c),
-                    Err(TryRecvError::Empty) => Err(RecvTimeoutError::Timeout),
-                    Err(TryRecvError::Disconnected) => Err(RecvTimeoutError::Disconnected),
-                },
-                Some(_) => commands.recv_deadline(pace.next),
-            }
-        };
-        match first {
+        match pace.wait(commands) {
             Ok(cmd) => {
-                // Apply everything queued; of several resets only the last
-                // counts, so a burst of key presses rebuilds once.
                 let mut queue = vec![cmd];
                 queue.extend(commands.try_iter());
-                let last_reset = queue.iter().rposition(|c| matches!(c, Command::Reset(_)));
-                let mut steps = 0;
-                for (i, cmd) in queue.into_iter().enumerate() {
-                    match cmd {
-                        Command::Reset(cfg) if Some(i) == last_reset => {
-                            sink.on_problem(&cfg.problem);
-                            sim = Simulation::new(cfg);
-                            steps = 0;
-                            pace.next = Instant::now();
-                        }
-                        Command::Reset(_) => {}
-                        Command::Enable(kind, on) => {
-                            if last_reset.is_some_and(|r| r > i) {
-                                continue; // superseded by the reset's list
-                            }
-                            sim.set_enabled(kind, on, &mut out);
-                        }
-                        Command::Speed(s) => {
-                            pace.speed = s;
-                            pace.next = Instant::now();
-                        }
-                        Command::Pause(p) => {
-                            pace.paused = p;
-                            pace.next = Instant::now();
-                        }
-                        Command::Step => steps += 1,
-                    }
-                }
-                if last_reset.is_some() {
-                    sim.build_enabled(&mut out);
-                }
-                for _ in 0..steps {
-                    sim.step(&mut out);
-                }
+                apply_commands(queue, &mut sim, &mut pace, &mut out, sink);
             }
             Err(RecvTimeoutError::Timeout) => {
                 sim.step(&mut out);
-                if let Some(s) = pace.speed {
-                    let now = Instant::now();
-                    pace.next += Duration::from_secs_f64(1.0 / s);
-                    // After a stall (a slow build), do not burst to catch up.
-                    if pace.next + Duration::from_millis(100) < now {
-                        pace.next = now;
-                    }
-                }
+                pace.stepped();
             }
             Err(RecvTimeoutError::Disconnected) => return,
         }
         if !flush(&mut out, reports, sink) {
             return;
         }
+    }
+}
+
+/// Applies every queued command in order; of several resets only the last
+/// counts (and the commands before it that it supersedes), so a burst of
+/// key presses rebuilds once. Single steps run after the rest.
+fn apply_commands(
+    queue: Vec<Command>,
+    sim: &mut Simulation,
+    pace: &mut Pace,
+    out: &mut Vec<Report>,
+    sink: &mut dyn Sink,
+) {
+    let last_reset = queue.iter().rposition(|c| matches!(c, Command::Reset(_)));
+    let mut steps = 0;
+    for (i, cmd) in queue.into_iter().enumerate() {
+        match cmd {
+            Command::Reset(cfg) if Some(i) == last_reset => {
+                sink.on_problem(&cfg.problem);
+                *sim = Simulation::new(cfg);
+                steps = 0;
+                pace.next = Instant::now();
+            }
+            Command::Reset(_) => {}
+            Command::Enable(kind, on) => {
+                if last_reset.is_some_and(|r| r > i) {
+                    continue; // superseded by the reset's list
+                }
+                sim.set_enabled(kind, on, out);
+            }
+            Command::Speed(s) => {
+                pace.speed = s;
+                pace.next = Instant::now();
+            }
+            Command::Pause(p) => {
+                pace.paused = p;
+                pace.next = Instant::now();
+            }
+            Command::Step => steps += 1,
+        }
+    }
+    if last_reset.is_some() {
+        sim.build_enabled(out);
+    }
+    for _ in 0..steps {
+        sim.step(out);
     }
 }
 
