@@ -160,17 +160,6 @@ impl ControllerKind {
         ControllerKind::Opt,
     ];
 
-    /// The thesis' controllers (Chapters 3 and 4), without the reference.
-    pub const THESIS: [ControllerKind; 7] = [
-        ControllerKind::Init,
-        ControllerKind::Spline,
-        ControllerKind::SplineUt,
-        ControllerKind::SplineUtScaled,
-        ControllerKind::Dp11,
-        ControllerKind::Dp202,
-        ControllerKind::Static,
-    ];
-
     /// The name used on the command line, in the TUI and in reports.
     pub fn name(self) -> &'static str {
         match self {
