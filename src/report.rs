@@ -335,22 +335,36 @@ pub fn duration(seconds: f64) -> String {
     }
 }
 
-/// Fails early (before any work) if `path` cannot be written: its directory
-/// must exist and accept a new file, and it must not be a directory.
+/// Checks, before any work, that an output file can be created at `path`
+/// (`--out`, `--csv`): not a directory, in a directory that exists and
+/// accepts a new file.
 pub fn check_writable(path: &Path) -> Result<()> {
-    if path.is_dir() {
+    check_writable_as(path, "output path")
+}
+
+/// [`check_writable`] with `what` naming the flag in the error (the Rerun
+/// sink's `--rerun save path` uses it too).
+pub fn check_writable_as(path: &Path, what: &'static str) -> Result<()> {
+    if path.is_dir() || path.as_os_str().to_string_lossy().ends_with('/') {
         return Err(Error::invalid(
-            "output path",
+            what,
             format!("{} is a directory", path.display()),
         ));
     }
     let dir = parent_dir(path);
-    tempfile::NamedTempFile::new_in(dir).map(drop).map_err(|e| {
-        Error::invalid(
-            "output path",
-            format!("{}: cannot write there: {e}", path.display()),
-        )
-    })
+    if !dir.is_dir() {
+        return Err(Error::invalid(
+            what,
+            format!(
+                "{}: cannot write there: the directory {} does not exist",
+                path.display(),
+                dir.display()
+            ),
+        ));
+    }
+    tempfile::NamedTempFile::new_in(dir)
+        .map(drop)
+        .map_err(|e| Error::invalid(what, format!("{}: cannot write there: {e}", path.display())))
 }
 
 /// Writes `contents` to `path` atomically: a temporary file in the same
@@ -375,7 +389,8 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
     Ok(())
 }
 
-fn parent_dir(path: &Path) -> &Path {
+/// The directory a file at `path` goes to (`.` for a bare file name).
+pub(crate) fn parent_dir(path: &Path) -> &Path {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),

@@ -61,38 +61,16 @@ impl RerunTarget {
     /// directory does not exist or does not accept a new file. (A viewer that
     /// is not there is only warned about, by [`open`].)
     pub fn check(&self) -> Result<()> {
-        let RerunTarget::Save(path) = self else {
-            return Ok(());
-        };
-        if path.is_dir() || path.as_os_str().to_string_lossy().ends_with('/') {
-            return Err(Error::invalid(
-                "--rerun save path",
-                format!("{} is a directory", path.display()),
-            ));
+        match self {
+            RerunTarget::Save(path) => crate::report::check_writable_as(path, "--rerun save path"),
+            _ => Ok(()),
         }
-        let dir = parent_dir(path);
-        if !dir.is_dir() {
-            return Err(Error::invalid(
-                "--rerun save path",
-                format!(
-                    "{}: the directory {} does not exist",
-                    path.display(),
-                    dir.display()
-                ),
-            ));
-        }
-        reserve_temp(path).map(drop).map_err(|e| {
-            Error::invalid(
-                "--rerun save path",
-                format!("{}: cannot write there: {e}", path.display()),
-            )
-        })
     }
 }
 
 /// A temporary file next to `path`, deleted unless persisted.
 pub(super) fn reserve_temp(path: &Path) -> std::io::Result<tempfile::TempPath> {
-    let dir = parent_dir(path);
+    let dir = crate::report::parent_dir(path);
     let stem = path
         .file_name()
         .map_or_else(|| "recording".into(), |n| n.to_string_lossy());
@@ -101,11 +79,4 @@ pub(super) fn reserve_temp(path: &Path) -> std::io::Result<tempfile::TempPath> {
         .suffix(".part")
         .tempfile_in(dir)?
         .into_temp_path())
-}
-
-pub(super) fn parent_dir(path: &Path) -> &Path {
-    match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    }
 }
