@@ -94,6 +94,9 @@ pub fn render(spec: &FigureSpec, cases: &[CaseOutcome]) -> Result<String> {
     Ok(svg)
 }
 
+// One function: every series, band and the legend are drawn through one
+// plotters chart context, whose generic type would have to be spelled out
+// for each helper; the sections below are commented instead.
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     spec: &FigureSpec,

@@ -36,6 +36,8 @@ impl QrSolver {
     ///
     /// # Panics
     /// If `a.len() != b.len()^2`.
+    // One function: scaling, the Householder sweep and the back substitution
+    // work in place on the same buffers, one after the other.
     pub fn solve(&mut self, a: &mut [f64], b: &mut [f64]) -> bool {
         let n = b.len();
         assert_eq!(
