@@ -110,7 +110,7 @@ fn init_global_fallback_is_no_worse_than_the_continuation() {
 fn spline_and_dp202_agree_closely() {
     // The thesis found them of equal quality (Fig 4.18); their controls
     // differ by the dp202 control discretisation and the value interpolation.
-    // Measured (2026-12): median |du| / scale below 0.012 (sine/0.3), the worst 0.054 at
+    // Measured: median |du| / scale below 0.012 (sine/0.3), the worst 0.054 at
     // sine/0.3, x0 = +-0.8, where the value is flat around its minimum.
     for problem in thesis_cases() {
         let mut s = ControllerKind::Spline.build(&problem);

@@ -82,8 +82,8 @@ fn static_beats_init_at_shifted_sine_5() {
     // states on [-23, 20] the grid step (0.17) is small against sigma = 5.
     // We tried one reading that could explain the thesis: (F.4) normalises
     // the discretised Gaussian by 1/sqrt(2 pi sigma), not 1/(sqrt(2 pi) sigma),
-    // i.e. the masses sum to sqrt(sigma). Taken literally (100 runs,
-    // 2026-12-13) it makes static 1.5 % worse than init at shifted-sine/5 and
+    // i.e. the masses sum to sqrt(sigma). Taken literally (100 runs)
+    // it makes static 1.5 % worse than init at shifted-sine/5 and
     // keeps it better at shifted-sine/3 and sine/0.3, as the thesis found --
     // but it makes static 3x worse than init at sine/0.1, where the thesis
     // found them equal (Fig 4.4a). So it is not the explanation, and we keep
