@@ -6,15 +6,15 @@
 //! the outer cells to +-inf), centred at the successor mean. Minimum over the
 //! candidates, no interpolation.
 
-use super::grid::{AdaptiveFront, AdaptiveGrid, EXT_POINTS, INIT_POINTS};
-use super::{better, Controller, Decision, Fallbacks};
+use super::better;
+use super::grid::{AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
 use crate::math::gauss;
 use crate::problem::Problem;
 
-/// The `dp11` controller and its workspace.
+/// The DP of `dp11` and its workspace (the controller is
+/// [`OnGrid<Dp11>`](super::grid::OnGrid)).
 #[derive(Clone, Debug)]
 pub struct Dp11 {
-    front: AdaptiveFront,
     /// `J_k` at `G_k^ext`, per stage.
     values: Vec<[f64; EXT_POINTS]>,
 }
@@ -24,7 +24,6 @@ impl Dp11 {
     pub fn new(problem: &Problem) -> Dp11 {
         let n = problem.horizon;
         Dp11 {
-            front: AdaptiveFront::new(problem),
             values: vec![[0.0; EXT_POINTS]; n + 1],
         }
     }
@@ -78,27 +77,17 @@ fn dynamic_programming(
     None
 }
 
-impl Controller for Dp11 {
+impl GridDp for Dp11 {
     fn name(&self) -> &'static str {
         "dp11"
     }
 
-    fn problem(&self) -> &Problem {
-        self.front.problem()
-    }
-
-    fn decide(&mut self, x: f64) -> Decision {
-        let values = &mut self.values;
-        self.front.decide(x, |problem, grid| {
-            dynamic_programming(values, problem, grid, x)
-        })
-    }
-
-    fn plan(&self) -> Option<&[f64]> {
-        Some(self.front.plan())
-    }
-
-    fn fallbacks(&self) -> Fallbacks {
-        self.front.fallbacks()
+    fn dynamic_programming(
+        &mut self,
+        problem: &Problem,
+        grid: &AdaptiveGrid,
+        x: f64,
+    ) -> Option<(f64, f64)> {
+        dynamic_programming(&mut self.values, problem, grid, x)
     }
 }

@@ -17,8 +17,8 @@
 //! 202 x 202 mass matrix is Toeplitz plus two tail columns, built from 404
 //! normal-tail evaluations per stage instead of 40 000.
 
-use super::grid::{AdaptiveFront, AdaptiveGrid, EXT_POINTS, INIT_POINTS};
-use super::{better, Controller, Decision, Fallbacks};
+use super::better;
+use super::grid::{AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
 use crate::math::{gauss, linalg};
 use crate::problem::Problem;
 
@@ -28,7 +28,6 @@ pub const POINTS: usize = 202;
 /// The `dp202` controller and its workspace.
 #[derive(Clone, Debug)]
 pub struct Dp202 {
-    front: AdaptiveFront,
     work: Workspace,
 }
 
@@ -50,11 +49,10 @@ struct Workspace {
     expect: Vec<f64>,
 }
 
-impl Dp202 {
-    /// The controller for `problem`.
-    pub fn new(problem: &Problem) -> Dp202 {
+impl Default for Dp202 {
+    /// The workspace: fixed-size buffers (202 points), whatever the problem.
+    fn default() -> Dp202 {
         Dp202 {
-            front: AdaptiveFront::new(problem),
             work: Workspace {
                 next_pts: vec![0.0; POINTS],
                 cur_pts: vec![0.0; POINTS],
@@ -196,27 +194,17 @@ fn stage_points(grid: &AdaptiveGrid, k: usize, out: &mut [f64]) -> f64 {
     h
 }
 
-impl Controller for Dp202 {
+impl GridDp for Dp202 {
     fn name(&self) -> &'static str {
         "dp202"
     }
 
-    fn problem(&self) -> &Problem {
-        self.front.problem()
-    }
-
-    fn decide(&mut self, x: f64) -> Decision {
-        let work = &mut self.work;
-        self.front.decide(x, |problem, grid| {
-            work.dynamic_programming(problem, grid, x)
-        })
-    }
-
-    fn plan(&self) -> Option<&[f64]> {
-        Some(self.front.plan())
-    }
-
-    fn fallbacks(&self) -> Fallbacks {
-        self.front.fallbacks()
+    fn dynamic_programming(
+        &mut self,
+        problem: &Problem,
+        grid: &AdaptiveGrid,
+        x: f64,
+    ) -> Option<(f64, f64)> {
+        self.work.dynamic_programming(problem, grid, x)
     }
 }

@@ -5,7 +5,7 @@
 //! (3.54), and the buffer of four dummy points that makes `G_k^ext` (F.2).
 
 use super::init::Init;
-use super::{Controller, Decision, Fallbacks};
+use super::{Controller, Decision, Fallbacks, StageView};
 use crate::math::unscented;
 use crate::problem::Problem;
 
@@ -217,6 +217,79 @@ impl AdaptiveFront {
         let mut f = self.init.fallbacks();
         f.dp_to_init = self.dp_failures;
         f
+    }
+}
+
+/// What tells `spline`, `dp11` and `dp202` apart: the dynamic programme on
+/// the adaptive grids, with its own working memory. Everything else they
+/// share — init, the grids, the fallback to init's control, the plan, the
+/// counters — is [`AdaptiveFront`]; [`OnGrid`] joins the two into a
+/// [`Controller`].
+pub trait GridDp: Send {
+    /// The controller's name.
+    fn name(&self) -> &'static str;
+    /// From the measured state `x` on `grid`: `Some((u, value))`, or `None`
+    /// where the DP failed numerically.
+    fn dynamic_programming(
+        &mut self,
+        problem: &Problem,
+        grid: &AdaptiveGrid,
+        x: f64,
+    ) -> Option<(f64, f64)>;
+    /// The per-stage grids and value functions of the last call, if kept.
+    fn stages(&self) -> Option<&[StageView]> {
+        None
+    }
+}
+
+/// An adaptive-grid controller: the shared front and one [`GridDp`].
+#[derive(Clone, Debug)]
+pub struct OnGrid<W> {
+    front: AdaptiveFront,
+    work: W,
+}
+
+impl<W: GridDp> OnGrid<W> {
+    /// The controller for `problem` running `work`'s DP.
+    pub fn new(problem: &Problem, work: W) -> OnGrid<W> {
+        OnGrid {
+            front: AdaptiveFront::new(problem),
+            work,
+        }
+    }
+
+    /// The adaptive grid of the last call.
+    pub fn grid(&self) -> &AdaptiveGrid {
+        self.front.grid()
+    }
+}
+
+impl<W: GridDp> Controller for OnGrid<W> {
+    fn name(&self) -> &'static str {
+        self.work.name()
+    }
+
+    fn problem(&self) -> &Problem {
+        self.front.problem()
+    }
+
+    fn decide(&mut self, x: f64) -> Decision {
+        let work = &mut self.work;
+        self.front.decide(x, |problem, grid| {
+            work.dynamic_programming(problem, grid, x)
+        })
+    }
+
+    fn plan(&self) -> Option<&[f64]> {
+        Some(self.front.plan())
+    }
+
+    fn fallbacks(&self) -> Fallbacks {
+        self.front.fallbacks()
+    }
+
+    fn stages(&self) -> Option<&[StageView]> {
+        self.work.stages()
     }
 }
 

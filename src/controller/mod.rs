@@ -21,6 +21,7 @@ use crate::problem::Problem;
 
 pub use dp11::Dp11;
 pub use dp202::Dp202;
+pub use grid::{GridDp, OnGrid};
 pub use init::{Init, InitStats};
 pub use spline::{ExpectationRule, SplineDp, StageView};
 pub use static_dp::{StaticDp, StaticTable};
@@ -203,15 +204,11 @@ impl ControllerKind {
     pub fn build(self, problem: &Problem) -> Box<dyn Controller> {
         match self {
             ControllerKind::Init => Box::new(Init::new(problem)),
-            ControllerKind::Spline => Box::new(SplineDp::new(problem, ExpectationRule::Exact)),
-            ControllerKind::SplineUt => {
-                Box::new(SplineDp::new(problem, ExpectationRule::Unscented))
-            }
-            ControllerKind::SplineUtScaled => {
-                Box::new(SplineDp::new(problem, ExpectationRule::ScaledUnscented))
-            }
-            ControllerKind::Dp11 => Box::new(Dp11::new(problem)),
-            ControllerKind::Dp202 => Box::new(Dp202::new(problem)),
+            ControllerKind::Spline => spline(problem, ExpectationRule::Exact),
+            ControllerKind::SplineUt => spline(problem, ExpectationRule::Unscented),
+            ControllerKind::SplineUtScaled => spline(problem, ExpectationRule::ScaledUnscented),
+            ControllerKind::Dp11 => Box::new(OnGrid::new(problem, Dp11::new(problem))),
+            ControllerKind::Dp202 => Box::new(OnGrid::new(problem, Dp202::default())),
             ControllerKind::Static => Box::new(StaticDp::new(problem)),
             ControllerKind::Opt => Box::new(opt::Opt::new(problem)),
         }
@@ -234,6 +231,11 @@ impl std::str::FromStr for ControllerKind {
 /// Builds a controller by its name (`init`, `spline`, ...; docs/ALGORITHMS.md).
 pub fn build(name: &str, problem: &Problem) -> Result<Box<dyn Controller>> {
     Ok(ControllerKind::from_name(name)?.build(problem))
+}
+
+/// A spline-family controller with expectation rule `rule`.
+fn spline(problem: &Problem, rule: ExpectationRule) -> Box<dyn Controller> {
+    Box::new(OnGrid::new(problem, SplineDp::new(problem, rule)))
 }
 
 /// Whether `(v, u)` beats the incumbent `(best_v, best_u)` in a discrete

@@ -18,8 +18,8 @@
 //! with alpha = 0.01 and the weights of (D.15). The UT variants evaluate the
 //! spline at their sigma points, extrapolating with the end pieces there.
 
-use super::grid::{AdaptiveFront, AdaptiveGrid, EXT_POINTS, INIT_POINTS};
-use super::{Controller, Decision, Fallbacks};
+use super::grid::{AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
+
 use crate::math::spline::CubicSpline;
 use crate::math::unscented;
 use crate::problem::Problem;
@@ -64,7 +64,6 @@ impl StageView {
 /// The spline-family controller and its workspace.
 #[derive(Clone, Debug)]
 pub struct SplineDp {
-    front: AdaptiveFront,
     work: Workspace,
 }
 
@@ -100,7 +99,6 @@ impl SplineDp {
             })
             .collect();
         SplineDp {
-            front: AdaptiveFront::new(problem),
             work: Workspace {
                 rule,
                 stages,
@@ -109,11 +107,6 @@ impl SplineDp {
                 ut_weights: sp.weights_mean,
             },
         }
-    }
-
-    /// The adaptive grid of the last call.
-    pub fn grid(&self) -> &AdaptiveGrid {
-        self.front.grid()
     }
 }
 
@@ -198,7 +191,7 @@ impl Workspace {
     }
 }
 
-impl Controller for SplineDp {
+impl GridDp for SplineDp {
     fn name(&self) -> &'static str {
         match self.work.rule {
             ExpectationRule::Exact => "spline",
@@ -207,23 +200,13 @@ impl Controller for SplineDp {
         }
     }
 
-    fn problem(&self) -> &Problem {
-        self.front.problem()
-    }
-
-    fn decide(&mut self, x: f64) -> Decision {
-        let work = &mut self.work;
-        self.front.decide(x, |problem, grid| {
-            work.dynamic_programming(problem, grid, x)
-        })
-    }
-
-    fn plan(&self) -> Option<&[f64]> {
-        Some(self.front.plan())
-    }
-
-    fn fallbacks(&self) -> Fallbacks {
-        self.front.fallbacks()
+    fn dynamic_programming(
+        &mut self,
+        problem: &Problem,
+        grid: &AdaptiveGrid,
+        x: f64,
+    ) -> Option<(f64, f64)> {
+        self.work.dynamic_programming(problem, grid, x)
     }
 
     fn stages(&self) -> Option<&[StageView]> {
