@@ -108,7 +108,7 @@ const BUILTINS: [Builtin; 5] = [
 
 /// The noise stream ids of the thesis' plants before plants became data; kept,
 /// so that their common random numbers (and every recorded result) are the
-/// same as they always were. Every other plant hashes its identity.
+/// same as they always were. Every other plant hashes its name and expression.
 const LEGACY_NOISE_IDS: [(&str, u64); 2] = [("sine", 1), ("shifted-sine", 2)];
 
 /// Samples of [`Plant::f0_range`].
@@ -130,8 +130,11 @@ fn builtins() -> &'static [Plant] {
                 let def = file::parse(text, &format!("built-in plant '{name}'"))
                     .unwrap_or_else(|e| panic!("built-in plant {name}: {e}"));
                 let drift = native.map(|f| f());
-                Plant::from_def(def, Origin::Builtin, drift)
-                    .unwrap_or_else(|e| panic!("built-in plant {name}: {e}"))
+                let legacy = LEGACY_NOISE_IDS
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map(|&(_, id)| id);
+                Plant::from_def(def, Origin::Builtin, drift, legacy)
             })
             .collect()
     })
@@ -226,7 +229,7 @@ impl Plant {
             ))
         })?;
         let def = file::parse(&text, &format!("plant file {}", path.display()))?;
-        Plant::from_def(def, Origin::File(path.to_path_buf()), None)
+        Ok(Plant::from_user_def(def, Origin::File(path.to_path_buf())))
     }
 
     /// The inline plant `custom` of `--f0 'EXPR'`: noise levels and initial
@@ -242,25 +245,31 @@ impl Plant {
             defaults: PlantDefaults::default(),
             static_ranges: Vec::new(),
         };
-        Plant::from_def(def, Origin::Inline, None)
+        Ok(Plant::from_user_def(def, Origin::Inline))
     }
 
-    fn from_def(def: file::PlantDef, origin: Origin, native: Option<Drift>) -> Result<Plant> {
+    /// A plant of the user's: it shares the noise stream of a built-in with
+    /// the same name and expression (so a file holding the thesis' sine gets
+    /// its legacy stream), else its own.
+    fn from_user_def(def: file::PlantDef, origin: Origin) -> Plant {
         let canonical = def.f0.canonical();
-        let noise_id = LEGACY_NOISE_IDS
+        let same = builtins()
             .iter()
-            .find(|(n, _)| *n == def.name)
-            .filter(|_| {
-                // Only the real thesis plant keeps its legacy stream: same
-                // name and the same expression as the built-in.
-                BUILTINS
-                    .iter()
-                    .find(|(n, _, _)| *n == def.name)
-                    .and_then(|(_, text, _)| file::parse(text, "built-in").ok())
-                    .is_some_and(|b| b.f0.canonical() == canonical)
-            })
-            .map(|&(_, id)| id)
-            .unwrap_or_else(|| stable_hash(&[def.name.as_bytes(), canonical.as_bytes()]));
+            .find(|b| b.name() == def.name && b.f0_canonical() == canonical)
+            .map(Plant::noise_id);
+        Plant::from_def(def, origin, None, same)
+    }
+
+    /// `noise_id`: the stream to use, else the hash of name and expression.
+    fn from_def(
+        def: file::PlantDef,
+        origin: Origin,
+        native: Option<Drift>,
+        noise_id: Option<u64>,
+    ) -> Plant {
+        let canonical = def.f0.canonical();
+        let noise_id =
+            noise_id.unwrap_or_else(|| stable_hash(&[def.name.as_bytes(), canonical.as_bytes()]));
         let mut key = format!("{}\n{canonical}\n", def.name);
         for s in &def.sigmas {
             key.push_str(&format!("{:016x} ", s.to_bits()));
@@ -281,7 +290,7 @@ impl Plant {
         let identity = stable_hash(&[key.as_bytes()]);
         let f0_source = def.f0.source().to_string();
         let drift = native.unwrap_or(Drift::Expr(def.f0));
-        Ok(Plant(Arc::new(Spec {
+        Plant(Arc::new(Spec {
             name: def.name,
             description: def.description,
             f0_source,
@@ -294,7 +303,7 @@ impl Plant {
             origin,
             noise_id,
             identity,
-        })))
+        }))
     }
 
     /// The name used on the command line, in the TUI and in reports.
