@@ -505,13 +505,12 @@ pub fn control(args: &ControlArgs) -> Result<(), Error> {
     let fb = ctrl.fallbacks();
     let f0 = problem.plant.f0(args.x);
     if !(d.u.is_finite() && f0.is_finite()) {
-        return Err(Error::NonFinite {
-            plant: problem.plant.name().to_string(),
-            f0: problem.plant.f0_source().to_string(),
-            controller: kind.name().to_string(),
-            what: format!("f0(x) = {f0}, control u = {}", d.u),
-            x: args.x,
-        });
+        return Err(Error::non_finite(
+            &problem,
+            kind.name(),
+            format!("f0(x) = {f0}, control u = {}", d.u),
+            args.x,
+        ));
     }
     let d = mpclab::Decision {
         value: d.value.filter(|v| v.is_finite()),

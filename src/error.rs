@@ -46,6 +46,22 @@ pub enum Error {
 }
 
 impl Error {
+    /// [`Error::NonFinite`] for `problem`'s plant and controller `controller`.
+    pub fn non_finite(
+        problem: &crate::problem::Problem,
+        controller: &str,
+        what: impl Into<String>,
+        x: f64,
+    ) -> Self {
+        Error::NonFinite {
+            plant: problem.plant.name().to_string(),
+            f0: problem.plant.f0_source().to_string(),
+            controller: controller.to_string(),
+            what: what.into(),
+            x,
+        }
+    }
+
     /// Shorthand for [`Error::Invalid`].
     pub fn invalid(what: &'static str, why: impl Into<String>) -> Self {
         Error::Invalid {

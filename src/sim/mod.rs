@@ -186,13 +186,7 @@ pub fn run_from(
 /// The error of a run that left the finite numbers: names plant, controller
 /// and state, so that no NaN reaches a report or the screen silently.
 fn non_finite(controller: &dyn Controller, problem: &Problem, what: &str, x: f64) -> Error {
-    Error::NonFinite {
-        plant: problem.plant.name().to_string(),
-        f0: problem.plant.f0_source().to_string(),
-        controller: controller.name().to_string(),
-        what: what.to_string(),
-        x,
-    }
+    Error::non_finite(problem, controller.name(), what, x)
 }
 
 /// [`non_finite`] for a step whose successor (or cost) left the finite numbers.
