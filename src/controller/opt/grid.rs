@@ -4,6 +4,7 @@
 
 use crate::error::{Error, Result};
 use crate::plant::Plant;
+use crate::problem::Problem;
 
 /// The successor range `S` of the range rule (module docs): the smallest
 /// interval containing `c +- m` and the drift range of `S +- tail_sds sigma`
@@ -53,6 +54,22 @@ pub struct StateGrid {
 }
 
 impl StateGrid {
+    /// The grid of the range rule for `problem` ([`successor_range`] with
+    /// `config.points` points over it and its noise tails, before any
+    /// `config.widen`), and the rule's successor range itself (the grid's
+    /// own rounds its end up to a whole cell).
+    pub fn for_problem(problem: &Problem, config: &super::OptConfig) -> Result<(Self, (f64, f64))> {
+        let (s_lo, s_hi) = successor_range(
+            &problem.plant,
+            problem.sigma,
+            problem.cost.c,
+            config.tail_sds,
+        );
+        let grid =
+            StateGrid::with_points(s_lo, s_hi, config.points, problem.sigma, config.tail_sds)?;
+        Ok((grid, (s_lo, s_hi)))
+    }
+
     /// The grid whose successor range starts at `s_lo` and covers `[s_lo, s_hi]`
     /// with spacing exactly `h` (the end is rounded up to a whole cell), with
     /// `D = ceil(tail_sds sigma / h)` cells on each side.

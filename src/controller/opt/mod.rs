@@ -200,14 +200,12 @@ impl Default for OptConfig {
 pub fn check_domain(problem: &Problem) -> Result<()> {
     let config = OptConfig::default();
     let plant = &problem.plant;
-    let (s_lo, s_hi) = successor_range(plant, problem.sigma, problem.cost.c, config.tail_sds);
-    let grid = StateGrid::with_points(s_lo, s_hi, config.points, problem.sigma, config.tail_sds)
-        .map_err(|e| {
-            Error::Plant(format!(
-                "plant '{}': opt cannot lay its grid: {e}",
-                plant.name()
-            ))
-        })?;
+    let (grid, _) = StateGrid::for_problem(problem, &config).map_err(|e| {
+        Error::Plant(format!(
+            "plant '{}': opt cannot lay its grid: {e}",
+            plant.name()
+        ))
+    })?;
     match (0..grid.len())
         .map(|j| grid.x(j))
         .find(|&x| !plant.f0(x).is_finite())

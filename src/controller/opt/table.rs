@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use super::{dp_stage, successor_range, table_for, Expectation, StateGrid, SuccessorCost};
+use super::{dp_stage, table_for, Expectation, StateGrid, SuccessorCost};
 use super::{OptConfig, DEFAULT_POINTS, HINTS};
 use crate::error::Result;
 use crate::problem::Problem;
@@ -35,8 +35,7 @@ impl OptTable {
     pub fn build(problem: &Problem, config: &OptConfig) -> Result<OptTable> {
         let t0 = Instant::now();
         let (plant, sigma, cost) = (&problem.plant, problem.sigma, problem.cost);
-        let (s_lo, s_hi) = successor_range(plant, sigma, cost.c, config.tail_sds);
-        let base = StateGrid::with_points(s_lo, s_hi, config.points, sigma, config.tail_sds)?;
+        let (base, (s_lo, s_hi)) = StateGrid::for_problem(problem, config)?;
         let h = base.h;
         let grid = if config.widen > 0.0 {
             let extra = (config.widen / h - 1e-9).ceil() * h;
