@@ -17,7 +17,7 @@
 
 use toml::{Table, Value};
 
-use super::expr::Expr;
+use super::expr::{suggest, Expr};
 use super::PlantDefaults;
 use crate::error::{Error, Result};
 use crate::problem::MAX_HORIZON;
@@ -57,9 +57,7 @@ pub(super) fn parse(text: &str, what: &str) -> Result<PlantDef> {
         .parse()
         .map_err(|e: toml::de::Error| err(format!("not valid TOML: {}", e.to_string().trim())))?;
     if let Some(k) = table.keys().find(|k| !KEYS.contains(&k.as_str())) {
-        let hint = KEYS
-            .iter()
-            .find(|known| close(k, known))
+        let hint = suggest(k, &KEYS)
             .map(|known| format!(" (did you mean `{known}`?)"))
             .unwrap_or_default();
         return Err(err(format!(
@@ -129,21 +127,6 @@ pub(super) fn parse(text: &str, what: &str) -> Result<PlantDef> {
         defaults,
         static_ranges,
     })
-}
-
-/// Edit distance at most 2 (a typo), for "did you mean".
-fn close(a: &str, b: &str) -> bool {
-    let (a, b): (Vec<char>, Vec<char>) = (a.chars().collect(), b.chars().collect());
-    let mut prev: Vec<usize> = (0..=b.len()).collect();
-    for (i, ca) in a.iter().enumerate() {
-        let mut cur = vec![i + 1];
-        for (j, cb) in b.iter().enumerate() {
-            let sub = prev[j] + usize::from(ca != cb);
-            cur.push(sub.min(prev[j + 1] + 1).min(cur[j] + 1));
-        }
-        prev = cur;
-    }
-    prev[b.len()] <= 2
 }
 
 fn type_name(v: &Value) -> &'static str {

@@ -61,6 +61,7 @@ mod tests;
 use std::fmt;
 
 pub use check::DomainIssue;
+pub(crate) use parse::suggest;
 use tape::{run, Jet, Op};
 
 /// A parsed and compiled expression `f0(x)`.

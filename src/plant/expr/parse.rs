@@ -591,7 +591,7 @@ fn unknown_name(name: &str, t: Token) -> ExprError {
 
 /// The closest known name within edit distance 2 and at most half the name's
 /// length, so that `y` is not "corrected" to `x` nor `foo` to `cos`.
-fn suggest<'k>(name: &str, known: &[&'k str]) -> Option<&'k str> {
+pub(crate) fn suggest<'k>(name: &str, known: &[&'k str]) -> Option<&'k str> {
     if let Some(k) = known.iter().find(|k| k.eq_ignore_ascii_case(name)) {
         return Some(k);
     }
