@@ -49,6 +49,9 @@ impl TuiArgs {
     /// The validated dashboard options.
     pub fn options(&self) -> Result<mpclab::tui::TuiOptions, Error> {
         let problem = self.problem.problem(None)?;
+        // Every controller may be switched on in the dashboard; opt's wider
+        // grid is not required (a failed opt shows as a failed row).
+        mpclab::controller::check_plant(&problem)?;
         let x0 = self.x0.unwrap_or(problem.plant.x0_grid()[0]);
         if !x0.is_finite() {
             return Err(Error::invalid("x0", format!("{x0} (must be finite)")));
@@ -169,14 +172,15 @@ impl ProblemArgs {
         }
     }
 
-    /// The validated problem; the plant is checked to be finite and smooth
-    /// where the states go before any work.
+    /// The validated problem. The plant itself is checked where the
+    /// controllers that will run are known (`check_controllers` in `control`
+    /// and `McConfig::new`, `check_plant` for the dashboard).
     pub fn problem(&self, x0: Option<Vec<f64>>) -> Result<Problem, Error> {
         let plant = self.plant(x0)?;
         let d = plant.defaults();
         let defaults = Cost::default();
         let sigma = self.sigma.unwrap_or_else(|| plant.default_sigma());
-        let problem = Problem::new(
+        Problem::new(
             plant,
             sigma,
             self.horizon.or(d.horizon).unwrap_or(5),
@@ -184,9 +188,7 @@ impl ProblemArgs {
                 a: self.a.or(d.a).unwrap_or(defaults.a),
                 c: self.c.or(d.c).unwrap_or(defaults.c),
             },
-        )?;
-        mpclab::controller::check_plant(&problem)?;
-        Ok(problem)
+        )
     }
 }
 
