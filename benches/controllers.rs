@@ -13,18 +13,24 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-use mpclab::controller::{ControllerKind, StaticTable};
+use mpclab::controller::{Continuation, ControllerKind, StaticTable};
 use mpclab::problem::{Plant, Problem};
 
 /// One benchmark group: each of `kinds` on `problem`, one call per
 /// iteration at the next state of `grid`.
-fn step_group(c: &mut Criterion, name: String, problem: &Problem, kinds: &[ControllerKind]) {
+fn step_group(
+    c: &mut Criterion,
+    name: String,
+    problem: &Problem,
+    kinds: &[ControllerKind],
+    scheme: Continuation,
+) {
     let grid = problem.plant.x0_grid();
     let mut group = c.benchmark_group(name);
     group.warm_up_time(Duration::from_millis(500));
     group.measurement_time(Duration::from_secs(3));
     for &kind in kinds {
-        let mut ctrl = kind.build(problem);
+        let mut ctrl = kind.build_with_continuation(problem, scheme);
         let mut i = 0;
         group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
             b.iter(|| {
@@ -40,7 +46,30 @@ fn mpc_step(c: &mut Criterion) {
     for (plant, sigma) in [(Plant::sine(), 0.2), (Plant::shifted_sine(), 3.0)] {
         let name = format!("step/{plant}/{sigma}");
         let problem = Problem::thesis(plant, sigma).expect("thesis problem");
-        step_group(c, name, &problem, &ControllerKind::ALL);
+        step_group(
+            c,
+            name,
+            &problem,
+            &ControllerKind::ALL,
+            Continuation::Adaptive,
+        );
+    }
+}
+
+/// The controllers built on init's solution with the thesis' literal
+/// fixed-step continuation: the "before" of the adaptive scheme, measured in
+/// the same run.
+fn fixed_step(c: &mut Criterion) {
+    let kinds = [
+        ControllerKind::Init,
+        ControllerKind::Spline,
+        ControllerKind::Dp11,
+        ControllerKind::Dp202,
+    ];
+    for (plant, sigma) in [(Plant::sine(), 0.2), (Plant::shifted_sine(), 3.0)] {
+        let name = format!("step-fixed/{plant}/{sigma}");
+        let problem = Problem::thesis(plant, sigma).expect("thesis problem");
+        step_group(c, name, &problem, &kinds, Continuation::Fixed);
     }
 }
 
@@ -52,7 +81,13 @@ fn expression_plant(c: &mut Criterion) {
     let plant = Plant::from_file(std::path::Path::new(path)).expect("plant file");
     let problem = Problem::thesis(plant, 0.2).expect("problem");
     let kinds = [ControllerKind::Init, ControllerKind::Spline];
-    step_group(c, "step-expr/sine/0.2".to_string(), &problem, &kinds);
+    step_group(
+        c,
+        "step-expr/sine/0.2".to_string(),
+        &problem,
+        &kinds,
+        Continuation::Adaptive,
+    );
 }
 
 fn static_table(c: &mut Criterion) {
@@ -74,5 +109,11 @@ fn static_table(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, mpc_step, expression_plant, static_table);
+criterion_group!(
+    benches,
+    mpc_step,
+    fixed_step,
+    expression_plant,
+    static_table
+);
 criterion_main!(benches);

@@ -6,6 +6,9 @@
 //! `closed_loop_custom`); see `tests/reference_agreement.rs` for how they are
 //! regenerated and checked.
 //!
+//! `init` runs its fixed-step continuation here, the reference's own scheme;
+//! `tests/init_continuation.rs` compares the adaptive scheme with it.
+//!
 //! Tolerances and why:
 //! * init: 1e-6 on u and on every entry of U wherever both sides followed the
 //!   same continuation: the same number of halved steps and of global
@@ -23,7 +26,7 @@
 
 use std::path::{Path, PathBuf};
 
-use mpclab::controller::{Controller, ControllerKind};
+use mpclab::controller::{Continuation, Controller, ControllerKind};
 use mpclab::problem::{Plant, Problem};
 use mpclab::sim::closed_loop;
 use serde_json::Value;
@@ -102,7 +105,7 @@ fn init_agrees_with_the_reference_where_the_path_does_not_fold() {
     for case in cases {
         let xs = xs_of(case);
         let problem = problem_of(case, dir.path(), &xs);
-        let mut init = ControllerKind::Init.build(&problem);
+        let mut init = ControllerKind::Init.build_with_continuation(&problem, Continuation::Fixed);
         let mut here = 0;
         for (x, r) in xs.iter().zip(case["results"].as_array().unwrap()) {
             let ctx = format!("{} s={} x={x}", problem.plant, problem.sigma);
@@ -219,7 +222,8 @@ fn closed_loop_run_costs_agree_with_the_reference() {
         run_case["sigma"] = r["sigma"].clone();
         let problem = problem_of(&run_case, dir.path(), &xs_of(case));
         let kind: ControllerKind = r["controller"].as_str().unwrap().parse().unwrap();
-        let mut c: Box<dyn Controller> = kind.build(&problem);
+        let mut c: Box<dyn Controller> =
+            kind.build_with_continuation(&problem, Continuation::Fixed);
         let x0 = r["x0"].as_f64().unwrap();
         let w = floats(&r["noise"]);
         let before = c.fallbacks();

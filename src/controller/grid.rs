@@ -4,7 +4,7 @@
 //! around each mean (F.1), the target substitution that makes `G_k^init`
 //! (3.54), and the buffer of four dummy points that makes `G_k^ext` (F.2).
 
-use super::init::Init;
+use super::init::{Continuation, Init};
 use super::{Controller, Decision, Fallbacks, StageView};
 use crate::math::unscented;
 use crate::problem::Problem;
@@ -149,9 +149,14 @@ pub struct AdaptiveFront {
 impl AdaptiveFront {
     /// Workspaces for `problem`.
     pub fn new(problem: &Problem) -> AdaptiveFront {
+        AdaptiveFront::with_continuation(problem, Continuation::default())
+    }
+
+    /// Workspaces for `problem`, init following its path with `scheme`.
+    pub fn with_continuation(problem: &Problem, scheme: Continuation) -> AdaptiveFront {
         let n = problem.horizon;
         AdaptiveFront {
-            init: Init::new(problem),
+            init: Init::with_continuation(problem, scheme),
             grid: AdaptiveGrid::new(n),
             plan: vec![0.0; n],
             dp_failures: 0,
@@ -252,8 +257,13 @@ pub struct OnGrid<W> {
 impl<W: GridDp> OnGrid<W> {
     /// The controller for `problem` running `work`'s DP.
     pub fn new(problem: &Problem, work: W) -> OnGrid<W> {
+        OnGrid::with_continuation(problem, work, Continuation::default())
+    }
+
+    /// The same, with init following its path with `scheme`.
+    pub fn with_continuation(problem: &Problem, work: W, scheme: Continuation) -> OnGrid<W> {
         OnGrid {
-            front: AdaptiveFront::new(problem),
+            front: AdaptiveFront::with_continuation(problem, scheme),
             work,
         }
     }

@@ -41,6 +41,40 @@ pub const STEPS: usize = 100;
 pub const MAX_HALVINGS: usize = 8;
 /// Grid points of the fallback's deterministic DP.
 const FALLBACK_GRID: usize = 401;
+/// The adaptive continuation's first step, in fixed steps of 0.01.
+const FIRST_STRIDE: usize = 25;
+/// Newton iterations the adaptive corrector may use before the step is halved.
+const CORRECTOR_IT: usize = 4;
+/// A corrector that converges within this many iterations doubles the step.
+const GROW_BELOW: usize = 2;
+/// Each Newton step of the corrector at most this fraction of the previous one.
+const CONTRACTION: f64 = 0.5;
+/// The adaptive scheme only where every pivot of `dF/dU` is at least this times `a`...
+const PIVOT_FLOOR: f64 = 0.25;
+/// ... and within this factor of the smallest pivot at the previous point.
+const PIVOT_DROP: f64 = 0.5;
+
+/// The adaptive scheme's last iterate at gamma = 1 is polished to this
+/// residual (at most [`POLISH_IT`] more Newton steps, each kept only if it
+/// lowers the residual).
+const POLISH_TOL: f64 = 1e-13;
+const POLISH_IT: usize = 2;
+
+/// How `init` follows the homotopy path from gamma = 0 to 1.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Continuation {
+    /// Steps that are multiples of 0.01, grown where the path is straight
+    /// and shrunk where it bends, predicted along the path's tangent and
+    /// corrected by Newton through the stage structure; down to the fixed
+    /// scheme's 0.01 step (and its halvings) where the path is hard. The
+    /// same root as [`Continuation::Fixed`] at a fraction of the work.
+    #[default]
+    Adaptive,
+    /// The thesis' literal scheme: 100 steps of 0.01, each solved by Newton
+    /// from the previous solution with a dense QR solve (Algorithm 7).
+    Fixed,
+}
 
 /// Work counters of `init`, cumulative since construction.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -55,12 +89,18 @@ pub struct InitStats {
     pub halved_steps: u64,
     /// Calls that fell back to the global minimiser.
     pub global_fallbacks: u64,
+    /// Adaptive steps whose corrector was rejected and that were halved.
+    pub rejected_steps: u64,
+    /// Calls where the adaptive continuation gave up and the fixed scheme
+    /// ran from gamma = 0.
+    pub fixed_restarts: u64,
 }
 
 /// The `init` controller and its workspace.
 #[derive(Clone, Debug)]
 pub struct Init {
     problem: Problem,
+    scheme: Continuation,
     /// LQ gains of the gamma = 0 problem (depend on a and N only).
     lq_gains: [f64; MAX_HORIZON],
     /// The current control sequence (first N entries).
@@ -98,10 +138,15 @@ macro_rules! with_horizon {
 }
 
 impl Init {
-    /// Allocates every buffer a call needs (the fallback's O(N * 401) grid;
-    /// the Newton kernel works on the stack), so that [`Init::solve`]
-    /// allocates nothing.
+    /// `init` with the adaptive continuation. Allocates every buffer a call
+    /// needs (the fallback's O(N * 401) grid; the Newton kernels work on the
+    /// stack), so that [`Init::solve`] allocates nothing.
     pub fn new(problem: &Problem) -> Init {
+        Init::with_continuation(problem, Continuation::Adaptive)
+    }
+
+    /// `init` following the homotopy path with `scheme`.
+    pub fn with_continuation(problem: &Problem, scheme: Continuation) -> Init {
         let n = problem.horizon;
         assert!((1..=MAX_HORIZON).contains(&n), "horizon {n} out of range");
         let mut lq_gains = [0.0; MAX_HORIZON];
@@ -118,6 +163,7 @@ impl Init {
         );
         Init {
             problem: problem.clone(),
+            scheme,
             lq_gains,
             u: [0.0; MAX_HORIZON],
             saved: [[0.0; MAX_HORIZON]; MAX_HALVINGS + 1],
@@ -127,6 +173,11 @@ impl Init {
             d0: (f64::NAN, f64::NAN, f64::NAN),
             d0_at: f64::NAN,
         }
+    }
+
+    /// The continuation scheme.
+    pub fn continuation_scheme(&self) -> Continuation {
+        self.scheme
     }
 
     /// Work counters since construction.
@@ -162,6 +213,28 @@ impl Init {
         self.at_solution(x0).1
     }
 
+    /// Newton steps at gamma = 1 on the last solution, with the structured
+    /// solve, until the residual is below 1e-13 (at most two steps, each kept
+    /// only if it lowers the residual): the root the last solution
+    /// approximates, to rounding. The adaptive scheme ends with it; the
+    /// fixed scheme's result is within its tolerance 1e-8 on `||F||` of it.
+    pub fn polish(&mut self, x0: f64) {
+        self.refresh_d0(x0);
+        let model = Init::model(&self.problem, self.d0, 1.0, x0);
+        let n = self.problem.horizon;
+        with_horizon!(n, polish_kernel(&model, &mut self.u, &mut self.stats));
+    }
+
+    /// The smallest pivot of the Hessian of the noise-free N-step cost at
+    /// the last solution (gamma = 1): positive where it is a strict local
+    /// minimum, not positive at a saddle.
+    pub fn min_pivot(&mut self, x0: f64) -> f64 {
+        self.refresh_d0(x0);
+        let model = Init::model(&self.problem, self.d0, 1.0, x0);
+        let n = self.problem.horizon;
+        with_horizon!(n, pivot_kernel(&model, &self.u))
+    }
+
     /// The noise-free N-step cost of the last solution at gamma = 1.
     pub fn deterministic_cost(&self, x0: f64) -> f64 {
         deterministic_cost(&self.problem, x0, self.controls())
@@ -194,6 +267,14 @@ impl Init {
         for (u, l) in self.u[..n].iter_mut().zip(&self.lq_gains) {
             *u = -l * z;
             z += *u;
+        }
+        if self.scheme == Continuation::Adaptive {
+            let lq = self.u;
+            if with_horizon!(n, adaptive(self, x0)).is_some() {
+                return true;
+            }
+            self.stats.fixed_restarts += 1;
+            self.u = lq;
         }
         for i in 1..=STEPS {
             // i / STEPS rather than an accumulated sum: gamma = 1 exactly at the end.
@@ -272,6 +353,9 @@ struct Path<const N: usize> {
     phi: [f64; N],
     psi: [f64; N],
     r: [f64; N],
+    /// `f0(x_k)` and `f0'(x_k)`, for the derivative along the homotopy.
+    f: [f64; N],
+    d1: [f64; N],
 }
 
 // Index loops over fixed-size arrays: they read like the recurrences (3.7),
@@ -289,10 +373,14 @@ impl<const N: usize> Path<N> {
             phi: [0.0; N],
             psi: [0.0; N],
             r: [0.0; N],
+            f: [0.0; N],
+            d1: [0.0; N],
         };
         let mut xk = m.x0;
         for k in 0..N {
             let (s, d1, d2) = if k == 0 { m.d0 } else { m.plant.f0_derivs(xk) };
+            path.f[k] = s;
+            path.d1[k] = d1;
             path.phi[k] = m.gamma * d1 + lin;
             path.psi[k] = m.gamma * d2;
             xk = m.gamma * s + lin * xk + u[k];
@@ -341,6 +429,274 @@ impl<const N: usize> Path<N> {
         }
         cols
     }
+}
+
+/// The Newton matrix `dF/dU` factored through the problem's stage structure.
+///
+/// `dF/dU` is the Hessian of the N-step cost along the path, so the Newton
+/// step `dF/dU d = -F` is the minimiser of the linear-quadratic problem
+/// `sum_k 1/2 (q_k dx_k^2 + a du_k^2) + F_k du_k + 1/2 dx_N^2` under the
+/// linearised dynamics `dx_{k+1} = phi_k dx_k + du_k`, `dx_0 = 0`, with
+/// `q_k = 1 + p_{k+1} psi_k` (the Lagrangian's second derivative). Its
+/// backward Riccati recursion is O(N); `den_k = a + P_{k+1}` are the pivots of
+/// an LDL' factorisation of `dF/dU`, so all of them positive means the
+/// Hessian is positive definite (a strict local minimum of the N-step cost).
+struct Factor<const N: usize> {
+    /// `P_{k+1}` of the recursion, `P_N = 1`.
+    p_next: [f64; N],
+    /// `a + P_{k+1}`.
+    den: [f64; N],
+    /// `phi_k`, copied from the path.
+    phi: [f64; N],
+}
+
+#[allow(clippy::needless_range_loop)]
+impl<const N: usize> Factor<N> {
+    #[inline(always)]
+    fn new(path: &Path<N>, a: f64) -> Factor<N> {
+        let mut f = Factor {
+            p_next: [0.0; N],
+            den: [0.0; N],
+            phi: path.phi,
+        };
+        let mut p = 1.0;
+        for k in (0..N).rev() {
+            f.p_next[k] = p;
+            let den = a + p;
+            f.den[k] = den;
+            if k > 0 {
+                let q = 1.0 + path.p[k] * path.psi[k];
+                let phi = path.phi[k];
+                p = q + phi * phi * p * (a / den);
+            }
+        }
+        f
+    }
+
+    /// The smallest pivot (positive: the Hessian is positive definite).
+    #[inline(always)]
+    fn min_pivot(&self) -> f64 {
+        self.den.iter().fold(f64::INFINITY, |m, &d| m.min(d))
+    }
+
+    /// `d` with `dF/dU d = -rhs`.
+    #[inline(always)]
+    fn solve(&self, rhs: &[f64; N]) -> [f64; N] {
+        // Backward: the affine terms s_k of the value function and the
+        // feed-forward parts of the controls.
+        let mut kff = [0.0; N];
+        let mut gain = [0.0; N];
+        let mut s = 0.0;
+        for k in (0..N).rev() {
+            let (p, den, phi) = (self.p_next[k], self.den[k], self.phi[k]);
+            kff[k] = (rhs[k] + s) / den;
+            gain[k] = p * phi / den;
+            s = phi * s - gain[k] * (rhs[k] + s);
+        }
+        // Forward along the linearised dynamics from dx_0 = 0.
+        let mut d = [0.0; N];
+        let mut dx = 0.0;
+        for k in 0..N {
+            d[k] = -kff[k] - gain[k] * dx;
+            dx = self.phi[k] * dx + d[k];
+        }
+        d
+    }
+}
+
+#[allow(clippy::needless_range_loop)]
+impl<const N: usize> Path<N> {
+    /// `dF/dgamma` at fixed U: the states' and costates' derivatives along
+    /// the homotopy, forward and backward like (3.7) and (3.12).
+    #[inline(always)]
+    fn d_gamma(&self, m: &Model) -> [f64; N] {
+        // xi[k] = d x_{k+1} / d gamma; x_0 is fixed.
+        let mut xi = [0.0; N];
+        let mut prev = 0.0;
+        for k in 0..N {
+            let xk = if k == 0 { m.x0 } else { self.x[k - 1] };
+            prev = self.phi[k] * prev + (self.f[k] - xk);
+            xi[k] = prev;
+        }
+        // dp[k] = d p_{k+1} / d gamma = dF_k / d gamma.
+        let mut dp = [0.0; N];
+        dp[N - 1] = xi[N - 1];
+        for k in (0..N - 1).rev() {
+            let dphi = (self.d1[k + 1] - 1.0) + self.psi[k + 1] * xi[k];
+            dp[k] = xi[k] + dp[k + 1] * self.phi[k + 1] + self.p[k + 1] * dphi;
+        }
+        dp
+    }
+}
+
+/// A solved point of the homotopy path, for the adaptive continuation.
+struct Point<const N: usize> {
+    u: [f64; N],
+    /// `dU/dgamma` there (the tangent of the path).
+    tangent: [f64; N],
+    /// The smallest pivot of `dF/dU` there.
+    pivot: f64,
+}
+
+impl<const N: usize> Point<N> {
+    /// The tangent and pivot at a solution `u` whose path is `path`.
+    #[inline(always)]
+    fn at(m: &Model, u: [f64; N], path: &Path<N>) -> Point<N> {
+        let factor = Factor::new(path, m.a);
+        Point {
+            u,
+            tangent: factor.solve(&path.d_gamma(m)),
+            pivot: factor.min_pivot(),
+        }
+    }
+}
+
+/// How the adaptive continuation's corrector at the new gamma went.
+enum Corrected<const N: usize> {
+    /// Converged within the iteration budget; Newton iterations used.
+    Accepted(Point<N>, usize),
+    /// Rejected: retry with a shorter step.
+    Rejected,
+}
+
+/// The corrector of the adaptive continuation: Newton with the structured
+/// solve at `m.gamma` from the predicted `u`. Accepted only where the
+/// fixed-step path could not behave differently: fast contraction, a
+/// positive definite Hessian well away from singular at every iterate, and a
+/// smallest pivot within a factor of two of its value at the previous point
+/// (near a fold the pivots go to zero, so the steps shrink there; a jump to
+/// another branch shows as a sudden change).
+fn corrector<const N: usize>(
+    m: &Model,
+    mut u: [f64; N],
+    prev_pivot: f64,
+    stats: &mut InitStats,
+) -> Corrected<N> {
+    let floor = (PIVOT_FLOOR * m.a).max(PIVOT_DROP * prev_pivot);
+    let ceiling = prev_pivot / PIVOT_DROP;
+    let (mut path, mut norm) = Path::<N>::eval(m, &u);
+    stats.residual_evals += 1;
+    let mut it = 0;
+    let mut last = f64::INFINITY;
+    while norm.is_nan() || norm >= TOL {
+        if !norm.is_finite() || it == CORRECTOR_IT {
+            return Corrected::Rejected;
+        }
+        let factor = Factor::new(&path, m.a);
+        let pivot = factor.min_pivot();
+        if pivot.is_nan() || pivot < floor {
+            return Corrected::Rejected;
+        }
+        let d = factor.solve(&path.r);
+        let size = d.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
+        if size.is_nan() || size > CONTRACTION * last {
+            return Corrected::Rejected;
+        }
+        last = size;
+        for (uk, dk) in u.iter_mut().zip(&d) {
+            *uk += dk;
+        }
+        it += 1;
+        (path, norm) = Path::<N>::eval(m, &u);
+        stats.residual_evals += 1;
+    }
+    stats.newton_iterations += it as u64;
+    let point = Point::at(m, u, &path);
+    if point.pivot >= floor && point.pivot <= ceiling && point.tangent.iter().all(|t| t.is_finite())
+    {
+        Corrected::Accepted(point, it)
+    } else {
+        Corrected::Rejected
+    }
+}
+
+/// The adaptive continuation for horizon `N` from the LQ solution in
+/// `init.u`: steps along gamma that are multiples of the fixed step 0.01,
+/// each predicted along the path's tangent and corrected by [`corrector`];
+/// a rejected step is halved, one that converges fast is doubled. `None`
+/// where it gives up — a point whose Hessian is not comfortably positive
+/// definite (a fold of the path may be near: there the fixed scheme's
+/// Newton from its previous solution may jump to another branch, and only
+/// that scheme itself reproduces where it lands), or a rejected 0.01 step —
+/// and the caller runs the fixed scheme from gamma = 0 instead.
+fn adaptive<const N: usize>(init: &mut Init, x0: f64) -> Option<()> {
+    init.refresh_d0(x0);
+    let (d0, problem) = (init.d0, init.problem.clone());
+    let floor = PIVOT_FLOOR * problem.cost.a;
+    let model = |gamma: f64| Init::model(&problem, d0, gamma, x0);
+    let mut u = [0.0; N];
+    u.copy_from_slice(&init.u[..N]);
+    let start = model(0.0);
+    let (path, _) = Path::<N>::eval(&start, &u);
+    init.stats.residual_evals += 1;
+    let mut here = Point::at(&start, u, &path);
+    let mut i = 0;
+    let mut stride = FIRST_STRIDE;
+    while i < STEPS {
+        if here.pivot.is_nan() || here.pivot < floor {
+            return None;
+        }
+        stride = stride.min(STEPS - i);
+        let g0 = i as f64 / STEPS as f64;
+        let g1 = (i + stride) as f64 / STEPS as f64;
+        let mut pred = here.u;
+        for (p, t) in pred.iter_mut().zip(&here.tangent) {
+            *p += (g1 - g0) * t;
+        }
+        match corrector(&model(g1), pred, here.pivot, &mut init.stats) {
+            Corrected::Accepted(point, it) => {
+                here = point;
+                i += stride;
+                if it <= GROW_BELOW {
+                    stride *= 2;
+                }
+            }
+            Corrected::Rejected => {
+                init.stats.rejected_steps += 1;
+                if stride == 1 {
+                    return None;
+                }
+                stride /= 2;
+            }
+        }
+    }
+    init.u[..N].copy_from_slice(&here.u);
+    init.polish(x0);
+    Some(())
+}
+
+/// [`Init::polish`] for horizon `N`.
+fn polish_kernel<const N: usize>(m: &Model, u_all: &mut [f64; MAX_HORIZON], stats: &mut InitStats) {
+    let mut u = [0.0; N];
+    u.copy_from_slice(&u_all[..N]);
+    let (mut path, mut norm) = Path::<N>::eval(m, &u);
+    stats.residual_evals += 1;
+    for _ in 0..POLISH_IT {
+        if norm.is_nan() || norm <= POLISH_TOL {
+            break;
+        }
+        let d = Factor::new(&path, m.a).solve(&path.r);
+        stats.newton_iterations += 1;
+        let mut v = u;
+        for (vk, dk) in v.iter_mut().zip(&d) {
+            *vk += dk;
+        }
+        let (next, after) = Path::<N>::eval(m, &v);
+        stats.residual_evals += 1;
+        if after.is_nan() || after >= norm {
+            break;
+        }
+        (u, path, norm) = (v, next, after);
+    }
+    u_all[..N].copy_from_slice(&u);
+}
+
+/// [`Init::min_pivot`] for horizon `N`.
+fn pivot_kernel<const N: usize>(m: &Model, u_all: &[f64; MAX_HORIZON]) -> f64 {
+    let mut u = [0.0; N];
+    u.copy_from_slice(&u_all[..N]);
+    let (path, _) = Path::<N>::eval(m, &u);
+    Factor::new(&path, m.a).min_pivot()
 }
 
 /// Algorithm 7 for horizon `N` on `u[..N]`.
@@ -522,5 +878,123 @@ impl Controller for Init {
             dp_to_init: 0,
             out_of_range: 0,
         }
+    }
+}
+
+#[cfg(test)]
+// Index loops read like the recurrences and the dense factorisation.
+#[allow(clippy::needless_range_loop)]
+mod tests {
+    use super::*;
+    use crate::problem::{Cost, Plant};
+
+    /// A path at an arbitrary (not stationary) U, with curvature and a
+    /// non-trivial gamma, so every term of the recursions is exercised.
+    fn sample(plant: Plant, gamma: f64) -> (Problem, [f64; 5], f64) {
+        let problem = Problem::new(plant, 0.3, 5, Cost { a: 1.5, c: 0.4 }).unwrap();
+        (problem, [0.3, -0.7, 0.2, 0.9, -0.1], gamma)
+    }
+
+    #[test]
+    fn the_stage_structured_solve_equals_the_dense_newton_step() {
+        for plant in [Plant::sine(), Plant::shifted_sine()] {
+            for gamma in [0.0, 0.37, 1.0] {
+                let (problem, u, gamma) = sample(plant.clone(), gamma);
+                let x0 = -1.3;
+                let d0 = problem.plant.f0_derivs(x0);
+                let m = Init::model(&problem, d0, gamma, x0);
+                let (path, _) = Path::<5>::eval(&m, &u);
+                let mut cols = path.jacobian(m.a);
+                let mut dense = path.r.map(|r| -r);
+                assert!(linalg::solve_fixed(&mut cols, &mut dense));
+                let structured = Factor::new(&path, m.a).solve(&path.r);
+                for (d, s) in dense.iter().zip(&structured) {
+                    assert!(
+                        (d - s).abs() < 1e-12 * (1.0 + d.abs()),
+                        "{dense:?} vs {structured:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_tangent_is_the_derivative_of_f_along_gamma() {
+        for plant in [Plant::sine(), Plant::shifted_sine()] {
+            let (problem, u, gamma) = sample(plant, 0.6);
+            let x0 = 0.8;
+            let d0 = problem.plant.f0_derivs(x0);
+            let at = |g: f64| {
+                let m = Init::model(&problem, d0, g, x0);
+                Path::<5>::eval(&m, &u).0
+            };
+            let m = Init::model(&problem, d0, gamma, x0);
+            let analytic = at(gamma).d_gamma(&m);
+            let h = 1e-6;
+            let (hi, lo) = (at(gamma + h), at(gamma - h));
+            for k in 0..5 {
+                let fd = (hi.r[k] - lo.r[k]) / (2.0 * h);
+                assert!(
+                    (fd - analytic[k]).abs() < 1e-7 * (1.0 + fd.abs()),
+                    "k = {k}: {fd} vs {}",
+                    analytic[k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn positive_pivots_mean_a_positive_definite_hessian() {
+        // Random U and gamma on the sine plant, far enough from the target
+        // that the Hessian is indefinite at some of them; the pivots' verdict
+        // must be Cholesky's on the dense Jacobian.
+        let (problem, _, _) = sample(Plant::sine(), 0.0);
+        let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut definite, mut indefinite) = (0, 0);
+        for _ in 0..400 {
+            let x0 = 6.0 * next() - 3.0;
+            let gamma = next();
+            let u = [0.0; 5].map(|_: f64| 6.0 * next() - 3.0);
+            let d0 = problem.plant.f0_derivs(x0);
+            let m = Init::model(&problem, d0, gamma, x0);
+            let (path, _) = Path::<5>::eval(&m, &u);
+            let pivots_positive = Factor::new(&path, m.a).min_pivot() > 0.0;
+            let cols = path.jacobian(m.a);
+            let mut chol_ok = true;
+            let mut l = [[0.0; 5]; 5];
+            for i in 0..5 {
+                for j in 0..=i {
+                    let mut s = cols[j][i];
+                    for k in 0..j {
+                        s -= l[i][k] * l[j][k];
+                    }
+                    if i == j {
+                        chol_ok &= s > 0.0;
+                        l[i][i] = s.max(1e-300).sqrt();
+                    } else {
+                        l[i][j] = s / l[j][j];
+                    }
+                }
+            }
+            assert_eq!(
+                pivots_positive, chol_ok,
+                "x0 = {x0}, gamma = {gamma}, u = {u:?}"
+            );
+            if chol_ok {
+                definite += 1;
+            } else {
+                indefinite += 1;
+            }
+        }
+        assert!(
+            definite > 20 && indefinite > 20,
+            "{definite} / {indefinite}"
+        );
     }
 }

@@ -22,7 +22,7 @@ use crate::problem::Problem;
 pub use dp11::Dp11;
 pub use dp202::Dp202;
 pub use grid::{GridDp, OnGrid};
-pub use init::{Init, InitStats};
+pub use init::{Continuation, Init, InitStats};
 pub use spline::{ExpectationRule, SplineDp, StageView};
 pub use static_dp::{StaticDp, StaticTable};
 
@@ -202,13 +202,36 @@ impl ControllerKind {
     /// Builds the controller for `problem`. `static` builds (or takes from
     /// the process-wide cache) its table here.
     pub fn build(self, problem: &Problem) -> Box<dyn Controller> {
+        self.build_with_continuation(problem, Continuation::default())
+    }
+
+    /// [`ControllerKind::build`], with init (and the controllers built on
+    /// its solution) following the homotopy path with `scheme`.
+    pub fn build_with_continuation(
+        self,
+        problem: &Problem,
+        scheme: Continuation,
+    ) -> Box<dyn Controller> {
+        let spline = |rule| -> Box<dyn Controller> {
+            Box::new(OnGrid::with_continuation(
+                problem,
+                SplineDp::new(problem, rule),
+                scheme,
+            ))
+        };
         match self {
-            ControllerKind::Init => Box::new(Init::new(problem)),
-            ControllerKind::Spline => spline(problem, ExpectationRule::Exact),
-            ControllerKind::SplineUt => spline(problem, ExpectationRule::Unscented),
-            ControllerKind::SplineUtScaled => spline(problem, ExpectationRule::ScaledUnscented),
-            ControllerKind::Dp11 => Box::new(OnGrid::new(problem, Dp11::new(problem))),
-            ControllerKind::Dp202 => Box::new(OnGrid::new(problem, Dp202::default())),
+            ControllerKind::Init => Box::new(Init::with_continuation(problem, scheme)),
+            ControllerKind::Spline => spline(ExpectationRule::Exact),
+            ControllerKind::SplineUt => spline(ExpectationRule::Unscented),
+            ControllerKind::SplineUtScaled => spline(ExpectationRule::ScaledUnscented),
+            ControllerKind::Dp11 => Box::new(OnGrid::with_continuation(
+                problem,
+                Dp11::new(problem),
+                scheme,
+            )),
+            ControllerKind::Dp202 => {
+                Box::new(OnGrid::with_continuation(problem, Dp202::default(), scheme))
+            }
             ControllerKind::Static => Box::new(StaticDp::new(problem)),
             ControllerKind::Opt => Box::new(opt::Opt::new(problem)),
         }
@@ -231,11 +254,6 @@ impl std::str::FromStr for ControllerKind {
 /// Builds a controller by its name (`init`, `spline`, ...; docs/ALGORITHMS.md).
 pub fn build(name: &str, problem: &Problem) -> Result<Box<dyn Controller>> {
     Ok(ControllerKind::from_name(name)?.build(problem))
-}
-
-/// A spline-family controller with expectation rule `rule`.
-fn spline(problem: &Problem, rule: ExpectationRule) -> Box<dyn Controller> {
-    Box::new(OnGrid::new(problem, SplineDp::new(problem, rule)))
 }
 
 /// Whether `(v, u)` beats the incumbent `(best_v, best_u)` in a discrete
