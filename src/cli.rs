@@ -106,6 +106,212 @@ pub enum Command {
     Bench(BenchArgs),
     /// All six thesis cases, every controller: JSON/CSV per case, summary.md, SVG figures.
     Reproduce(ReproduceArgs),
+    /// Parameter sweep: every cell of plants x sigma x a x c x N as one bench case,
+    /// resumable, shardable over a Slurm job array or a Kubernetes Indexed Job.
+    #[command(long_about = SWEEP_ABOUT)]
+    Sweep(SweepArgs),
+    /// Checks that every cell of a sweep is there exactly once, then writes the tidy
+    /// table sweep.csv and the figures.
+    #[command(long_about = MERGE_ABOUT)]
+    Merge(MergeArgs),
+}
+
+const SWEEP_ABOUT: &str = "\
+Parameter sweep: the cartesian product of --plant x --sigma x --a x --c x --horizon, each
+cell one `mpclab bench` case (the selected controllers, --runs M per initial state, the same
+numbers bench gives for that case), written to DIR/cells/<cell-id>.json when complete. The
+cell id is a hash of the cell's whole configuration (the plant by content, not by path).
+
+Lists are comma-separated; every list item may also be FROM:TO:STEP (e.g. --sigma
+0.1:0.5:0.1). Write negative values with '=': --c=-1,0.
+
+Resume: the same command again skips the complete cells; an interrupted run (Ctrl-C,
+SIGKILL, a lost node) leaves only complete cells. A different sweep in the same DIR is an
+error naming the cells that differ.
+
+Shards: --shard I/N runs only the cells whose id falls to shard I of N (1-based). Without it
+the shard comes from the scheduler: a Slurm job array (SLURM_ARRAY_TASK_ID with
+SLURM_ARRAY_TASK_MIN and _MAX or _COUNT), or a Kubernetes Indexed Job (JOB_COMPLETION_INDEX,
+0-based, with --shards N). The log says which. Results do not depend on sharding.
+
+Then: mpclab merge DIR... --out RESULTS.";
+
+const MERGE_ABOUT: &str = "\
+Merges the sweep directories of `mpclab sweep` (one shared DIR, or one per shard or node):
+they must hold one identical manifest (sweep.json) and every cell exactly once (the same cell
+in two DIRs only as byte-identical files). A missing or conflicting cell is named, the exit
+status is non-zero and nothing is written.
+
+Writes OUT/sweep.csv (one row per cell x controller x x0, every parameter a column; the
+columns with `time` in their name are measured times, every other column is the same whether
+the sweep ran in one process or in shards) and OUT/figures/: the gap to opt against sigma, a
+and N per plant, and the step time against the gap (the cost-quality frontier).";
+
+/// `mpclab sweep`.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Plants: built-in names or plant files, comma-separated.
+    #[arg(long, value_name = "LIST")]
+    pub plant: String,
+    /// Noise levels sigma > 0 (a list, items may be FROM:TO:STEP) [default: each plant's own].
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
+    pub sigma: Option<String>,
+    /// Control weights a > 0 [default: the plant's, else 2].
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
+    pub a: Option<String>,
+    /// Targets c [default: the plant's, else 0].
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
+    pub c: Option<String>,
+    /// Horizons N (1..=12) [default: the plant's, else 5].
+    #[arg(long, value_name = "LIST")]
+    pub horizon: Option<String>,
+    /// Controllers of every cell: a comma-separated list or `all`.
+    #[arg(long, default_value = "all")]
+    pub controllers: String,
+    /// Monte-Carlo runs per initial state (M >= 2).
+    #[arg(long, default_value_t = 2000)]
+    pub runs: usize,
+    /// Initial states of every cell, comma-separated [default: each plant's own].
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
+    pub x0: Option<String>,
+    /// Closed-loop steps per run (T).
+    #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
+    pub steps: usize,
+    /// Seed of the common random numbers.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The sweep directory (created if missing): DIR/sweep.json, DIR/cells/.
+    #[arg(long, value_name = "DIR")]
+    pub out: std::path::PathBuf,
+    /// Run only shard I of N (1-based), e.g. --shard 2/4 [default: from the environment, else all].
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
+    /// Number of shards of a Kubernetes Indexed Job (its completions), with JOB_COMPLETION_INDEX.
+    #[arg(long, value_name = "N")]
+    pub shards: Option<u64>,
+    /// Worker threads per cell [default: the number of cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// No progress bar and no per-cell log lines (errors are still reported).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// `mpclab merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Sweep directories (the --out of `mpclab sweep`), one or more.
+    #[arg(required = true, value_name = "DIR")]
+    pub dirs: Vec<std::path::PathBuf>,
+    /// Output directory (created if missing): sweep.csv and figures/.
+    #[arg(long, value_name = "DIR")]
+    pub out: std::path::PathBuf,
+    /// No log lines.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl SweepArgs {
+    /// The validated sweep specification.
+    pub fn spec(&self) -> Result<mpclab::sweep::SweepSpec, Error> {
+        use mpclab::sweep::{parse_horizons, parse_list};
+        let mut plants = Vec::new();
+        for name in self.plant.split(',').map(str::trim) {
+            if name.is_empty() {
+                return Err(Error::invalid(
+                    "plant",
+                    format!("'{}' has an empty name", self.plant),
+                ));
+            }
+            plants.push(Plant::resolve(name)?);
+        }
+        let list = |what, l: &Option<String>| l.as_deref().map(|l| parse_list(what, l)).transpose();
+        Ok(mpclab::sweep::SweepSpec {
+            plants,
+            sigmas: list("sigma", &self.sigma)?,
+            a: list("a", &self.a)?,
+            c: list("c", &self.c)?,
+            horizons: self.horizon.as_deref().map(parse_horizons).transpose()?,
+            controllers: parse_controllers(&self.controllers)?,
+            runs: self.runs,
+            x0: match &self.x0 {
+                Some(l) => Some(parse_floats("x0", l)?),
+                None => None,
+            },
+            steps: self.steps,
+            seed: self.seed,
+            threads: self.threads,
+        })
+    }
+}
+
+/// `mpclab sweep`.
+pub fn sweep(args: &SweepArgs) -> Result<(), Error> {
+    use mpclab::sweep::{self as sw, cell, progress::Progress};
+    let flag = args.shard.as_deref().map(sw::parse_shard).transpose()?;
+    let choice = sw::choose_shard(flag, args.shards, &|k| std::env::var(k).ok())?;
+    let sweep = sw::Sweep::new(&args.spec()?)?;
+    if args.out.is_file() {
+        return Err(Error::invalid(
+            "out",
+            format!(
+                "{} is a file; the sweep needs a directory",
+                args.out.display()
+            ),
+        ));
+    }
+    let mut progress = Progress::new(args.quiet);
+    progress.log(&format!(
+        "{} cells into {}; shard {} ({})",
+        sweep.cells.len(),
+        args.out.display(),
+        choice.shard,
+        choice.source
+    ));
+    let outcome = cell::run_shard(&sweep, &args.out, choice.shard, &mut progress)?;
+    if !outcome.failed.is_empty() {
+        let list: Vec<String> = outcome
+            .failed
+            .iter()
+            .map(|(id, e)| format!("  cell {}: {e}", cell::describe_id(&sweep.manifest(), id)))
+            .collect();
+        return Err(Error::Numerical(format!(
+            "{} of {} cells of shard {} failed (the others are written; run the same command \
+             again to retry them):\n{}",
+            outcome.failed.len(),
+            outcome.in_shard,
+            choice.shard,
+            list.join("\n")
+        )));
+    }
+    progress.log(&format!(
+        "shard {} complete: {} cells computed, {} were already complete",
+        choice.shard, outcome.computed, outcome.skipped
+    ));
+    Ok(())
+}
+
+/// `mpclab merge`.
+pub fn merge(args: &MergeArgs) -> Result<(), Error> {
+    let quiet = args.quiet;
+    let mut log = |line: &str| {
+        if !quiet {
+            eprintln!("mpclab merge: {line}");
+        }
+    };
+    let outcome = mpclab::sweep::merge::merge(&args.dirs, &args.out, &mut log)?;
+    log(&format!(
+        "{} cells, {} rows: {}",
+        outcome.cells,
+        outcome.rows,
+        outcome
+            .files
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    Ok(())
 }
 
 #[derive(Debug, Args)]

@@ -46,6 +46,7 @@ pub mod reproduce;
 pub mod rerun_sink;
 pub mod sim;
 pub mod sink;
+pub mod sweep;
 pub mod tui;
 
 pub use controller::{Controller, ControllerKind, Decision, Fallbacks};

@@ -14,6 +14,8 @@ fn main() -> ExitCode {
         Some(cli::Command::Control(c)) => cli::control(c),
         Some(cli::Command::Bench(b)) => cli::bench(b),
         Some(cli::Command::Reproduce(r)) => cli::reproduce(r),
+        Some(cli::Command::Sweep(s)) => cli::sweep(s),
+        Some(cli::Command::Merge(m)) => cli::merge(m),
         None => cli::dashboard(&args.tui),
     };
     match result {

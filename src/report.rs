@@ -370,11 +370,27 @@ pub fn check_writable_as(path: &Path, what: &'static str) -> Result<()> {
 /// Writes `contents` to `path` atomically: a temporary file in the same
 /// directory, flushed, then renamed over `path`.
 pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
+    write_atomic_prefixed(path, contents, ".tmp", "")
+}
+
+/// [`write_atomic`] with the temporary file named `<prefix>XXXXXX<suffix>`,
+/// so that whoever owns it can recognise one an interrupted run left behind
+/// (the sweep's cells: `.<id>.XXXXXX.tmp`).
+pub fn write_atomic_prefixed(
+    path: &Path,
+    contents: &[u8],
+    prefix: &str,
+    suffix: &str,
+) -> Result<()> {
     let io = |source| Error::Io {
         path: path.to_path_buf(),
         source,
     };
-    let mut tmp = tempfile::NamedTempFile::new_in(parent_dir(path)).map_err(io)?;
+    let mut tmp = tempfile::Builder::new()
+        .prefix(prefix)
+        .suffix(suffix)
+        .tempfile_in(parent_dir(path))
+        .map_err(io)?;
     // A temporary file is private (0600); the report is an ordinary file.
     #[cfg(unix)]
     {
