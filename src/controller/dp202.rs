@@ -47,6 +47,10 @@ struct Workspace {
     vals: Vec<f64>,
     /// `E[J_{k+1}]` per candidate successor.
     expect: Vec<f64>,
+    /// The lower envelope of the candidates, for the states of stages k >= 1.
+    hull: Envelope,
+    /// Scan every candidate at every state instead (the tests compare).
+    exhaustive: bool,
 }
 
 impl Default for Dp202 {
@@ -62,8 +66,93 @@ impl Default for Dp202 {
                 tail: vec![0.0; POINTS],
                 vals: vec![0.0; POINTS],
                 expect: vec![0.0; POINTS],
+                hull: Envelope::with_capacity(POINTS),
+                exhaustive: false,
             },
         }
+    }
+}
+
+/// The minimum over the candidate successors `s_t` of a state with drift
+/// `d`: `min_t 1/2 ((x - c)^2 + a (s_t - d)^2) + E_t`. Up to terms that do
+/// not depend on t this is `min_t B_t - a s_t d` with `B_t = a s_t^2 / 2 +
+/// E_t`: the lower envelope of straight lines in d, built once per stage in
+/// O(candidates) (the slopes are sorted), then searched per state in
+/// O(log candidates) instead of scanning all candidates. Rounding can make a
+/// line next to the envelope's the computed minimum, so the envelope's line,
+/// its neighbours on the envelope and its neighbours by index are evaluated
+/// exactly as the scan would and the scan's rule picks among them.
+#[derive(Clone, Debug)]
+struct Envelope {
+    /// Candidate indices on the envelope, left to right.
+    lines: Vec<usize>,
+    /// `breaks[i]`: the d where `lines[i + 1]` takes over from `lines[i]`.
+    breaks: Vec<f64>,
+    /// Number of candidates.
+    len: usize,
+}
+
+impl Envelope {
+    fn with_capacity(n: usize) -> Envelope {
+        Envelope {
+            lines: Vec::with_capacity(n),
+            breaks: Vec::with_capacity(n),
+            len: 0,
+        }
+    }
+
+    /// The envelope of `B_t - a s_t d` for ascending `s`.
+    fn build(&mut self, s: &[f64], e: &[f64], a: f64) {
+        let b = |t: usize| 0.5 * a * s[t] * s[t] + e[t];
+        // Where the lines of t1 < t2 cross.
+        let cross = |t1: usize, t2: usize| (b(t2) - b(t1)) / (a * (s[t2] - s[t1]));
+        self.lines.clear();
+        self.breaks.clear();
+        self.len = s.len();
+        for t in 0..s.len() {
+            while let Some(&last) = self.lines.last() {
+                let Some(&before) = self.breaks.last() else {
+                    break;
+                };
+                // `last` is useful only if t takes over after `last` took over.
+                if cross(last, t) <= before {
+                    self.lines.pop();
+                    self.breaks.pop();
+                } else {
+                    break;
+                }
+            }
+            if let Some(&last) = self.lines.last() {
+                self.breaks.push(cross(last, t));
+            }
+            self.lines.push(t);
+        }
+    }
+
+    /// `(value, u)` of the best candidate for drift `d`, by `eval(t) = (v, u)`
+    /// and the scan's rule ([`better`]).
+    fn minimum(&self, d: f64, eval: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
+        let i = self.breaks.partition_point(|&x| x < d);
+        let mut best = (f64::INFINITY, f64::NAN);
+        let mut consider = |t: usize| {
+            let (v, u) = eval(t);
+            if better(v, u, best.0, best.1) || (v == best.0 && best.1.is_nan()) {
+                best = (v, u);
+            }
+        };
+        let lo = i.saturating_sub(1);
+        let hi = (i + 1).min(self.lines.len() - 1);
+        for &t in &self.lines[lo..=hi] {
+            consider(t);
+        }
+        let t = self.lines[i];
+        if t > 0 {
+            consider(t - 1);
+        }
+        if t + 1 < self.len {
+            consider(t + 1);
+        }
+        best
     }
 }
 
@@ -104,13 +193,26 @@ impl Workspace {
             if jlo > jhi {
                 return None;
             }
-            let interior = &self.next_val[1..last];
+            // Cells farther than `reach` carry no mass (gauss::NEGLIGIBLE_TAIL).
+            let reach = (0..POINTS)
+                .rev()
+                .find(|&d| self.kernel[last + d] != 0.0)
+                .unwrap_or(0);
             for j in jlo..=jhi {
-                // Cells 1..last-1 seen from j: offsets 1-j ..= last-1-j.
-                let window = &self.kernel[last + 1 - j..2 * last - j];
+                // Interior cells 1..last-1 within reach of j.
+                let l0 = j.saturating_sub(reach).max(1);
+                let l1 = (j + reach).min(last - 1);
+                let near = if l0 <= l1 {
+                    linalg::dot(
+                        &self.kernel[last + l0 - j..=last + l1 - j],
+                        &self.next_val[l0..=l1],
+                    )
+                } else {
+                    0.0
+                };
                 self.expect[j] = self.tail[j] * self.next_val[0]
                     + self.tail[last - j] * self.next_val[last]
-                    + linalg::dot(window, interior);
+                    + near;
             }
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
@@ -120,9 +222,27 @@ impl Workspace {
             };
             let succ = &self.next_pts[jlo..=jhi];
             let expect = &self.expect[jlo..=jhi];
+            if expect.iter().any(|e| !e.is_finite()) {
+                return None;
+            }
+            if k > 0 && !self.exhaustive {
+                self.hull.build(succ, expect, cost.a);
+            }
+            let hull = &self.hull;
             let vals = &mut self.vals[..succ.len()];
             for (i, &xi) in states.iter().enumerate() {
                 let drift = plant.f0(xi);
+                if k > 0 && !self.exhaustive {
+                    let (best_v, _) = hull.minimum(drift, |t| {
+                        let u = succ[t] - drift;
+                        (cost.stage(xi, u) + expect[t], u)
+                    });
+                    if !best_v.is_finite() {
+                        return None;
+                    }
+                    self.cur_val[i] = best_v;
+                    continue;
+                }
                 // Values first (a branch-free loop), then the minimum with its ties.
                 for t in 0..vals.len() {
                     vals[t] = cost.stage(xi, succ[t] - drift) + expect[t];
@@ -206,5 +326,52 @@ impl GridDp for Dp202 {
         x: f64,
     ) -> Option<(f64, f64)> {
         self.work.dynamic_programming(problem, grid, x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::Init;
+    use crate::problem::Plant;
+
+    #[test]
+    fn the_envelope_finds_the_scans_minimum() {
+        // Over wide state ranges of both thesis plants and every noise level:
+        // the same value to rounding, and the same control except at a tie
+        // of values to rounding.
+        let mut states = 0;
+        let mut ties = 0;
+        for plant in Plant::thesis() {
+            let edge = plant.x0_grid().iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+            for sigma in plant.sigma_sweep() {
+                let problem = Problem::thesis(plant.clone(), sigma).unwrap();
+                let mut init = Init::new(&problem);
+                let mut grid = AdaptiveGrid::new(problem.horizon);
+                let mut fast = Dp202::default();
+                let mut scan = Dp202::default();
+                scan.work.exhaustive = true;
+                for i in 0..=200 {
+                    let x = edge * (-1.5 + 3.0 * i as f64 / 200.0);
+                    let u = init.solve(x).to_vec();
+                    grid.build(&problem, x, &u);
+                    let a = fast.work.dynamic_programming(&problem, &grid, x);
+                    let b = scan.work.dynamic_programming(&problem, &grid, x);
+                    let ((ua, va), (ub, vb)) = (a.unwrap(), b.unwrap());
+                    assert!(
+                        (va - vb).abs() <= 1e-12 * vb.abs(),
+                        "{plant}/{sigma} x = {x}: {va} vs {vb}"
+                    );
+                    if ua != ub {
+                        ties += 1;
+                    }
+                    states += 1;
+                }
+            }
+        }
+        assert!(
+            ties * 100 <= states,
+            "{ties} different controls in {states} states"
+        );
     }
 }

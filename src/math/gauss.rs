@@ -107,7 +107,8 @@ pub fn interval_mass(mean: f64, sd: f64, a: f64, b: f64) -> f64 {
 /// and `tail[d]` the mass above `(d - 1/2) r` (what a border cell at distance d collects,
 /// its own half cell and everything beyond). One `erfc` per cell boundary, shared by the two
 /// cells that meet there (the interior masses are differences of upper tails, accurate far
-/// out). `interior` and `tail` must have the same length.
+/// out, down to [`NEGLIGIBLE_TAIL`]; smaller tails are 0). `interior` and `tail` must have the
+/// same length.
 pub fn uniform_cell_kernel(r: f64, interior: &mut [f64], tail: &mut [f64]) {
     assert_eq!(
         interior.len(),
@@ -118,20 +119,38 @@ pub fn uniform_cell_kernel(r: f64, interior: &mut [f64], tail: &mut [f64]) {
     if n == 0 {
         return;
     }
+    // The tails fall with d: from the first below NEGLIGIBLE_TAIL on they are
+    // left 0 (what they would add to an expectation is far below rounding),
+    // which saves their erfc on wide grids.
+    let mut cut = n;
     for (d, t) in tail.iter_mut().enumerate() {
-        *t = normal_sf((d as f64 - 0.5) * r);
+        *t = if d > cut {
+            0.0
+        } else {
+            normal_sf((d as f64 - 0.5) * r)
+        };
+        if d < cut && *t < NEGLIGIBLE_TAIL {
+            cut = d;
+        }
     }
     // The centre cell is symmetric: erf avoids 1 - 2 Q(r/2) losing digits when r is small.
     interior[0] = libm::erf(0.5 * r * std::f64::consts::FRAC_1_SQRT_2);
     for d in 1..n {
         let next = if d + 1 < n {
             tail[d + 1]
+        } else if d >= cut {
+            0.0
         } else {
             normal_sf((d as f64 + 0.5) * r)
         };
         interior[d] = tail[d] - next;
     }
 }
+
+/// A Gaussian tail below which [`uniform_cell_kernel`] counts the mass as 0:
+/// against the unit total mass, 1e-30 is fourteen orders of magnitude below
+/// rounding.
+pub const NEGLIGIBLE_TAIL: f64 = 1e-30;
 
 /// Gaussian mass of each point's cell, for sorted `points`: the cell of `points[i]` is bounded by
 /// the midpoints to its neighbours, the first cell extends to `-inf` and the last to `+inf`, so the
@@ -157,7 +176,18 @@ pub fn cell_masses(points: &[f64], mean: f64, sd: f64, out: &mut [f64]) {
     };
     for i in 0..n {
         let right = if i + 1 < n {
-            StdPoint::tail_only((0.5 * (points[i] + points[i + 1]) - mean) / sd)
+            let z = (0.5 * (points[i] + points[i + 1]) - mean) / sd;
+            // Beyond 12 sd a tail is below 2e-33: against the unit mass it is
+            // 0 (the masses still sum to one), and its erfc is saved.
+            if z.abs() > 12.0 {
+                StdPoint {
+                    z,
+                    tail: 0.0,
+                    pdf: 0.0,
+                }
+            } else {
+                StdPoint::tail_only(z)
+            }
         } else {
             StdPoint {
                 z: f64::INFINITY,
@@ -363,12 +393,20 @@ mod tests {
                 let df = d as f64;
                 let m = interval_mass(0.0, 1.0, (df - 0.5) * r, (df + 0.5) * r);
                 let t = interval_mass(0.0, 1.0, (df - 0.5) * r, f64::INFINITY);
+                // Relative accuracy down to the negligible tail, 0 beyond it.
+                let tol = |exact: f64| {
+                    if exact >= NEGLIGIBLE_TAIL {
+                        1e-12 * exact
+                    } else {
+                        NEGLIGIBLE_TAIL
+                    }
+                };
                 assert!(
-                    (interior[d] - m).abs() <= 1e-12 * m + 1e-300,
+                    (interior[d] - m).abs() <= tol(m),
                     "r={r} d={d}: {} vs {m}",
                     interior[d]
                 );
-                assert!((tail[d] - t).abs() <= 1e-12 * t + 1e-300, "r={r} d={d}");
+                assert!((tail[d] - t).abs() <= tol(t), "r={r} d={d}");
             }
             // a whole line of cells holds all the mass
             let total =

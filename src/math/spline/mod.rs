@@ -323,6 +323,14 @@ impl CubicSpline {
     /// that nearly vanish at their end nearest the mean (up to ~`|z|^6` ulps). For a
     /// cost-to-go on a grid of ~20 points around the mean this stays below ~1e-12 relative.
     pub fn gaussian_integral(&self, mean: f64, sd: f64, lo: f64, hi: f64) -> f64 {
+        // Where the interval holds the mean, the mass beyond 12 sd (below
+        // 2e-33 of the unit mass, times a cubic's growth) is far below the
+        // rounding of the rest, and its pieces are skipped.
+        let (lo, hi) = if lo < mean && mean < hi {
+            (lo.max(mean - FAR * sd), hi.min(mean + FAR * sd))
+        } else {
+            (lo, hi)
+        };
         self.gaussian_terms::<false>(mean, sd, lo, hi)
     }
 
@@ -370,6 +378,10 @@ impl CubicSpline {
         total
     }
 }
+
+/// Standard deviations beyond which [`CubicSpline::gaussian_integral`] drops
+/// the mass of an interval that holds the mean.
+const FAR: f64 = 12.0;
 
 /// Per-break quantities for [`CubicSpline::gaussian_integral`]: tail and density, plus
 /// `z phi(z)` and `z^2 phi(z)` (0 where `phi` underflows, so `+-inf` limits give 0, not NaN).
