@@ -307,6 +307,13 @@ fn relative_time_section(s: &mut String, cases: &[CaseOutcome], kinds: &[Control
         s.push('\n');
     }
     let _ = writeln!(s, "\nIn parentheses: the median per-step time inside the Monte-Carlo runs (all threads busy).\n");
+    let _ = writeln!(
+        s,
+        "Our init is no longer the thesis' literal scheme in cost, only in result: it follows the homotopy path with \
+         adaptive steps, a tangent predictor and Newton through the stage structure, and returns the root of the \
+         thesis' 100 fixed steps of 0.01 (docs/ALGORITHMS.md#adaptive-continuation). The ratios to init are therefore \
+         larger than the thesis' by that speed-up alone; `--init-continuation fixed` runs the literal scheme.\n"
+    );
 }
 
 /// Every finding of [`thesis_findings`] whose case ran, with its evidence and verdict.
