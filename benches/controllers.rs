@@ -1,5 +1,6 @@
 //! One MPC step of each controller from the thesis' x0 grid (sine/0.2 and
-//! shifted-sine/3), plus the static table build and look-up, and the price of
+//! shifted-sine/3; today's methods at their defaults: tree with robust
+//! horizon 1, saa with 32 samples, moments), plus the static table build and look-up, and the price of
 //! a plant given as an expression: `init` on the thesis' sine written in a
 //! plant file (`step-expr/sine/0.2`) against the built-in's hand-derived f0
 //! (`step/sine/0.2/init`).

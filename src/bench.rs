@@ -28,7 +28,13 @@ pub fn run_case(
         kinds.insert(0, ControllerKind::Init);
     }
     let states = montecarlo::timing_states(config);
-    let timing = montecarlo::timing_pass(&config.problem, &kinds, &states, TIMING_REPEATS);
+    let timing = montecarlo::timing_pass(
+        &config.problem,
+        &config.controller_options,
+        &kinds,
+        &states,
+        TIMING_REPEATS,
+    );
     let mut report = Report::new(config, &result, &timing, states.len());
     if config.controllers.contains(&ControllerKind::Opt) {
         report.opt_accuracy = Some(OptAccuracy::check(&config.problem, &config.x0)?);
@@ -274,6 +280,9 @@ pub fn summary_markdown(cases: &[CaseOutcome], settings: &str, elapsed: f64) -> 
     findings_section(&mut s, cases);
     if kinds.contains(&ControllerKind::Opt) {
         gap_section(&mut s, cases, &kinds);
+        if kinds.iter().any(|k| k.is_modern()) {
+            modern_section(&mut s, cases, &kinds);
+        }
     }
     cost_section(&mut s, cases);
     s
@@ -392,6 +401,88 @@ fn gap_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind]) 
             let _ = write!(s, " {cell} |");
         }
         s.push('\n');
+    }
+}
+
+/// A controller's mean gap to `opt` over x0 in percent, with its paired
+/// standard error, in one case.
+pub fn mean_gap(report: &Report, kind: ControllerKind) -> Option<(f64, f64)> {
+    let r = report.controller(kind)?;
+    let (g, se) = r
+        .gap_to_opt_pct
+        .as_ref()
+        .zip(r.gap_to_opt_stderr_pct.as_ref())?;
+    let n = g.len() as f64;
+    let mean = g.iter().sum::<f64>() / n;
+    let se = se.iter().map(|x| x * x).sum::<f64>().sqrt() / n;
+    Some((mean, se))
+}
+
+/// The thesis' controllers against today's methods: per case, the gap to
+/// `opt` and the step time relative to init, and the controllers that no
+/// other beats on both (the cost-quality frontier).
+fn modern_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind]) {
+    let _ = writeln!(s, "\n## The thesis' controllers against today's methods\n");
+    let _ = writeln!(
+        s,
+        "Per case: the mean gap to `opt` over x0 in percent ± its paired standard error, and the median \
+         step time relative to init's (Table 4.3's measurement). `tree`: multi-stage MPC on a scenario tree \
+         (do-mpc; robust horizon 1), `saa`: sample-average MPC (32 antithetic noise sequences), `moments`: \
+         moment propagation by the unscented transform (GRAMPC-S); docs/ALGORITHMS.md#todays-methods. \
+         Marked *: on the frontier of the case (no other controller is both faster and closer to `opt`, \
+         by more than two standard errors in the gap). Figure: `figures/frontier.svg`.\n"
+    );
+    case_table_header(s, &["controller"], cases);
+    let shown: Vec<ControllerKind> = kinds
+        .iter()
+        .copied()
+        .filter(|&k| k != ControllerKind::Opt)
+        .collect();
+    for &k in &shown {
+        let _ = write!(s, "| {k} |");
+        for c in cases {
+            let time = |k: ControllerKind| c.report.controller(k).and_then(|r| r.relative_time);
+            let cell = match (mean_gap(&c.report, k), time(k)) {
+                (Some((g, se)), Some(t)) => {
+                    let dominated = shown.iter().any(|&o| {
+                        o != k
+                            && match (mean_gap(&c.report, o), time(o)) {
+                                (Some((go, seo)), Some(to)) => {
+                                    to < t && go + 2.0 * (se * se + seo * seo).sqrt() < g
+                                }
+                                _ => false,
+                            }
+                    });
+                    let star = if dominated { "" } else { " *" };
+                    format!("{g:+.2} ± {se:.2} · {t:.2}×{star}")
+                }
+                _ => "—".into(),
+            };
+            let _ = write!(s, " {cell} |");
+        }
+        s.push('\n');
+    }
+    let fb: Vec<String> = cases
+        .iter()
+        .flat_map(|c| {
+            ControllerKind::MODERN.iter().filter_map(move |&k| {
+                let r = c.report.controller(k)?;
+                (r.fallbacks > 0).then(|| {
+                    format!(
+                        "{k} at {}/{}: {} fallbacks to init",
+                        c.problem.plant, c.problem.sigma, r.fallbacks
+                    )
+                })
+            })
+        })
+        .collect();
+    if fb.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nEvery Newton solve of today's methods reached its stationarity tolerance (1e-8): no fallback to init."
+        );
+    } else {
+        let _ = writeln!(s, "\nFallbacks: {}.", fb.join("; "));
     }
 }
 

@@ -4,7 +4,7 @@
 use clap::{Args, Parser, Subcommand};
 use serde::Serialize;
 
-use mpclab::controller::ControllerKind;
+use mpclab::controller::{ControllerKind, ControllerOptions};
 use mpclab::problem::{Cost, Plant, Problem};
 use mpclab::report::{self, Report};
 use mpclab::reproduce::{Progress, ReproduceOptions};
@@ -23,19 +23,26 @@ pub struct Cli {
     pub tui: TuiArgs,
 }
 
+/// The dashboard's controllers at start: the thesis' online DPs and offline
+/// table, today's three methods and the optimum, eight rows, which fit 80x24.
+pub const DASHBOARD_CONTROLLERS: &str = "init,spline,dp11,static,tree,saa,moments,opt";
+
 /// The dashboard's options: `mpclab [OPTIONS]` with no command opens it.
 #[derive(Debug, Args, Clone)]
 pub struct TuiArgs {
     #[command(flatten)]
     pub problem: ProblemArgs,
+    #[command(flatten)]
+    pub methods: MethodArgs,
     /// Initial state of every episode [default: the plant's first initial state].
     #[arg(long, allow_negative_numbers = true)]
     pub x0: Option<f64>,
     /// Seed of the common random numbers.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Controllers shown at start: a comma-separated list or `all`.
-    #[arg(long, default_value = "all")]
+    /// Controllers switched on at start: a comma-separated list or `all`
+    /// (the default fits an 80x24 terminal; the others are a key away).
+    #[arg(long, default_value = DASHBOARD_CONTROLLERS)]
     pub controllers: String,
     /// Closed-loop steps per episode.
     #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
@@ -62,7 +69,9 @@ impl TuiArgs {
                 format!("{} (must be between 1 and 10000)", self.steps),
             ));
         }
+        let controller_options = self.methods.options()?;
         Ok(mpclab::tui::TuiOptions {
+            controller_options,
             problem,
             x0,
             seed: self.seed,
@@ -119,6 +128,9 @@ pub struct ReproduceArgs {
     /// Runs for dp202, the slowest controller (at most --runs).
     #[arg(long, default_value_t = 500)]
     pub dp202_runs: usize,
+    /// Runs for each of today's methods, tree, saa and moments (at most --runs).
+    #[arg(long, default_value_t = 200)]
+    pub modern_runs: usize,
     /// Seed of the common random numbers.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -192,11 +204,47 @@ impl ProblemArgs {
     }
 }
 
+/// The options of today's methods (tree, saa); the thesis' controllers have none.
+#[derive(Debug, Args, Clone)]
+pub struct MethodArgs {
+    /// tree: stages that branch into the three noise values (0..=3).
+    #[arg(long, value_name = "R", default_value_t = 1)]
+    pub tree_robust_horizon: usize,
+    /// tree: scenario weights, `probability` (1/6, 2/3, 1/6 per branching) or
+    /// `equal` (do-mpc: every scenario 1/n).
+    #[arg(long, value_name = "WEIGHTS", default_value = "probability")]
+    pub tree_weights: String,
+    /// tree: the noise after the robust horizon, `zero` or `hold` (do-mpc:
+    /// each branch keeps its last value).
+    #[arg(long, value_name = "BEYOND", default_value = "zero")]
+    pub tree_beyond: String,
+    /// saa: noise sequences (1..=4096).
+    #[arg(long, value_name = "K", default_value_t = 32)]
+    pub saa_samples: usize,
+}
+
+impl MethodArgs {
+    /// The validated options.
+    pub fn options(&self) -> Result<ControllerOptions, Error> {
+        let options = ControllerOptions {
+            tree_robust_horizon: self.tree_robust_horizon,
+            tree_weights: self.tree_weights.parse()?,
+            tree_beyond: self.tree_beyond.parse()?,
+            saa_samples: self.saa_samples,
+        };
+        options.validate()?;
+        Ok(options)
+    }
+}
+
 #[derive(Debug, Args)]
 pub struct ControlArgs {
     #[command(flatten)]
     pub problem: ProblemArgs,
-    /// Controller: init, spline, spline-ut, spline-ut-scaled, dp11, dp202, static.
+    #[command(flatten)]
+    pub methods: MethodArgs,
+    /// Controller: init, spline, spline-ut, spline-ut-scaled, dp11, dp202, static,
+    /// tree, saa, moments, opt.
     #[arg(long, default_value = "init")]
     pub controller: String,
     /// The measured state x.
@@ -211,6 +259,8 @@ pub struct ControlArgs {
 pub struct BenchArgs {
     #[command(flatten)]
     pub problem: ProblemArgs,
+    #[command(flatten)]
+    pub methods: MethodArgs,
     /// Initial states, comma-separated (e.g. --x0=-1,0,1) [default: the plant's initial states].
     #[arg(long, allow_hyphen_values = true)]
     pub x0: Option<String>,
@@ -232,6 +282,9 @@ pub struct BenchArgs {
     /// Runs for dp202 (the slowest controller), at most --runs [default: --runs].
     #[arg(long)]
     pub dp202_runs: Option<usize>,
+    /// Runs for each of tree, saa and moments, at most --runs [default: --runs].
+    #[arg(long)]
+    pub modern_runs: Option<usize>,
     /// Write the JSON report here (its fields: docs/ALGORITHMS.md#report-schema).
     #[arg(long)]
     pub out: Option<std::path::PathBuf>,
@@ -266,6 +319,8 @@ impl BenchArgs {
                 controllers: parse_controllers(&self.controllers)?,
                 threads: self.threads,
                 dp202_runs: self.dp202_runs,
+                modern_runs: self.modern_runs,
+                controller_options: self.methods.options()?,
             },
         )
     }
@@ -278,6 +333,7 @@ impl ReproduceArgs {
             out: self.out.clone(),
             runs: self.runs,
             dp202_runs: self.dp202_runs,
+            modern_runs: self.modern_runs,
             seed: self.seed,
             threads: self.threads,
         }
@@ -498,11 +554,12 @@ struct ControlReport {
 pub fn control(args: &ControlArgs) -> Result<(), Error> {
     let problem = args.problem.problem(None)?;
     let kind = ControllerKind::from_name(&args.controller)?;
+    let options = args.methods.options()?;
     mpclab::controller::check_controllers(&problem, &[kind])?;
     if !args.x.is_finite() {
         return Err(Error::invalid("x", format!("{} (must be finite)", args.x)));
     }
-    let mut ctrl = kind.build(&problem);
+    let mut ctrl = kind.build_with(&problem, &options);
     let d = ctrl.decide(args.x);
     let fb = ctrl.fallbacks();
     let f0 = problem.plant.f0(args.x);

@@ -16,7 +16,11 @@
 //!   a cubic-spline value function on an adaptive grid (Algorithms 4, 8);
 //! - `dp11`, `dp202`: dynamic programming on the adaptive grid without
 //!   splines, with 11 and 202 points (Sections 4.5.1, 4.5.3);
-//! - `static`: offline dynamic programming on a static 250 x 300 grid (F.3).
+//! - `static`: offline dynamic programming on a static 250 x 300 grid (F.3);
+//! - beside them, today's methods: `tree` (multi-stage MPC on a scenario
+//!   tree, as in do-mpc), `saa` (sample-average MPC) and `moments` (moment
+//!   propagation by the unscented transform, as in GRAMPC-S), and `opt`, the
+//!   exact N-step optimum.
 //!
 //! Numbers flow one way: [`problem`] → [`controller`] → [`sim`].
 //!

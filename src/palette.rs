@@ -19,6 +19,9 @@ pub enum Named {
     LightRed,
     LightBlue,
     Magenta,
+    Green,
+    LightYellow,
+    Red,
     White,
 }
 
@@ -41,6 +44,9 @@ pub fn colour(kind: ControllerKind) -> Colour {
         ControllerKind::Dp11 => (Named::LightRed, (214, 39, 40)),
         ControllerKind::Dp202 => (Named::LightBlue, (31, 119, 180)),
         ControllerKind::Static => (Named::Magenta, (148, 103, 189)),
+        ControllerKind::Tree => (Named::Green, (0, 150, 110)),
+        ControllerKind::Saa => (Named::LightYellow, (188, 189, 34)),
+        ControllerKind::Moments => (Named::Red, (140, 86, 75)),
         ControllerKind::Opt => (Named::White, (110, 110, 110)),
     };
     Colour { named, rgb }

@@ -197,3 +197,147 @@ where
 fn draw_err<E: std::fmt::Debug>(e: E) -> Error {
     Error::Numerical(format!("drawing a figure: {e:?}"))
 }
+
+/// The file name of the cost-quality frontier figure.
+pub const FRONTIER_FILE: &str = "frontier.svg";
+
+/// Gaps below this (percent) are drawn at it on the log axis.
+const GAP_FLOOR: f64 = 0.01;
+
+/// The cost-quality frontier: one point per controller per case, the median
+/// step time relative to init (log axis) against the mean gap to `opt` in
+/// percent (log axis; gaps at or below [`GAP_FLOOR`], including a controller
+/// slightly better than the 5-step optimum in the 10-step closed loop, are
+/// drawn at the floor). One panel per plant. Empty panels where `opt` did not run.
+pub fn render_frontier(cases: &[CaseOutcome]) -> Result<String> {
+    let mut svg = String::new();
+    let plants: Vec<Plant> = cases.iter().fold(Vec::new(), |mut v, c| {
+        if !v.contains(&c.problem.plant) {
+            v.push(c.problem.plant.clone());
+        }
+        v
+    });
+    {
+        let panels_n = plants.len().max(1);
+        let root =
+            SVGBackend::with_string(&mut svg, (620 * panels_n as u32, 480)).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_err)?;
+        let panels = root.split_evenly((1, panels_n));
+        for (panel, plant) in panels.iter().zip(&plants) {
+            let mine: Vec<&CaseOutcome> =
+                cases.iter().filter(|c| &c.problem.plant == plant).collect();
+            draw_frontier_panel(panel, plant, &mine)?;
+        }
+        root.present().map_err(draw_err)?;
+    }
+    Ok(svg)
+}
+
+// One function for the same reason as draw_panel: one chart context.
+fn draw_frontier_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    plant: &Plant,
+    cases: &[&CaseOutcome],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    // (kind, sigma, relative time, gap) per point.
+    let mut points: Vec<(ControllerKind, f64, f64, f64)> = Vec::new();
+    for c in cases {
+        for r in &c.report.controllers {
+            let Ok(kind) = ControllerKind::from_name(r.name) else {
+                continue;
+            };
+            if kind == ControllerKind::Opt {
+                continue;
+            }
+            let (Some((gap, _)), Some(t)) =
+                (crate::bench::mean_gap(&c.report, kind), r.relative_time)
+            else {
+                continue;
+            };
+            if t > 0.0 && t.is_finite() && gap.is_finite() {
+                points.push((kind, c.problem.sigma, t, gap.max(GAP_FLOOR)));
+            }
+        }
+    }
+    if points.is_empty() {
+        return Ok(());
+    }
+    let (mut tlo, mut thi, mut ghi) = (f64::INFINITY, 0.0_f64, GAP_FLOOR);
+    for &(_, _, t, g) in &points {
+        tlo = tlo.min(t);
+        thi = thi.max(t);
+        ghi = ghi.max(g);
+    }
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!("Cost-quality frontier: {plant} (each sigma one point per controller)"),
+            ("sans-serif", 16),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(64)
+        .build_cartesian_2d(
+            ((tlo / 1.6)..(thi * 1.6)).log_scale(),
+            ((GAP_FLOOR / 1.5)..(ghi * 2.0)).log_scale(),
+        )
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("median step time / init's (log)")
+        .y_desc(format!(
+            "mean gap to opt, % (log; <= {GAP_FLOOR} drawn at {GAP_FLOOR})"
+        ))
+        .draw()
+        .map_err(draw_err)?;
+    let mut kinds: Vec<ControllerKind> = points.iter().map(|p| p.0).collect();
+    kinds.sort();
+    kinds.dedup();
+    for kind in kinds {
+        let c = color(kind);
+        let mine: Vec<(f64, f64, f64)> = points
+            .iter()
+            .filter(|p| p.0 == kind)
+            .map(|p| (p.1, p.2, p.3))
+            .collect();
+        // Today's methods as triangles, the thesis' controllers as discs.
+        if kind.is_modern() {
+            chart
+                .draw_series(
+                    mine.iter()
+                        .map(|&(_, t, g)| TriangleMarker::new((t, g), 6, c.filled())),
+                )
+                .map_err(draw_err)?
+                .label(format!("{} (today)", kind.name()))
+                .legend(move |(x, y)| TriangleMarker::new((x + 6, y), 5, c.filled()));
+        } else {
+            chart
+                .draw_series(
+                    mine.iter()
+                        .map(|&(_, t, g)| Circle::new((t, g), 4, c.filled())),
+                )
+                .map_err(draw_err)?
+                .label(kind.name())
+                .legend(move |(x, y)| Circle::new((x + 6, y), 4, c.filled()));
+        }
+        chart
+            .draw_series(mine.iter().map(move |&(sigma, t, g)| {
+                Text::new(
+                    format!("{sigma}"),
+                    (t, g),
+                    ("sans-serif", 10).into_font().color(&c),
+                )
+            }))
+            .map_err(draw_err)?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(draw_err)?;
+    Ok(())
+}

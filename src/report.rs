@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::controller::opt::OptAccuracy;
-use crate::controller::ControllerKind;
+use crate::controller::{ControllerKind, ControllerOptions};
 use crate::error::{Error, Result};
 use crate::sim::montecarlo::{McConfig, McResult};
 use crate::sim::stats::StepTime;
@@ -69,6 +69,10 @@ pub struct Report {
     pub timing_states: usize,
     /// `opt`'s own accuracy check on this plant, when `opt` ran.
     pub opt_accuracy: Option<OptAccuracy>,
+    /// The options of today's methods, when any differs from its default
+    /// (absent: every default, docs/ALGORITHMS.md#todays-methods).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub controller_options: Option<ControllerOptions>,
 }
 
 /// Keys whose values depend on the machine, not on the seed.
@@ -150,6 +154,8 @@ impl Report {
             elapsed_s: result.elapsed,
             timing_states,
             opt_accuracy: None,
+            controller_options: (config.controller_options != ControllerOptions::default())
+                .then_some(config.controller_options),
         }
     }
 

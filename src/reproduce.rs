@@ -25,6 +25,8 @@ pub struct ReproduceOptions {
     pub runs: usize,
     /// Runs for dp202, the slowest controller (capped at `runs`).
     pub dp202_runs: usize,
+    /// Runs for each of today's methods (capped at `runs`).
+    pub modern_runs: usize,
     /// Seed of the common random numbers.
     pub seed: u64,
     /// Worker threads; `None`: the number of cores.
@@ -120,6 +122,8 @@ pub fn thesis_configs(options: &ReproduceOptions) -> Result<Vec<McConfig>> {
                     controllers: ControllerKind::ALL.to_vec(),
                     threads: options.threads,
                     dp202_runs: Some(options.dp202_runs),
+                    modern_runs: Some(options.modern_runs),
+                    controller_options: Default::default(),
                 },
             )
         })
@@ -136,16 +140,20 @@ fn write_figures(dir: &std::path::Path, cases: &[CaseOutcome]) -> Result<()> {
         let svg = plots::render(&spec, cases)?;
         report::write_atomic(&dir.join(plots::file_name(&spec)), svg.as_bytes())?;
     }
+    let svg = plots::render_frontier(cases)?;
+    report::write_atomic(&dir.join(plots::FRONTIER_FILE), svg.as_bytes())?;
     Ok(())
 }
 
 /// The summary's settings line.
 fn settings_line(options: &ReproduceOptions, threads: usize) -> String {
     format!(
-        "Settings: M = {} runs per x0 (dp202: {} runs — it is ~30x slower than init in the thesis; paired \
-         comparisons with it use its runs only), T = {} steps, N = 5, a = 2, c = 0, seed {}, {} worker threads.",
+        "Settings: M = {} runs per x0 (dp202: {} runs — it is ~30x slower than init in the thesis; tree, saa, \
+         moments: {} runs each; paired comparisons with them use their runs only), T = {} steps, N = 5, a = 2, \
+         c = 0, seed {}, {} worker threads.",
         options.runs,
         options.dp202_runs.min(options.runs),
+        options.modern_runs.min(options.runs),
         crate::sim::DEFAULT_STEPS,
         options.seed,
         threads

@@ -76,6 +76,7 @@ fn monte_carlo_equals_independent_closed_loops() {
         threads: 2,
         limited_runs: vec![],
         record_runs: 0,
+        controller_options: Default::default(),
     };
     let result = montecarlo::run(&config, &mut NullSink, &mut |_, _| {}).unwrap();
     let mut w = [0.0; DEFAULT_STEPS];

@@ -29,6 +29,7 @@ fn evidence(f: &Finding, runs: usize) -> Evidence {
         threads: 2,
         limited_runs: vec![],
         record_runs: 0,
+        controller_options: Default::default(),
     };
     let result = montecarlo::run(&config, &mut NullSink, &mut |_, _| {}).unwrap();
     Evidence::of(f, &result).unwrap()

@@ -585,6 +585,7 @@ fn run_bench(sink: &mut dyn Sink) -> Bench {
         threads: 1,
         limited_runs: Vec::new(),
         record_runs: 1,
+        controller_options: Default::default(),
     };
     let mut tee = Tee {
         inner: sink,

@@ -44,6 +44,7 @@ fn config(record_runs: usize) -> McConfig {
         threads: 2,
         limited_runs: vec![],
         record_runs,
+        controller_options: Default::default(),
     }
 }
 

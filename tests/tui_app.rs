@@ -15,6 +15,7 @@ fn options(controllers: &[ControllerKind]) -> TuiOptions {
         seed: 1,
         controllers: controllers.to_vec(),
         steps: 10,
+        controller_options: Default::default(),
     }
 }
 
@@ -138,8 +139,12 @@ fn number_keys_toggle_controllers_in_all_order() {
     press(&mut app, '1');
     assert!(app.rows[0].enabled);
     let n = ControllerKind::ALL.len();
-    press(&mut app, char::from_digit(n as u32, 10).unwrap());
+    // 1..9, then 0, then o: the eleventh.
+    press(&mut app, '0');
+    assert!(!app.rows[9].enabled);
+    press(&mut app, 'o');
     assert!(!app.rows[n - 1].enabled);
+    assert_eq!(n, 11);
     // A digit beyond the list does nothing.
     if n < 9 {
         press(&mut app, '9');
@@ -345,7 +350,8 @@ fn mouse_clicks_toggle_rows_and_open_tabs() {
         modifiers: KeyModifiers::NONE,
     };
     let mut app = App::new(&options(&ControllerKind::ALL));
-    app.screen = Rect::new(0, 0, 80, 24);
+    // Tall enough for all eleven rows in both tables (80x24 condenses, below).
+    app.screen = Rect::new(0, 0, 80, 30);
     // Header line 0, table border 1, column titles 2: the first row is line 3.
     app.on_mouse(click(10, 3));
     assert!(!app.rows[0].enabled);
@@ -509,4 +515,50 @@ fn f0_editor_keeps_an_f0_the_plant_check_rejects() {
     assert_eq!(app.editor.as_ref().unwrap().verdict, Verdict::Parses);
     app.on_key(key(KeyCode::Esc));
     assert!(app.editor.is_none());
+}
+
+#[test]
+fn at_80x24_the_rows_condense_and_scroll_and_none_is_cut_silently() {
+    use mpclab::tui::app::Target;
+    use mpclab::tui::ui::click_regions;
+    use ratatui::layout::Rect;
+    let rows_of = |app: &App| -> Vec<usize> {
+        let mut v: Vec<usize> = click_regions(Rect::new(0, 0, 80, 24), app)
+            .into_iter()
+            .filter_map(|(_, t)| match t {
+                Target::Row(i) => Some(i),
+                _ => None,
+            })
+            .collect();
+        v.dedup();
+        v
+    };
+    // The dashboard's default selection: eight rows, which fit both tables.
+    let default: Vec<ControllerKind> = "init,spline,dp11,static,tree,saa,moments,opt"
+        .split(',')
+        .map(|n| ControllerKind::from_name(n).unwrap())
+        .collect();
+    let mut app = App::new(&options(&default));
+    let shown = rows_of(&app);
+    let on: Vec<usize> = (0..11).filter(|&i| app.rows[i].enabled).collect();
+    assert_eq!(shown.len(), 2 * 8, "both tables: {shown:?}");
+    assert_eq!(&shown[..8], &on[..], "the switched-on rows, condensed");
+    // A row switched off stays in view (it fills the room it left).
+    app.toggle(0);
+    assert_eq!(rows_of(&app)[0], 0);
+    // All eleven on: a window of eight, scrolled with PgDn / PgUp.
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    assert_eq!(&rows_of(&app)[..8], &[0, 1, 2, 3, 4, 5, 6, 7]);
+    for _ in 0..5 {
+        app.on_key(key(KeyCode::PageDown));
+    }
+    assert_eq!(
+        &rows_of(&app)[..8],
+        &[3, 4, 5, 6, 7, 8, 9, 10],
+        "clamped at the end"
+    );
+    for _ in 0..5 {
+        app.on_key(key(KeyCode::PageUp));
+    }
+    assert_eq!(rows_of(&app)[0], 0);
 }

@@ -66,6 +66,7 @@ fn app_after(plant: Plant, steps: usize, off: &[ControllerKind]) -> App {
             .filter(|k| !off.contains(k))
             .collect(),
         steps: 10,
+        controller_options: Default::default(),
     };
     let mut app = App::new(&opts);
     let mut sim = Simulation::new(app.sim_config());
@@ -88,7 +89,9 @@ fn render(app: &App, w: u16, h: u16) -> String {
 
 #[test]
 fn live_view_80x24() {
-    let app = app_after(Plant::sine(), 37, &[]);
+    // The dashboard's default selection (the other three are a key away).
+    use ControllerKind::{Dp202, SplineUt, SplineUtScaled};
+    let app = app_after(Plant::sine(), 37, &[SplineUt, SplineUtScaled, Dp202]);
     let screen = render(&app, 80, 24);
     assert!(screen.contains("episode 4 k 7/10"), "{screen}");
     assert!(screen.contains("Monte-Carlo cost (3 episodes)"), "{screen}");

@@ -10,6 +10,7 @@ mod dp11;
 mod dp202;
 pub mod grid;
 pub mod init;
+pub mod modern;
 pub mod opt;
 mod spline;
 pub mod static_dp;
@@ -23,6 +24,7 @@ pub use dp11::Dp11;
 pub use dp202::Dp202;
 pub use grid::{GridDp, OnGrid};
 pub use init::{Init, InitStats};
+pub use modern::{ControllerOptions, Moments, NewtonStats, Saa, Tree, TreeBeyond, TreeWeights};
 pub use spline::{ExpectationRule, SplineDp, StageView};
 pub use static_dp::{StaticDp, StaticTable};
 
@@ -45,8 +47,10 @@ pub struct Fallbacks {
     /// Calls where the continuation path folded and the global minimiser of
     /// the noise-free N-step cost was used instead (docs/ALGORITHMS.md#safeguards).
     pub global: u64,
-    /// Calls where a DP stage failed numerically (degenerate grid, spline fit)
-    /// and `init`'s control was applied instead.
+    /// Calls where the controller's own solve failed and `init`'s control was
+    /// applied instead: a DP stage failed numerically (degenerate grid, spline
+    /// fit), or the Newton iteration of `tree`, `saa` or `moments` did not
+    /// reach its stationarity tolerance.
     pub dp_to_init: u64,
     /// Calls at a state beyond the controller's offline table: `static`
     /// holds the control of its outermost grid state there, `opt` found its
@@ -120,7 +124,8 @@ pub trait Controller: Send {
     /// returns the first control.
     fn decide(&mut self, x: f64) -> Decision;
     /// `init`'s whole control sequence `U` of the last call, for the
-    /// controllers that compute it (init, the spline family, dp11, dp202).
+    /// controllers that compute it (init, the spline family, dp11, dp202, and
+    /// tree, saa and moments, which start their Newton iteration from it).
     fn plan(&self) -> Option<&[f64]> {
         None
     }
@@ -143,14 +148,20 @@ pub enum ControllerKind {
     Dp11,
     Dp202,
     Static,
+    /// Multi-stage MPC on a scenario tree (do-mpc), not in the thesis.
+    Tree,
+    /// Sample-average (scenario) MPC, not in the thesis.
+    Saa,
+    /// Open-loop moment propagation by the unscented transform (GRAMPC-S), not in the thesis.
+    Moments,
     /// The reference optimum (not in the thesis): exact N-step stochastic MPC.
     Opt,
 }
 
 impl ControllerKind {
-    /// Every controller, in report order: the thesis' seven, then the
-    /// reference optimum.
-    pub const ALL: [ControllerKind; 8] = [
+    /// Every controller, in report order: the thesis' seven, today's three
+    /// methods, then the reference optimum.
+    pub const ALL: [ControllerKind; 11] = [
         ControllerKind::Init,
         ControllerKind::Spline,
         ControllerKind::SplineUt,
@@ -158,8 +169,34 @@ impl ControllerKind {
         ControllerKind::Dp11,
         ControllerKind::Dp202,
         ControllerKind::Static,
+        ControllerKind::Tree,
+        ControllerKind::Saa,
+        ControllerKind::Moments,
         ControllerKind::Opt,
     ];
+
+    /// The thesis' seven controllers.
+    pub const THESIS: [ControllerKind; 7] = [
+        ControllerKind::Init,
+        ControllerKind::Spline,
+        ControllerKind::SplineUt,
+        ControllerKind::SplineUtScaled,
+        ControllerKind::Dp11,
+        ControllerKind::Dp202,
+        ControllerKind::Static,
+    ];
+
+    /// Today's methods (docs/ALGORITHMS.md#todays-methods).
+    pub const MODERN: [ControllerKind; 3] = [
+        ControllerKind::Tree,
+        ControllerKind::Saa,
+        ControllerKind::Moments,
+    ];
+
+    /// Whether this is one of today's methods (tree, saa, moments).
+    pub fn is_modern(self) -> bool {
+        ControllerKind::MODERN.contains(&self)
+    }
 
     /// The name used on the command line, in the TUI and in reports.
     pub fn name(self) -> &'static str {
@@ -171,6 +208,9 @@ impl ControllerKind {
             ControllerKind::Dp11 => "dp11",
             ControllerKind::Dp202 => "dp202",
             ControllerKind::Static => "static",
+            ControllerKind::Tree => "tree",
+            ControllerKind::Saa => "saa",
+            ControllerKind::Moments => "moments",
             ControllerKind::Opt => "opt",
         }
     }
@@ -199,9 +239,15 @@ impl ControllerKind {
         }
     }
 
-    /// Builds the controller for `problem`. `static` builds (or takes from
-    /// the process-wide cache) its table here.
+    /// Builds the controller for `problem` with the default options.
+    /// `static` builds (or takes from the process-wide cache) its table here.
     pub fn build(self, problem: &Problem) -> Box<dyn Controller> {
+        self.build_with(problem, &ControllerOptions::default())
+    }
+
+    /// Builds the controller for `problem` with `options` (validated ranges,
+    /// [`ControllerOptions::validate`]; the thesis' controllers ignore them).
+    pub fn build_with(self, problem: &Problem, options: &ControllerOptions) -> Box<dyn Controller> {
         match self {
             ControllerKind::Init => Box::new(Init::new(problem)),
             ControllerKind::Spline => spline(problem, ExpectationRule::Exact),
@@ -210,6 +256,9 @@ impl ControllerKind {
             ControllerKind::Dp11 => Box::new(OnGrid::new(problem, Dp11::new(problem))),
             ControllerKind::Dp202 => Box::new(OnGrid::new(problem, Dp202::default())),
             ControllerKind::Static => Box::new(StaticDp::new(problem)),
+            ControllerKind::Tree => Box::new(Tree::new(problem, options)),
+            ControllerKind::Saa => Box::new(Saa::new(problem, options)),
+            ControllerKind::Moments => Box::new(Moments::new(problem, options)),
             ControllerKind::Opt => Box::new(opt::Opt::new(problem)),
         }
     }

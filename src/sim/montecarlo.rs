@@ -25,7 +25,7 @@ use crossbeam::channel;
 use super::noise;
 use super::stats::{TimeHistogram, Welford};
 use super::FirstStep;
-use crate::controller::{Controller, ControllerKind, Fallbacks, StageView};
+use crate::controller::{Controller, ControllerKind, ControllerOptions, Fallbacks, StageView};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
 use crate::sink::{McSummary, Sink, StepEvent};
@@ -49,6 +49,8 @@ pub struct McConfig {
     /// The first `record_runs` runs of every x0 are also reported step by step
     /// to the sink (0: only the summaries).
     pub record_runs: usize,
+    /// The options of today's methods (tree, saa).
+    pub controller_options: ControllerOptions,
 }
 
 /// The Monte-Carlo settings as a front end gives them (`bench`, `reproduce`),
@@ -66,6 +68,11 @@ pub struct McOptions {
     /// Runs for dp202, the slowest controller (>= 2, capped at `runs`);
     /// `None`: all `runs`.
     pub dp202_runs: Option<usize>,
+    /// Runs for each of today's methods (tree, saa, moments; >= 2, capped
+    /// at `runs`); `None`: all `runs`.
+    pub modern_runs: Option<usize>,
+    /// The options of today's methods (validated here).
+    pub controller_options: ControllerOptions,
 }
 
 impl McConfig {
@@ -82,8 +89,11 @@ impl McConfig {
             controllers,
             threads,
             dp202_runs,
+            modern_runs,
+            controller_options,
         } = options;
         crate::controller::check_controllers(&problem, &controllers)?;
+        controller_options.validate()?;
         if runs < 2 {
             return Err(Error::invalid(
                 "runs",
@@ -111,6 +121,14 @@ impl McConfig {
             }
             limited_runs.push((ControllerKind::Dp202, r.min(runs)));
         }
+        if let Some(r) = modern_runs {
+            if r < 2 {
+                return Err(Error::invalid("modern-runs", format!("{r} (at least 2)")));
+            }
+            for kind in ControllerKind::MODERN {
+                limited_runs.push((kind, r.min(runs)));
+            }
+        }
         let config = McConfig {
             problem,
             x0,
@@ -121,6 +139,7 @@ impl McConfig {
             threads,
             limited_runs,
             record_runs: 0,
+            controller_options,
         };
         config.validate()?;
         Ok(config)
@@ -148,7 +167,7 @@ impl McConfig {
         if self.threads == 0 {
             return Err(Error::invalid("threads", "0 (must be at least 1)"));
         }
-        Ok(())
+        self.controller_options.validate()
     }
 
     /// How many runs controller `kind` does.
@@ -331,7 +350,7 @@ fn controller_results(
             ControllerResult {
                 kind,
                 cost,
-                u0: first_controls(&config.problem, kind, &config.x0),
+                u0: first_controls(config, kind),
                 step_times,
                 fallbacks,
                 runs: runs_of[a],
@@ -441,7 +460,7 @@ fn worker(
     let mut ctrls: Vec<Box<dyn Controller>> = config
         .controllers
         .iter()
-        .map(|k| k.build(&config.problem))
+        .map(|k| k.build_with(&config.problem, &config.controller_options))
         .collect();
     let mut hists = vec![TimeHistogram::default(); ctrls.len()];
     let mut noise_buf = vec![0.0; config.steps];
@@ -546,15 +565,16 @@ fn worker(
 }
 
 /// The first control each x0 gets from a fresh controller.
-fn first_controls(problem: &Problem, kind: ControllerKind, x0: &[f64]) -> Vec<f64> {
-    let mut c = kind.build(problem);
-    x0.iter().map(|&x| c.decide(x).u).collect()
+fn first_controls(config: &McConfig, kind: ControllerKind) -> Vec<f64> {
+    let mut c = kind.build_with(&config.problem, &config.controller_options);
+    config.x0.iter().map(|&x| c.decide(x).u).collect()
 }
 
 /// Table 4.3's measurement: the median wall time of one controller call on
 /// identical states for every controller, `repeats` calls per state.
 pub fn timing_pass(
     problem: &Problem,
+    options: &ControllerOptions,
     kinds: &[ControllerKind],
     states: &[f64],
     repeats: usize,
@@ -562,7 +582,7 @@ pub fn timing_pass(
     kinds
         .iter()
         .map(|&kind| {
-            let mut c = kind.build(problem);
+            let mut c = kind.build_with(problem, options);
             // Warm up: workspaces, tables, caches.
             for &x in states.iter().take(3) {
                 std::hint::black_box(c.decide(x));

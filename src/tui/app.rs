@@ -11,7 +11,7 @@ use ratatui::layout::Rect;
 pub use super::editor::{F0Editor, Verdict};
 use super::sim::{Command, Report, SimConfig, StepResult};
 use super::TuiOptions;
-use crate::controller::{ControllerKind, StageView};
+use crate::controller::{ControllerKind, ControllerOptions, StageView};
 use crate::problem::{Cost, Plant, Problem};
 use crate::sim::stats::{self, Welford};
 
@@ -234,8 +234,12 @@ pub struct App {
     pub editor: Option<F0Editor>,
     /// The controller of the value view (when it has a value function).
     pub selected: Option<ControllerKind>,
+    /// The options of today's methods, as given on the command line.
+    pub controller_options: ControllerOptions,
     /// One row per [`ControllerKind::ALL`] entry, in that order.
     pub rows: Vec<ControllerRow>,
+    /// First switched-on row shown when they do not all fit (PgUp/PgDn).
+    pub row_scroll: usize,
     /// Tag of the current configuration (see [`SimConfig::generation`]).
     pub generation: u64,
     /// Current episode (0-based noise run index) and steps done in it.
@@ -286,6 +290,8 @@ impl App {
             editor: None,
             selected: None,
             rows,
+            controller_options: opts.controller_options,
+            row_scroll: 0,
             generation: 0,
             episode: 0,
             k: 0,
@@ -308,6 +314,7 @@ impl App {
             steps: self.steps,
             enabled: self.enabled(),
             generation: self.generation,
+            controller_options: self.controller_options,
         }
     }
 
@@ -318,6 +325,21 @@ impl App {
             .filter(|r| r.enabled)
             .map(|r| r.kind)
             .collect()
+    }
+
+    /// How many controllers are switched on.
+    pub fn enabled_count(&self) -> usize {
+        self.rows.iter().filter(|r| r.enabled).count()
+    }
+
+    /// PgUp/PgDn: moves the window of shown rows (clamped when drawn).
+    pub fn scroll_rows(&mut self, down: bool) {
+        let max = self.enabled_count().saturating_sub(1);
+        self.row_scroll = if down {
+            (self.row_scroll + 1).min(max)
+        } else {
+            self.row_scroll.saturating_sub(1)
+        };
     }
 
     /// Steps per second; `None` is as fast as possible.

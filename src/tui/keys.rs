@@ -59,6 +59,9 @@ impl App {
             KeyCode::Char('+') | KeyCode::Char('=') => self.set_speed(self.speed + 1),
             KeyCode::Left | KeyCode::Char('[') => self.cycle_selected(false),
             KeyCode::Right | KeyCode::Char(']') => self.cycle_selected(true),
+            KeyCode::Char('o') => self.toggle(10),
+            KeyCode::PageDown => self.scroll_rows(true),
+            KeyCode::PageUp => self.scroll_rows(false),
             KeyCode::Char(d @ '0'..='9') => {
                 // 1..9 are the first nine controllers, 0 the tenth.
                 let i = (d as usize + 10 - '1' as usize) % 10;

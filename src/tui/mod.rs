@@ -58,6 +58,8 @@ pub struct TuiOptions {
     pub controllers: Vec<ControllerKind>,
     /// Closed-loop steps per episode.
     pub steps: usize,
+    /// The options of today's methods (tree, saa).
+    pub controller_options: crate::controller::ControllerOptions,
 }
 
 /// Time between frames when nothing happens (60 per second).

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
 
-use crate::controller::{Controller, ControllerKind, StageView};
+use crate::controller::{Controller, ControllerKind, ControllerOptions, StageView};
 use crate::problem::Problem;
 use crate::sim::{self, noise};
 use crate::sink::{Sink, StepEvent};
@@ -35,6 +35,8 @@ pub struct SimConfig {
     /// The controllers that run.
     pub enabled: Vec<ControllerKind>,
     pub generation: u64,
+    /// The options of today's methods (tree, saa).
+    pub controller_options: ControllerOptions,
 }
 
 /// Instructions from the UI to the worker.
@@ -187,6 +189,7 @@ impl Simulation {
     fn ensure_built(&mut self, i: usize, out: &mut Vec<Report>) -> bool {
         let generation = self.config.generation;
         let problem = &self.config.problem;
+        let options = &self.config.controller_options;
         let slot = &mut self.slots[i];
         if slot.failed {
             return false;
@@ -196,7 +199,7 @@ impl Simulation {
         }
         let kind = slot.kind;
         let t0 = Instant::now();
-        match catch_unwind(AssertUnwindSafe(|| kind.build(problem))) {
+        match catch_unwind(AssertUnwindSafe(|| kind.build_with(problem, options))) {
             Ok(ctrl) => {
                 slot.ctrl = Some(ctrl);
                 out.push(Report::Built {

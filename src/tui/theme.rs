@@ -48,6 +48,9 @@ impl Theme {
             Named::LightRed => Color::LightRed,
             Named::LightBlue => Color::LightBlue,
             Named::Magenta => Color::Magenta,
+            Named::Green => Color::Green,
+            Named::LightYellow => Color::LightYellow,
+            Named::Red => Color::Red,
             Named::White => Color::White,
         }
     }

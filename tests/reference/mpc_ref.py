@@ -1202,6 +1202,18 @@ def _control_task(case):
     return _in_worker(_control_case, case)
 
 
+def _modern_case(case):
+    import modern_ref
+
+    prob = Problem(case["plant"], float(case["sigma"]))
+    return dict(case, results=[modern_ref.control(prob, case["controller"], float(x), init_solve)
+                               for x in case["x"]])
+
+
+def _modern_task(case):
+    return _in_worker(_modern_case, case)
+
+
 def _closed_loop_task(case):
     return _in_worker(_closed_loop_case, case)
 
@@ -1254,9 +1266,13 @@ def generate(cases_path, out_dir, jobs):
     loop_tasks = ([(0, i, t) for i, t in enumerate(loops)]
                   + [(1, i, t) for i, t in enumerate(loops_custom)])
     loop_tasks.sort(key=lambda t: not (t[0] == 1 and t[2]["controller"] == "opt"))
+    modern = cases.get("modern", {})
+    modern_tasks = [dict(plant=c["plant"], sigma=c["sigma"], controller=name, x=c["x"])
+                    for name in modern for c in modern[name]]
     with multiprocessing.Pool(jobs) as pool:
         done = pool.map(_control_task, [t[2] for t in tasks], chunksize=1)
         runs = pool.map(_closed_loop_task, [t[2] for t in loop_tasks], chunksize=1)
+        modern_done = pool.map(_modern_task, modern_tasks, chunksize=1)
     done = {(t[0], t[1]): d for t, d in zip(tasks, done)}
     runs = {(t[0], t[1]): r for t, r in zip(loop_tasks, runs)}
     versions = {"numpy": np.__version__, "scipy": scipy.__version__}
@@ -1272,6 +1288,13 @@ def generate(cases_path, out_dir, jobs):
         "versions": versions,
         "runs": [runs[0, i] for i in range(len(loops))],
     })
+    # today's methods (modern_ref.py): tree at robust horizons 1 and 2, moments
+    for name in modern:
+        _write_json(os.path.join(out_dir, f"modern-{name}.json"), {
+            "generated_by": stamp,
+            "versions": versions,
+            "cases": [d for d in modern_done if d["controller"] == name],
+        })
     if not (control_custom or loops_custom):
         return
     import sympy

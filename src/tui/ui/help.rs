@@ -11,7 +11,9 @@ use crate::tui::theme::THEME;
 
 pub(super) fn render_hints(app: &App, area: Rect, buf: &mut Buffer) {
     let n = app.rows.len();
-    let toggle = if n >= 10 {
+    let toggle = if n >= 11 {
+        "0-9,o".to_string()
+    } else if n >= 10 {
         "0-9".to_string()
     } else {
         format!("1-{n}")
@@ -48,13 +50,17 @@ pub(super) fn render_hints(app: &App, area: Rect, buf: &mut Buffer) {
 }
 
 /// Every key, as the help overlay lists it.
-pub const KEYS: [(&str, &str); 18] = [
+pub const KEYS: [(&str, &str); 19] = [
     ("q  Esc  Ctrl-C", "quit (Esc closes help first)"),
     ("?  F1", "show / hide this help"),
     ("Tab  v", "switch view (live / value function)"),
     ("space", "pause / resume"),
     (".", "single step (pauses)"),
-    ("1-9, 0", "switch controller 1..10 on / off"),
+    ("1-9, 0, o", "switch controller 1..11 on / off"),
+    (
+        "PgUp  PgDn",
+        "scroll the rows when the switched-on ones do not fit",
+    ),
     ("p", "switch plant (the built-ins, then yours); resets"),
     ("f", "edit f0: your own plant 'custom' (Enter runs it)"),
     ("s  S", "noise sigma down / up; resets"),

@@ -17,12 +17,64 @@ use crate::tui::theme::THEME;
 /// Width of the Monte-Carlo and timing table.
 const STATS_WIDTH: u16 = 80;
 
-/// The key that toggles controller `i`: 1..9, then 0.
+/// The key that toggles controller `i`: 1..9, then 0, then o.
 fn toggle_key(i: usize) -> String {
     match i {
         0..=8 => (i + 1).to_string(),
         9 => "0".to_string(),
+        10 => "o".to_string(),
         _ => " ".to_string(),
+    }
+}
+
+/// The rows (indices into [`App::rows`]) a table with room for `capacity`
+/// rows shows, and how many switched-on rows lie above and below the window:
+/// every row when all fit; else the switched-on ones (condensed), with the
+/// first switched-off ones filling any room left (so a row just switched off
+/// stays in view); and when even the switched-on ones do not fit, a window of
+/// them from [`App::row_scroll`].
+pub fn shown_rows(app: &App, capacity: usize) -> (Vec<usize>, usize, usize) {
+    if app.rows.len() <= capacity {
+        return ((0..app.rows.len()).collect(), 0, 0);
+    }
+    let on: Vec<usize> = (0..app.rows.len())
+        .filter(|&i| app.rows[i].enabled)
+        .collect();
+    if on.len() <= capacity {
+        let room = capacity - on.len();
+        let mut shown: Vec<usize> = (0..app.rows.len())
+            .filter(|&i| !app.rows[i].enabled)
+            .take(room)
+            .chain(on)
+            .collect();
+        shown.sort_unstable();
+        return (shown, 0, 0);
+    }
+    let capacity = capacity.max(1);
+    let start = app.row_scroll.min(on.len() - capacity);
+    let below = on.len() - capacity - start;
+    (on[start..start + capacity].to_vec(), start, below)
+}
+
+/// The rows a table of height `height` (borders and column titles included) has room for.
+pub fn table_capacity(height: u16) -> usize {
+    height.saturating_sub(3) as usize
+}
+
+/// The title note of a table whose rows were condensed or scrolled.
+fn window_note(app: &App, shown: usize, above: usize, below: usize) -> Option<String> {
+    let off = app.rows.iter().filter(|r| !r.enabled).count();
+    if above + below > 0 {
+        Some(format!(
+            " {}-{} of {} on, PgUp/PgDn ",
+            above + 1,
+            above + shown,
+            above + shown + below
+        ))
+    } else if shown < app.rows.len() && off > 0 {
+        Some(format!(" {off} off hidden "))
+    } else {
+        None
     }
 }
 
@@ -39,12 +91,17 @@ pub struct LiveLayout {
 const TRAJECTORY_FIXED: u16 = 1 + NAME_WIDTH + 7 + 7 + 7 + 7 + 2;
 
 /// The live view's layout for `n` controllers and `steps` per episode in
-/// `body`: the two tables side by side when both fit at full width.
+/// `body`: the two tables side by side when both fit at full width. The
+/// tables get room for every row where the height allows, else for as many
+/// as fit ([`shown_rows`] picks them); the charts only get what is left.
 pub fn live_layout(body: Rect, n: usize, steps: usize) -> LiveLayout {
-    let table_h = n as u16 + 3;
     let sparks = 3 * (steps.min(200) as u16 + 1);
     let traj_w = TRAJECTORY_FIXED + sparks;
-    if body.width >= traj_w + STATS_WIDTH {
+    let side = body.width >= traj_w + STATS_WIDTH;
+    let room = if side { body.height } else { body.height / 2 };
+    let rows = n.min(room.saturating_sub(3).max(1) as usize);
+    let table_h = rows as u16 + 3;
+    if side {
         let [top, rest] =
             Layout::vertical([Constraint::Length(table_h), Constraint::Fill(1)]).areas(body);
         let [t, s] =
@@ -162,14 +219,22 @@ fn render_trajectories(app: &App, area: Rect, buf: &mut Buffer) {
         header_right("cost"),
     ])
     .style(THEME.column);
-    let rows = (0..app.rows.len()).map(|i| trajectory_row(app, i, [xr, ur, gr], sw));
-    let title = Line::from(vec![
+    let (shown, above, below) = shown_rows(app, table_capacity(area.height));
+    let note = window_note(app, shown.len(), above, below);
+    let rows = shown
+        .iter()
+        .map(|&i| trajectory_row(app, i, [xr, ur, gr], sw));
+    let mut title = vec![
         Span::styled(" This episode ", THEME.title),
         Span::styled(
             format!("({} of {} steps, same noise for all) ", app.k, app.steps),
             THEME.header,
         ),
-    ]);
+    ];
+    if let Some(n) = note {
+        title.push(Span::styled(n, THEME.message));
+    }
+    let title = Line::from(title);
     let bottom = Line::styled(
         format!(
             " scales shared: x {} … {} · u {} … {} ",
@@ -258,13 +323,18 @@ fn render_stats(app: &App, area: Rect, buf: &mut Buffer) {
         ),
     )
     .style(THEME.column);
-    let rows = (0..app.rows.len()).map(|i| stats_row(app, i, init, best));
-    let title = Line::from(vec![
+    let (shown, above, below) = shown_rows(app, table_capacity(area.height));
+    let rows = shown.iter().map(|&i| stats_row(app, i, init, best));
+    let mut title = vec![
         Span::styled(" Monte-Carlo cost ", THEME.title),
         Span::styled(format!("({} episodes) · ", app.episodes_done), THEME.header),
         Span::styled("time per step ", THEME.title),
         Span::styled("vs init (Table 4.3) ", THEME.header),
-    ]);
+    ];
+    if above + below > 0 {
+        title.push(Span::styled(format!("↑{above} ↓{below} "), THEME.message));
+    }
+    let title = Line::from(title);
     let note = if init.is_none() {
         " switch init on for the ×init column "
     } else {

@@ -92,13 +92,14 @@ pub fn click_regions(area: Rect, app: &App) -> Vec<(Rect, Target)> {
     let l = live_layout(body, app.rows.len(), app.steps);
     for table in [l.trajectories, l.stats] {
         let first = table.y + 2; // border and column titles
-        for i in 0..app.rows.len() as u16 {
-            let y = first + i;
+        let (shown, _, _) = live::shown_rows(app, live::table_capacity(table.height));
+        for (j, &i) in shown.iter().enumerate() {
+            let y = first + j as u16;
             if y >= table.bottom().saturating_sub(1) {
                 break;
             }
             let inner = Rect::new(table.x + 1, y, table.width.saturating_sub(2), 1);
-            regions.push((inner, Target::Row(i as usize)));
+            regions.push((inner, Target::Row(i)));
         }
     }
     regions

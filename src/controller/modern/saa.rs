@@ -1,0 +1,337 @@
+//! `saa`: sample-average (scenario) MPC (docs/ALGORITHMS.md#saa).
+//!
+//! K noise sequences `w^j_0..w^j_{N-1}` are drawn once, when the controller is
+//! built, from a stream of its own ([`SEED`]; not the run's noise, so the
+//! control is a function of the measured state, the same in every run and on
+//! every thread). They come in antithetic pairs `(w, -w)`, and for odd K the
+//! last sequence is `w = 0`: the sample mean of the noise is exactly zero at
+//! every stage, so on a linear plant certainty equivalence holds exactly.
+//! One open-loop control sequence U minimises the sample mean of the N-step
+//! cost, `(1/K) sum_j J(U; w^j)`.
+//!
+//! Newton's method with the exact Hessian. Per sample, the costates
+//! `lambda_N = x_N - c`, `lambda_k = x_k - c + f0'(x_k) lambda_{k+1}` give the
+//! gradient `a u_k + mean_j lambda^j_{k+1}`, and the Hessian is
+//! `a I + mean_j sum_{k=1..N} h^j_k s^j_k s^j_k'`, with the sensitivities
+//! `s_k = dx_k/dU` and the curvatures `h_k = 1 + f0''(x_k) lambda_{k+1}`
+//! (`h_N = 1`). A dense Cholesky solve of the N x N system; a pivot that is
+//! not positive is replaced by a positive one (a modified Cholesky
+//! factorisation), which keeps the step one of descent.
+
+// Index loops over nodes and stages read like the recursions they implement;
+// negated comparisons are deliberate: a NaN pivot or slope must fail them.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::{armijo, cholesky, cholesky_solve, init_fallbacks, max_abs};
+use super::{ControllerOptions, NewtonStats, MAX_BACKTRACK, MAX_NEWTON, TOL};
+use crate::controller::{Controller, Decision, Fallbacks, Init};
+use crate::problem::{Problem, MAX_HORIZON};
+
+/// The seed of `saa`'s own noise stream: a constant of the controller.
+pub const SEED: u64 = 0x5AA_5EED;
+
+/// The `saa` controller and its workspace.
+#[derive(Clone, Debug)]
+pub struct Saa {
+    problem: Problem,
+    init: Init,
+    samples: usize,
+    /// The noise, sample-major: `w[j * N + k]`.
+    w: Vec<f64>,
+    /// States `x[j * (N + 1) + k]` and f0's derivatives `f1, f2[j * N + k]`.
+    x: Vec<f64>,
+    f1: Vec<f64>,
+    f2: Vec<f64>,
+    x_trial: Vec<f64>,
+    f1_trial: Vec<f64>,
+    f2_trial: Vec<f64>,
+    u: [f64; MAX_HORIZON],
+    u_trial: [f64; MAX_HORIZON],
+    du: [f64; MAX_HORIZON],
+    grad: [f64; MAX_HORIZON],
+    hess: [f64; MAX_HORIZON * MAX_HORIZON],
+    chol: [f64; MAX_HORIZON * MAX_HORIZON],
+    stats: NewtonStats,
+    residual: f64,
+}
+
+/// Standard-normal sequences for `samples` x `n`: antithetic pairs, and for
+/// odd `samples` a last sequence of zeros. The first pairs are the same for
+/// every sample count.
+pub fn standard_samples(samples: usize, n: usize) -> Vec<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(SEED);
+    let mut z = vec![0.0; samples * n];
+    for pair in 0..samples / 2 {
+        for k in 0..n {
+            let v: f64 = StandardNormal.sample(&mut rng);
+            z[2 * pair * n + k] = v;
+            z[(2 * pair + 1) * n + k] = -v;
+        }
+    }
+    z
+}
+
+impl Saa {
+    /// The controller with `options.saa_samples` noise sequences; every buffer
+    /// is allocated here.
+    pub fn new(problem: &Problem, options: &ControllerOptions) -> Saa {
+        let n = problem.horizon;
+        let k = options.saa_samples.max(1);
+        let w = standard_samples(k, n)
+            .into_iter()
+            .map(|z| problem.sigma * z)
+            .collect();
+        Saa {
+            problem: problem.clone(),
+            init: Init::new(problem),
+            samples: k,
+            w,
+            x: vec![0.0; k * (n + 1)],
+            f1: vec![0.0; k * n],
+            f2: vec![0.0; k * n],
+            x_trial: vec![0.0; k * (n + 1)],
+            f1_trial: vec![0.0; k * n],
+            f2_trial: vec![0.0; k * n],
+            u: [0.0; MAX_HORIZON],
+            u_trial: [0.0; MAX_HORIZON],
+            du: [0.0; MAX_HORIZON],
+            grad: [0.0; MAX_HORIZON],
+            hess: [0.0; MAX_HORIZON * MAX_HORIZON],
+            chol: [0.0; MAX_HORIZON * MAX_HORIZON],
+            stats: NewtonStats::default(),
+            residual: f64::NAN,
+        }
+    }
+
+    /// Work and fallback counters since construction.
+    pub fn stats(&self) -> NewtonStats {
+        self.stats
+    }
+
+    /// `max_k |dJ/du_k|` at the last call's solution (NaN before the first call).
+    pub fn residual(&self) -> f64 {
+        self.residual
+    }
+
+    /// The open-loop control sequence of the last call.
+    pub fn controls(&self) -> &[f64] {
+        &self.u[..self.problem.horizon]
+    }
+
+    /// The noise sequences, sample-major (`N` values each).
+    pub fn noise(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// The sample-mean cost of the current trial controls from `x0`, with the
+    /// states and derivatives into the trial buffers.
+    fn forward_trial(&mut self, x0: f64) -> f64 {
+        forward(
+            &self.problem,
+            &self.w,
+            self.samples,
+            x0,
+            &self.u_trial,
+            &mut self.x_trial,
+            &mut self.f1_trial,
+            &mut self.f2_trial,
+        )
+    }
+
+    /// Gradient and Hessian at the current controls (states in `x`, `f1`, `f2`).
+    fn derivatives(&mut self) {
+        let n = self.problem.horizon;
+        let a = self.problem.cost.a;
+        let c = self.problem.cost.c;
+        let inv = 1.0 / self.samples as f64;
+        for i in 0..n {
+            self.grad[i] = a * self.u[i];
+            for l in 0..n {
+                self.hess[i * n + l] = if i == l { a } else { 0.0 };
+            }
+        }
+        let mut lam = [0.0; MAX_HORIZON + 1];
+        let mut s = [0.0; MAX_HORIZON];
+        for j in 0..self.samples {
+            let x = &self.x[j * (n + 1)..(j + 1) * (n + 1)];
+            let f1 = &self.f1[j * n..(j + 1) * n];
+            let f2 = &self.f2[j * n..(j + 1) * n];
+            lam[n] = x[n] - c;
+            for k in (1..n).rev() {
+                lam[k] = x[k] - c + f1[k] * lam[k + 1];
+            }
+            for i in 0..n {
+                self.grad[i] += inv * lam[i + 1];
+            }
+            for k in 1..=n {
+                for si in s.iter_mut().take(k - 1) {
+                    *si *= f1[k - 1];
+                }
+                s[k - 1] = 1.0;
+                let h = inv * if k < n { 1.0 + f2[k] * lam[k + 1] } else { 1.0 };
+                for i in 0..k {
+                    let hs = h * s[i];
+                    for l in 0..=i {
+                        self.hess[i * n + l] += hs * s[l];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Newton from init's solution; `None` if it does not converge.
+    fn newton(&mut self, x0: f64) -> Option<f64> {
+        let n = self.problem.horizon;
+        let a = self.problem.cost.a;
+        self.u_trial[..n].copy_from_slice(&self.u[..n]);
+        let mut j = self.forward_trial(x0);
+        self.swap_trial();
+        for _ in 0..=MAX_NEWTON {
+            self.derivatives();
+            self.residual = max_abs(&self.grad[..n]);
+            if self.residual < TOL {
+                return Some(j);
+            }
+            if !self.residual.is_finite() {
+                return None;
+            }
+            self.stats.iterations += 1;
+            let ok = match cholesky(&self.hess[..n * n], a, n, &mut self.chol[..n * n]) {
+                Some(modified) => {
+                    if modified > 0 {
+                        self.stats.shifted += 1;
+                    }
+                    true
+                }
+                None => false,
+            };
+            for i in 0..n {
+                self.du[i] = -self.grad[i];
+            }
+            if ok {
+                cholesky_solve(&self.chol[..n * n], n, &mut self.du[..n]);
+            }
+            let mut slope: f64 = (0..n).map(|i| self.grad[i] * self.du[i]).sum();
+            if !ok || !(slope < 0.0) {
+                for i in 0..n {
+                    self.du[i] = -self.grad[i] / a;
+                }
+                slope = (0..n).map(|i| self.grad[i] * self.du[i]).sum();
+            }
+            let mut t = 1.0;
+            let mut accepted = false;
+            for _ in 0..MAX_BACKTRACK {
+                for i in 0..n {
+                    self.u_trial[i] = self.u[i] + t * self.du[i];
+                }
+                let jt = self.forward_trial(x0);
+                if armijo(j, jt, t, slope) {
+                    self.swap_trial();
+                    j = jt;
+                    accepted = true;
+                    break;
+                }
+                t *= 0.5;
+            }
+            if !accepted {
+                return None;
+            }
+        }
+        None
+    }
+
+    /// Makes the trial controls and states the current ones.
+    fn swap_trial(&mut self) {
+        std::mem::swap(&mut self.u, &mut self.u_trial);
+        std::mem::swap(&mut self.x, &mut self.x_trial);
+        std::mem::swap(&mut self.f1, &mut self.f1_trial);
+        std::mem::swap(&mut self.f2, &mut self.f2_trial);
+    }
+}
+
+/// The states of every sample for controls `u` from `x0`, with f0's
+/// derivatives; returns the sample-mean cost.
+#[allow(clippy::too_many_arguments)]
+fn forward(
+    problem: &Problem,
+    w: &[f64],
+    samples: usize,
+    x0: f64,
+    u: &[f64],
+    x: &mut [f64],
+    f1: &mut [f64],
+    f2: &mut [f64],
+) -> f64 {
+    let n = problem.horizon;
+    let cost = &problem.cost;
+    // Stage 0 is the same for every sample.
+    let d0 = problem.plant.f0_derivs(x0);
+    let g0 = cost.stage(x0, u[0]);
+    let mut total = 0.0;
+    for j in 0..samples {
+        let xs = &mut x[j * (n + 1)..(j + 1) * (n + 1)];
+        let (f1s, f2s) = (&mut f1[j * n..(j + 1) * n], &mut f2[j * n..(j + 1) * n]);
+        let ws = &w[j * n..(j + 1) * n];
+        xs[0] = x0;
+        f1s[0] = d0.1;
+        f2s[0] = d0.2;
+        let mut xk = d0.0 + u[0] + ws[0];
+        let mut jj = g0;
+        for k in 1..n {
+            xs[k] = xk;
+            let (f, d1, d2) = problem.plant.f0_derivs(xk);
+            f1s[k] = d1;
+            f2s[k] = d2;
+            jj += cost.stage(xk, u[k]);
+            xk = f + u[k] + ws[k];
+        }
+        xs[n] = xk;
+        total += jj + cost.terminal(xk);
+    }
+    total / samples as f64
+}
+
+impl Controller for Saa {
+    fn name(&self) -> &'static str {
+        "saa"
+    }
+
+    fn problem(&self) -> &Problem {
+        &self.problem
+    }
+
+    fn decide(&mut self, x: f64) -> Decision {
+        self.stats.calls += 1;
+        let n = self.problem.horizon;
+        let init_u = self.init.solve(x);
+        self.u[..n].copy_from_slice(init_u);
+        match self.newton(x) {
+            Some(j) if self.u[0].is_finite() => Decision {
+                u: self.u[0],
+                value: Some(j),
+            },
+            _ => {
+                self.stats.fallbacks += 1;
+                self.u_trial[..n].copy_from_slice(self.init.controls());
+                let j = self.forward_trial(x);
+                self.swap_trial();
+                Decision {
+                    u: self.u[0],
+                    value: j.is_finite().then_some(j),
+                }
+            }
+        }
+    }
+
+    fn plan(&self) -> Option<&[f64]> {
+        Some(self.init.controls())
+    }
+
+    fn fallbacks(&self) -> Fallbacks {
+        init_fallbacks(&self.init, self.stats.fallbacks)
+    }
+}
