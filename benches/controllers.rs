@@ -1,5 +1,6 @@
 //! One MPC step of each controller from the thesis' x0 grid (sine/0.2 and
-//! shifted-sine/3), plus the static table build and look-up, and the price of
+//! shifted-sine/3; today's methods at their defaults: tree with robust
+//! horizon 1, saa with 32 samples, moments), plus the static table build and look-up, and the price of
 //! a plant given as an expression: `init` on the thesis' sine written in a
 //! plant file (`step-expr/sine/0.2`) against the built-in's hand-derived f0
 //! (`step/sine/0.2/init`).
@@ -13,7 +14,7 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-use mpclab::controller::{Continuation, ControllerKind, StaticTable};
+use mpclab::controller::{Continuation, ControllerKind, ControllerOptions, StaticTable};
 use mpclab::problem::{Plant, Problem};
 
 /// One benchmark group: each of `kinds` on `problem`, one call per
@@ -30,7 +31,13 @@ fn step_group(
     group.warm_up_time(Duration::from_millis(500));
     group.measurement_time(Duration::from_secs(3));
     for &kind in kinds {
-        let mut ctrl = kind.build_with_continuation(problem, scheme);
+        let mut ctrl = kind.build_with(
+            problem,
+            &ControllerOptions {
+                init_continuation: scheme,
+                ..ControllerOptions::default()
+            },
+        );
         let mut i = 0;
         group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
             b.iter(|| {

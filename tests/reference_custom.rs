@@ -26,10 +26,19 @@
 
 use std::path::{Path, PathBuf};
 
-use mpclab::controller::{Continuation, Controller, ControllerKind};
+use mpclab::controller::{Continuation, Controller, ControllerKind, ControllerOptions};
 use mpclab::problem::{Plant, Problem};
 use mpclab::sim::closed_loop;
 use serde_json::Value;
+
+/// init with the reference's own scheme.
+const FIXED: ControllerOptions = ControllerOptions {
+    init_continuation: Continuation::Fixed,
+    tree_robust_horizon: 1,
+    tree_weights: mpclab::controller::TreeWeights::Probability,
+    tree_beyond: mpclab::controller::TreeBeyond::Zero,
+    saa_samples: 32,
+};
 
 fn data(name: &str) -> Value {
     let path: PathBuf = [
@@ -105,7 +114,7 @@ fn init_agrees_with_the_reference_where_the_path_does_not_fold() {
     for case in cases {
         let xs = xs_of(case);
         let problem = problem_of(case, dir.path(), &xs);
-        let mut init = ControllerKind::Init.build_with_continuation(&problem, Continuation::Fixed);
+        let mut init = ControllerKind::Init.build_with(&problem, &FIXED);
         let mut here = 0;
         for (x, r) in xs.iter().zip(case["results"].as_array().unwrap()) {
             let ctx = format!("{} s={} x={x}", problem.plant, problem.sigma);
@@ -222,8 +231,7 @@ fn closed_loop_run_costs_agree_with_the_reference() {
         run_case["sigma"] = r["sigma"].clone();
         let problem = problem_of(&run_case, dir.path(), &xs_of(case));
         let kind: ControllerKind = r["controller"].as_str().unwrap().parse().unwrap();
-        let mut c: Box<dyn Controller> =
-            kind.build_with_continuation(&problem, Continuation::Fixed);
+        let mut c: Box<dyn Controller> = kind.build_with(&problem, &FIXED);
         let x0 = r["x0"].as_f64().unwrap();
         let w = floats(&r["noise"]);
         let before = c.fallbacks();

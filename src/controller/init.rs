@@ -61,7 +61,7 @@ const POLISH_TOL: f64 = 1e-13;
 const POLISH_IT: usize = 2;
 
 /// How `init` follows the homotopy path from gamma = 0 to 1.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Continuation {
     /// Steps that are multiples of 0.01, grown where the path is straight
@@ -74,6 +74,33 @@ pub enum Continuation {
     /// The thesis' literal scheme: 100 steps of 0.01, each solved by Newton
     /// from the previous solution with a dense QR solve (Algorithm 7).
     Fixed,
+}
+
+impl Continuation {
+    /// Both schemes, by name.
+    pub const ALL: [Continuation; 2] = [Continuation::Adaptive, Continuation::Fixed];
+
+    /// The name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Continuation::Adaptive => "adaptive",
+            Continuation::Fixed => "fixed",
+        }
+    }
+}
+
+impl std::str::FromStr for Continuation {
+    type Err = crate::error::Error;
+    fn from_str(s: &str) -> crate::error::Result<Continuation> {
+        Continuation::ALL
+            .into_iter()
+            .find(|c| c.name() == s)
+            .ok_or_else(|| crate::error::Error::Unknown {
+                kind: "init continuation",
+                name: s.to_string(),
+                expected: Continuation::ALL.map(|c| c.name()).join(", "),
+            })
+    }
 }
 
 /// Work counters of `init`, cumulative since construction.

@@ -176,6 +176,8 @@ impl Sweep {
                                     controllers: spec.controllers.clone(),
                                     threads: spec.threads,
                                     dp202_runs: None,
+                                    modern_runs: None,
+                                    controller_options: Default::default(),
                                 },
                             )?;
                             cells.push(Cell::new(config));
@@ -770,6 +772,8 @@ mod tests {
                 controllers: vec![ControllerKind::Init, ControllerKind::Opt],
                 threads: Some(1),
                 dp202_runs: None,
+                modern_runs: None,
+                controller_options: Default::default(),
             },
         )
         .unwrap();
