@@ -117,6 +117,10 @@ impl Widget for HelpOverlay<'_> {
             " gap: vs the best mean · ×init: step time / init's · thesis: Table 4.3",
             THEME.header,
         ));
+        lines.push(Line::styled(
+            " our init: the thesis' root by adaptive continuation, not its cost",
+            THEME.header,
+        ));
         Paragraph::new(lines)
             .style(THEME.popup)
             .block(

@@ -338,7 +338,7 @@ fn render_stats(app: &App, area: Rect, buf: &mut Buffer) {
     let note = if init.is_none() {
         " switch init on for the ×init column "
     } else {
-        " step: median decide() wall time · thesis: MATLAB 7.1, sine "
+        " step: median decide() time · thesis: MATLAB 7.1, sine, its init literal "
     };
     Table::new(
         rows,
