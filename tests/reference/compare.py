@@ -10,12 +10,32 @@ than the tightest tolerance the Rust tests apply to these numbers (1e-9 for
 `static`), so a stored file that passes here cannot change a test's verdict,
 while the rounding of another BLAS build (about 1e-15 relative) passes.
 Exits 1, listing the first differences, when anything differs.
+
+Two kinds of numbers are compared differently, because they are not
+reproducible across machines however the reference is written:
+* an entry (a result or a run) in which init's continuation needed a safeguard
+  in either file (`halvings`, `fallbacks` > 0): there the path is close to a
+  fold and the root reached changes under perturbations of 1e-12 (the
+  rounding of numpy's vectorised sin/exp differs between CPUs with and without
+  AVX-512), so only its structure and its non-numeric fields are compared; the
+  Rust tests do not compare such entries either (tests/reference_custom.rs);
+* `stationarity_residual`: the residual of an iterate that met the Newton
+  tolerance 1e-8; both must be below it.
 """
+
+#: Newton's tolerance on the stationarity residual.
+NEWTON_TOL = 1e-8
 
 import argparse
 import json
 import os
 import sys
+
+
+def safeguarded(entry):
+    """Whether init's continuation needed a safeguard in this entry."""
+    return any(isinstance(entry.get(k), int) and not isinstance(entry.get(k), bool)
+               and entry[k] > 0 for k in ("halvings", "fallbacks", "global_fallbacks"))
 
 
 def walk(a, b, path, tol, out, stats):
@@ -39,7 +59,18 @@ def walk(a, b, path, tol, out, stats):
         if set(a) != set(b):
             out.append(f"{path}: keys differ: stored {sorted(a)}, fresh {sorted(b)}")
             return
+        if safeguarded(a) or safeguarded(b):
+            stats["path_sensitive"] += 1
+            for k in a:
+                if isinstance(a[k], str) and a[k] != b[k]:
+                    out.append(f"{path}.{k}: stored {a[k]!r}, fresh {b[k]!r}")
+            return
         for k in a:
+            if k == "stationarity_residual":
+                for v, which in ((a[k], "stored"), (b[k], "fresh")):
+                    if not (isinstance(v, (int, float)) and v < NEWTON_TOL):
+                        out.append(f"{path}.{k}: {which} {v!r} is not below {NEWTON_TOL:g}")
+                continue
             walk(a[k], b[k], f"{path}.{k}", tol, out, stats)
         return
     if isinstance(a, list) and isinstance(b, list):
@@ -65,7 +96,7 @@ def main():
     out = []
     if names != fresh_names:
         out.append(f"files differ: stored {names}, fresh {fresh_names}")
-    stats = {"numbers": 0, "max_rel": 0.0}
+    stats = {"numbers": 0, "max_rel": 0.0, "path_sensitive": 0}
     for n in names:
         fresh = os.path.join(args.fresh, n)
         if not os.path.exists(fresh):
@@ -76,7 +107,8 @@ def main():
             b = json.load(f)
         walk(a, b, n, args.tol, out, stats)
     print(f"reference outputs: {len(names)} files, {stats['numbers']} numbers, "
-          f"largest relative difference {stats['max_rel']:.2e} (tolerance {args.tol:g})")
+          f"largest relative difference {stats['max_rel']:.2e} (tolerance {args.tol:g}); "
+          f"{stats['path_sensitive']} path-sensitive entries compared by structure only")
     if out:
         print(f"{len(out)} differences between {args.stored} and {args.fresh}:")
         for line in out[:40]:

@@ -1195,7 +1195,10 @@ def _control_case(case):
 def _closed_loop_case(case):
     prob = Problem(case["plant"], float(case["sigma"]), f0=case.get("f0"))
     ctrl = Controller(prob, case["controller"], [case["x0"]])
-    return dict(case, cost=closed_loop(prob, ctrl, case["x0"], case["noise"])["cost"])
+    run = closed_loop(prob, ctrl, case["x0"], case["noise"])
+    # fallbacks: the run's safeguard events (init: halved steps and global fallbacks);
+    # compare.py treats runs with any as path-sensitive.
+    return dict(case, cost=run["cost"], fallbacks=run["fallbacks"])
 
 
 def _control_task(case):
