@@ -247,6 +247,22 @@ fn relax_shift(mu: f64) -> f64 {
     }
 }
 
+/// Armijo backtracking from objective `j0` with directional derivative
+/// `slope`: `trial(t)` evaluates the objective at the step `t` (writing the
+/// trial point where its caller keeps it) for `t = 1, 1/2, ...`, at most
+/// [`MAX_BACKTRACK`] times; the first accepted objective, or `None`.
+fn backtrack(j0: f64, slope: f64, mut trial: impl FnMut(f64) -> f64) -> Option<f64> {
+    let mut t = 1.0;
+    for _ in 0..MAX_BACKTRACK {
+        let j = trial(t);
+        if armijo(j0, j, t, slope) {
+            return Some(j);
+        }
+        t *= 0.5;
+    }
+    None
+}
+
 /// Whether an Armijo step from objective `j0` with directional derivative
 /// `slope` (< 0) and step `t` to objective `j` is accepted. A decrease below
 /// the objective's rounding level counts as accepted for the full step, so that

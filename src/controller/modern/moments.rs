@@ -25,8 +25,8 @@
 // negated comparisons are deliberate: a NaN pivot or slope must fail them.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
-use super::{armijo, init_fallbacks, max_abs, next_shift, relax_shift};
-use super::{ControllerOptions, NewtonStats, MAX_BACKTRACK, MAX_NEWTON, MAX_SHIFTS, TOL};
+use super::{backtrack, init_fallbacks, max_abs, next_shift, relax_shift};
+use super::{ControllerOptions, NewtonStats, MAX_NEWTON, MAX_SHIFTS, TOL};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::{Problem, MAX_HORIZON};
 
@@ -265,25 +265,14 @@ impl Moments {
                     slope += self.grad[k] * self.du[k];
                 }
             }
-            let mut t = 1.0;
-            let mut accepted = false;
-            for _ in 0..MAX_BACKTRACK {
+            j = backtrack(j, slope, |t| {
                 for k in 0..n {
                     self.u_trial[k] = self.u[k] + t * self.du[k];
                 }
-                let jt = forward(&self.problem, x0, &self.u_trial[..n], &mut self.trial);
-                if armijo(j, jt, t, slope) {
-                    std::mem::swap(&mut self.u, &mut self.u_trial);
-                    std::mem::swap(&mut self.path, &mut self.trial);
-                    j = jt;
-                    accepted = true;
-                    break;
-                }
-                t *= 0.5;
-            }
-            if !accepted {
-                return None;
-            }
+                forward(&self.problem, x0, &self.u_trial[..n], &mut self.trial)
+            })?;
+            std::mem::swap(&mut self.u, &mut self.u_trial);
+            std::mem::swap(&mut self.path, &mut self.trial);
         }
         None
     }

@@ -26,8 +26,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::{armijo, cholesky, cholesky_solve, init_fallbacks, max_abs};
-use super::{ControllerOptions, NewtonStats, MAX_BACKTRACK, MAX_NEWTON, TOL};
+use super::{backtrack, cholesky, cholesky_solve, init_fallbacks, max_abs};
+use super::{ControllerOptions, NewtonStats, MAX_NEWTON, TOL};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::{Problem, MAX_HORIZON};
 
@@ -222,24 +222,13 @@ impl Saa {
                 }
                 slope = (0..n).map(|i| self.grad[i] * self.du[i]).sum();
             }
-            let mut t = 1.0;
-            let mut accepted = false;
-            for _ in 0..MAX_BACKTRACK {
+            j = backtrack(j, slope, |t| {
                 for i in 0..n {
                     self.u_trial[i] = self.u[i] + t * self.du[i];
                 }
-                let jt = self.forward_trial(x0);
-                if armijo(j, jt, t, slope) {
-                    self.swap_trial();
-                    j = jt;
-                    accepted = true;
-                    break;
-                }
-                t *= 0.5;
-            }
-            if !accepted {
-                return None;
-            }
+                self.forward_trial(x0)
+            })?;
+            self.swap_trial();
         }
         None
     }

@@ -26,9 +26,9 @@
 // negated comparisons are deliberate: a NaN pivot or slope must fail them.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
-use super::{armijo, init_fallbacks, max_abs, next_shift, relax_shift};
+use super::{backtrack, init_fallbacks, max_abs, next_shift, relax_shift};
 use super::{ControllerOptions, NewtonStats, TreeBeyond, TreeWeights};
-use super::{MAX_BACKTRACK, MAX_NEWTON, MAX_SHIFTS, TOL};
+use super::{MAX_NEWTON, MAX_SHIFTS, TOL};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::Problem;
 
@@ -280,26 +280,14 @@ impl Tree {
                     slope += self.grad[n] * self.du[n];
                 }
             }
-            // Armijo backtracking.
-            let mut t = 1.0;
-            let mut accepted = false;
-            for _ in 0..MAX_BACKTRACK {
+            j = backtrack(j, slope, |t| {
                 for n in 0..shape.controls {
                     self.u_trial[n] = self.u[n] + t * self.du[n];
                 }
-                let jt = forward(&self.problem, shape, x0, &self.u_trial, &mut self.trial);
-                if armijo(j, jt, t, slope) {
-                    std::mem::swap(&mut self.u, &mut self.u_trial);
-                    std::mem::swap(&mut self.path, &mut self.trial);
-                    j = jt;
-                    accepted = true;
-                    break;
-                }
-                t *= 0.5;
-            }
-            if !accepted {
-                return None;
-            }
+                forward(&self.problem, shape, x0, &self.u_trial, &mut self.trial)
+            })?;
+            std::mem::swap(&mut self.u, &mut self.u_trial);
+            std::mem::swap(&mut self.path, &mut self.trial);
         }
         None
     }
