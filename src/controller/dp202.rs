@@ -19,7 +19,7 @@
 
 use super::better;
 use super::grid::{AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
-use crate::math::{gauss, linalg};
+use crate::math::gauss;
 use crate::problem::Problem;
 
 /// States per stage.
@@ -130,9 +130,21 @@ impl Envelope {
     }
 
     /// `(value, u)` of the best candidate for drift `d`, by `eval(t) = (v, u)`
-    /// and the scan's rule ([`better`]).
-    fn minimum(&self, d: f64, eval: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
-        let i = self.breaks.partition_point(|&x| x < d);
+    /// and the scan's rule ([`better`]). `hint` is the envelope position of
+    /// the previous search, updated: the states of a stage come in ascending
+    /// order and a smooth drift moves little between neighbours, so walking
+    /// from there is cheaper than bisecting (the breaks increase strictly,
+    /// so both find the same position).
+    fn minimum(&self, d: f64, hint: &mut usize, eval: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
+        // The first break at or above d.
+        let mut i = (*hint).min(self.breaks.len());
+        while i > 0 && self.breaks[i - 1] >= d {
+            i -= 1;
+        }
+        while i < self.breaks.len() && self.breaks[i] < d {
+            i += 1;
+        }
+        *hint = i;
         let mut best = (f64::INFINITY, f64::NAN);
         let mut consider = |t: usize| {
             let (v, u) = eval(t);
@@ -198,21 +210,16 @@ impl Workspace {
                 .rev()
                 .find(|&d| self.kernel[last + d] != 0.0)
                 .unwrap_or(0);
+            convolve(
+                &self.kernel,
+                &self.next_val,
+                reach,
+                jlo..=jhi,
+                &mut self.expect,
+            );
             for j in jlo..=jhi {
-                // Interior cells 1..last-1 within reach of j.
-                let l0 = j.saturating_sub(reach).max(1);
-                let l1 = (j + reach).min(last - 1);
-                let near = if l0 <= l1 {
-                    linalg::dot(
-                        &self.kernel[last + l0 - j..=last + l1 - j],
-                        &self.next_val[l0..=l1],
-                    )
-                } else {
-                    0.0
-                };
-                self.expect[j] = self.tail[j] * self.next_val[0]
-                    + self.tail[last - j] * self.next_val[last]
-                    + near;
+                self.expect[j] +=
+                    self.tail[j] * self.next_val[0] + self.tail[last - j] * self.next_val[last];
             }
             let states: &[f64] = if k == 0 {
                 std::slice::from_ref(&x0)
@@ -230,10 +237,11 @@ impl Workspace {
             }
             let hull = &self.hull;
             let vals = &mut self.vals[..succ.len()];
+            let mut hint = 0;
             for (i, &xi) in states.iter().enumerate() {
                 let drift = plant.f0(xi);
                 if k > 0 && !self.exhaustive {
-                    let (best_v, _) = hull.minimum(drift, |t| {
+                    let (best_v, _) = hull.minimum(drift, &mut hint, |t| {
                         let u = succ[t] - drift;
                         (cost.stage(xi, u) + expect[t], u)
                     });
@@ -276,6 +284,84 @@ impl Workspace {
             std::mem::swap(&mut self.next_val, &mut self.cur_val);
         }
         None
+    }
+}
+
+/// Outputs per block of [`convolve`]: eight accumulator registers of two
+/// lanes, enough independent sums to keep the multipliers and adders busy.
+const BLOCK: usize = 16;
+
+/// `out[j] = sum_l kernel[last + j - l] vals[l]` over the interior cells
+/// `l = 1..=last-1`, for the candidates `j` in `js`: the expected value of
+/// the interior cells seen from successor j (the kernel is symmetric, so the
+/// offset's sign does not matter). Computed for `BLOCK` successors at once,
+/// each summing its terms in ascending l: cells beyond `reach` of a
+/// successor have kernel 0 exactly and add +-0, so every output is the same
+/// whichever block computes it. Where the CPU has AVX the same loop runs on
+/// four lanes instead of two: separate multiplies and adds in the same
+/// order (no fused multiply-add), so the bits are those of the SSE2 loop.
+fn convolve(
+    kernel: &[f64],
+    vals: &[f64],
+    reach: usize,
+    js: std::ops::RangeInclusive<usize>,
+    out: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU supports AVX, checked just above.
+        unsafe { convolve_avx(kernel, vals, reach, js, out) };
+        return;
+    }
+    convolve_blocks(kernel, vals, reach, js, out);
+}
+
+/// [`convolve`] compiled for AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn convolve_avx(
+    kernel: &[f64],
+    vals: &[f64],
+    reach: usize,
+    js: std::ops::RangeInclusive<usize>,
+    out: &mut [f64],
+) {
+    convolve_blocks(kernel, vals, reach, js, out);
+}
+
+/// The body of [`convolve`], inlined into each instruction-set variant.
+#[inline(always)]
+fn convolve_blocks(
+    kernel: &[f64],
+    vals: &[f64],
+    reach: usize,
+    js: std::ops::RangeInclusive<usize>,
+    out: &mut [f64],
+) {
+    let last = POINTS - 1;
+    let (jlo, jhi) = (*js.start(), *js.end());
+    // The kernel index last + j - l stays within 0..=2 last for j <= last + 1.
+    let top = last + 2 - BLOCK;
+    let mut start = jlo;
+    while start <= jhi {
+        let j0 = start.min(top);
+        let l0 = j0.saturating_sub(reach).max(1);
+        let l1 = (j0 + BLOCK - 1 + reach).min(last - 1);
+        let mut acc = [0.0; BLOCK];
+        for (l, &v) in vals.iter().enumerate().take(l1 + 1).skip(l0) {
+            let base = last + j0 - l;
+            let k: &[f64; BLOCK] = kernel[base..base + BLOCK].try_into().expect("block");
+            for q in 0..BLOCK {
+                acc[q] += k[q] * v;
+            }
+        }
+        for (q, &a) in acc.iter().enumerate() {
+            let j = j0 + q;
+            if j >= start && j <= jhi {
+                out[j] = a;
+            }
+        }
+        start = j0 + BLOCK;
     }
 }
 
