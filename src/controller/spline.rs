@@ -10,6 +10,12 @@
 //! span of the seven controls; `J_k` is the spline of those minima. At k = 0
 //! only the measured state is needed, and its minimiser is the control.
 //!
+//! The spline of V in u is not fitted state by state: in exact arithmetic it
+//! is `g(x, u)` (a parabola in u, which the not-a-knot spline reproduces) plus
+//! the spline of `E_j` over the successors, shifted by `f0(x)`, so one spline
+//! of E per stage serves every state, and each state only adds its parabola
+//! (the same minimiser up to rounding; docs/ALGORITHMS.md#spline).
+//!
 //! The variants differ in `E_j` only (Section 4.4): `spline` integrates the
 //! piecewise cubic against the Gaussian exactly over `[min G_{k+1}^ext, max
 //! G_{k+1}^ext]`, not renormalised (Remark F.1; the thesis used adaptive
@@ -72,7 +78,8 @@ pub struct SplineDp {
 struct Workspace {
     rule: ExpectationRule,
     stages: Vec<StageView>,
-    vfit: CubicSpline,
+    /// The spline of `E_j` over the successors of the stage being built.
+    efit: CubicSpline,
     /// Sigma-point offsets (in units of sigma) and weights of the UT rules.
     ut_offsets: [f64; 3],
     ut_weights: [f64; 3],
@@ -102,7 +109,7 @@ impl SplineDp {
             work: Workspace {
                 rule,
                 stages,
-                vfit: CubicSpline::with_capacity(INIT_POINTS),
+                efit: CubicSpline::with_capacity(INIT_POINTS),
                 ut_offsets: sp.points,
                 ut_weights: sp.weights_mean,
             },
@@ -148,8 +155,6 @@ impl Workspace {
             last.spline.fit(&last.points, &last.values).ok()?;
         }
         let mut e = [0.0; INIT_POINTS];
-        let mut us = [0.0; INIT_POINTS];
-        let mut vs = [0.0; INIT_POINTS];
         for k in (0..n).rev() {
             let next_init = *grid.init(k + 1);
             let next_ext = grid.ext(k + 1);
@@ -165,16 +170,17 @@ impl Workspace {
             } else {
                 grid.ext(k)
             };
+            // V(u) = g(x, u) + E at the successors x_{k+1}^(j) = f0(x) + u: its spline is
+            // the parabola of g plus the spline of E over the successors, the same for
+            // every state of the stage (CubicSpline::minimum_with_parabola).
+            self.efit.fit(&next_init, &e).ok()?;
+            let (s_lo, s_hi) = (next_init[0], next_init[INIT_POINTS - 1]);
             let mut u0 = (f64::NAN, f64::NAN);
             let st = &mut self.stages[k];
             for &xi in states {
                 let drift = plant.f0(xi);
-                for j in 0..INIT_POINTS {
-                    us[j] = next_init[j] - drift;
-                    vs[j] = cost.stage(xi, us[j]) + e[j];
-                }
-                self.vfit.fit(&us, &vs).ok()?;
-                let (ustar, vstar) = self.vfit.minimum_on(us[0], us[INIT_POINTS - 1]);
+                let (s_star, w_star) = self.efit.minimum_with_parabola(cost.a, drift, s_lo, s_hi);
+                let (ustar, vstar) = (s_star - drift, cost.stage(xi, 0.0) + w_star);
                 if !(ustar.is_finite() && vstar.is_finite()) {
                     return None;
                 }

@@ -257,11 +257,29 @@ impl CubicSpline {
     /// second root tends to the linear root `-c1/(2 c2)` and the first one to infinity (or NaN),
     /// which the range test discards. `(NaN, NaN)` before the first fit.
     pub fn minimum_on(&self, lo: f64, hi: f64) -> (f64, f64) {
+        self.minimum_with_parabola(0.0, 0.0, lo, hi)
+    }
+
+    /// Global minimum over `[lo, hi]` of `s(y) + w/2 (y - d)^2`, as [`CubicSpline::minimum_on`]
+    /// finds it for `s` (with `w = 0` it is that, bit for bit): the parabola is added to each
+    /// piece's coefficients, so the sum is a piecewise cubic on the same breaks.
+    ///
+    /// This is how a DP stage minimises `g(x, u) + E(x + ... )` over many states at once: the
+    /// not-a-knot spline through `g + E` at knots that differ from state to state only by a
+    /// shift is, in exact arithmetic, the parabola of `g` plus one spline of `E` (the
+    /// interpolation is linear in the data, invariant under a shift of the knots, and
+    /// reproduces polynomials up to degree 3), so the spline of `E` is fitted once.
+    pub fn minimum_with_parabola(&self, w: f64, d: f64, lo: f64, hi: f64) -> (f64, f64) {
         if self.coefs.is_empty() {
             return (f64::NAN, f64::NAN);
         }
         let (lo, hi) = if hi < lo { (hi, lo) } else { (lo, hi) };
-        let mut best = (lo, self.eval(lo));
+        let half_w = 0.5 * w;
+        let at = |x: f64| {
+            let e = x - d;
+            self.eval(x) + half_w * e * e
+        };
+        let mut best = (lo, at(lo));
         let mut consider = |x: f64, v: f64| {
             if v < best.1 || (v == best.1 && x < best.0) {
                 best = (x, v);
@@ -269,8 +287,12 @@ impl CubicSpline {
         };
         let (first, last) = (self.piece(lo), self.piece_left(hi));
         for i in first..=last {
-            let c = &self.coefs[i];
             let base = self.breaks[i];
+            let c = {
+                let [c0, c1, c2, c3] = self.coefs[i];
+                let delta = base - d;
+                [c0 + half_w * delta * delta, c1 + w * delta, c2 + half_w, c3]
+            };
             // The piece's range in local t, intersected with [lo, hi]; end pieces are unbounded.
             let t_lo = if i == 0 { lo } else { lo.max(base) } - base;
             let t_hi = if i + 1 == self.coefs.len() {
@@ -286,17 +308,17 @@ impl CubicSpline {
             let (a, b, cc) = (3.0 * c[3], 2.0 * c[2], c[1]);
             let disc = b * b - 4.0 * a * cc;
             if disc < 0.0 {
-                continue; // s' keeps one sign on the piece: its minimum is at an end.
+                continue; // the derivative keeps one sign on the piece: its minimum is at an end.
             }
             let q = -0.5 * (b + disc.sqrt().copysign(b));
             for t in [q / a, cc / q] {
                 // NaN (0/0) fails both comparisons and is skipped.
                 if t >= t_lo && t <= t_hi {
-                    consider(base + t, poly(c, t));
+                    consider(base + t, poly(&c, t));
                 }
             }
         }
-        consider(hi, self.eval(hi));
+        consider(hi, at(hi));
         best
     }
 

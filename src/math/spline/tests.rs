@@ -385,6 +385,33 @@ proptest! {
     }
 
     #[test]
+    fn minimum_with_parabola_is_the_minimum_of_the_fitted_sum(
+        (s, e) in spline_strategy().prop_filter("not-a-knot", |(x, _)| x.len() >= 4),
+        w in 0.05..5.0f64,
+        d in -6.0..6.0f64,
+    ) {
+        // The per-state fit it replaces: the spline of e + w/2 u^2 at u = s - d.
+        let u: Vec<f64> = s.iter().map(|&sj| sj - d).collect();
+        let v: Vec<f64> = u.iter().zip(&e).map(|(&uj, &ej)| ej + 0.5 * w * uj * uj).collect();
+        let mut direct = CubicSpline::new();
+        direct.fit(&u, &v).unwrap();
+        let (u_direct, v_direct) = direct.minimum_on(u[0], u[u.len() - 1]);
+        let mut sp = CubicSpline::new();
+        sp.fit(&s, &e).unwrap();
+        let (s_star, v_star) = sp.minimum_with_parabola(w, d, s[0], s[s.len() - 1]);
+        let scale = v.iter().fold(1.0_f64, |m, x| m.max(x.abs()));
+        prop_assert!(s_star >= s[0] && s_star <= s[s.len() - 1]);
+        prop_assert!((v_star - v_direct).abs() <= 1e-11 * scale, "{v_star} vs {v_direct}");
+        // The same minimiser, or (two minima of equal value to rounding) one where the
+        // per-state spline is as low.
+        prop_assert!(
+            (s_star - d - u_direct).abs() <= 1e-8
+                || (direct.eval(s_star - d) - v_direct).abs() <= 1e-11 * scale,
+            "argmin {} vs {u_direct}", s_star - d
+        );
+    }
+
+    #[test]
     fn gaussian_integral_matches_quadrature(
         (x, y) in spline_strategy(),
         mean in -10.0..10.0f64,
