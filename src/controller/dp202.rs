@@ -422,6 +422,47 @@ mod tests {
     use crate::problem::Plant;
 
     #[test]
+    fn the_blocked_convolution_is_the_plain_sum_bit_for_bit() {
+        // Against each successor's own sum in ascending cell order, over its
+        // own window only: the blocks (and their zero terms) and the AVX
+        // variant must not change a bit.
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let last = POINTS - 1;
+        for reach in [0, 3, 40, 150, last] {
+            let mut kernel = vec![0.0; 2 * POINTS - 1];
+            for d in 0..=reach {
+                let m = next() * (-(d as f64) / 30.0).exp();
+                kernel[last + d] = m;
+                kernel[last - d] = m;
+            }
+            let vals: Vec<f64> = (0..POINTS).map(|_| 100.0 * next() - 20.0).collect();
+            for (jlo, jhi) in [(0, last), (67, 134), (5, 9), (190, last), (last, last)] {
+                let mut out = vec![f64::NAN; POINTS];
+                convolve(&kernel, &vals, reach, jlo..=jhi, &mut out);
+                let mut portable = vec![f64::NAN; POINTS];
+                convolve_blocks(&kernel, &vals, reach, jlo..=jhi, &mut portable);
+                for j in 0..POINTS {
+                    if j < jlo || j > jhi {
+                        assert!(out[j].is_nan(), "wrote outside the range at {j}");
+                        continue;
+                    }
+                    let l0 = j.saturating_sub(reach).max(1);
+                    let l1 = (j + reach).min(last - 1);
+                    let plain = (l0..=l1).fold(0.0, |acc, l| acc + kernel[last + l - j] * vals[l]);
+                    assert_eq!(out[j].to_bits(), plain.to_bits(), "reach {reach}, j {j}");
+                    assert_eq!(portable[j].to_bits(), plain.to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
     fn the_envelope_finds_the_scans_minimum() {
         // Over wide state ranges of both thesis plants and every noise level:
         // the same value to rounding, and the same control except at a tie
