@@ -188,13 +188,6 @@ impl Workspace {
         }
         let last = POINTS - 1;
         for k in (0..n).rev() {
-            // Masses for the uniform stage-(k+1) grid of spacing h: kernel[last + d]
-            // is the mass of the cell at index offset d, tail[d] the mass beyond
-            // the border cell seen from distance d.
-            gauss::uniform_cell_kernel(h / sigma, &mut self.kernel[last..], &mut self.tail);
-            for d in 1..POINTS {
-                self.kernel[last - d] = self.kernel[last + d];
-            }
             let init = grid.init(k + 1);
             let (slo, shi) = (init[0], init[INIT_POINTS - 1]);
             // Inside up to rounding: at stage 1 the variance is exactly sigma^2 and the
@@ -204,6 +197,22 @@ impl Workspace {
             let jhi = self.next_pts.iter().rposition(|&s| s <= shi + eps)?;
             if jlo > jhi {
                 return None;
+            }
+            // Masses for the uniform stage-(k+1) grid of spacing h: kernel[last + d]
+            // is the mass of the cell at index offset d, tail[d] the mass beyond
+            // the border cell seen from distance d. No candidate is farther than
+            // `dmax` from a cell, so the kernel beyond is never needed: it is
+            // set to 0, as the convolution's blocks require of cells out of reach
+            // (the offsets up to dmax are the same numbers as for the whole grid).
+            let dmax = jhi.max(last - jlo);
+            gauss::uniform_cell_kernel(
+                h / sigma,
+                &mut self.kernel[last..=last + dmax],
+                &mut self.tail[..=dmax],
+            );
+            self.kernel[last + dmax + 1..].fill(0.0);
+            for d in 1..POINTS {
+                self.kernel[last - d] = self.kernel[last + d];
             }
             // Cells farther than `reach` carry no mass (gauss::NEGLIGIBLE_TAIL).
             let reach = (0..POINTS)
