@@ -123,7 +123,9 @@ fn robust_horizon_zero_is_inits_control_exactly() {
     }
 }
 
-/// Every call is stationary to TOL, or counted as a fallback.
+/// Every call is stationary to TOL at a strict local minimum, or counted as
+/// a fallback (a stationary point that is not a minimum counts as a saddle,
+/// and falls back too).
 #[test]
 fn every_control_is_stationary_or_a_counted_fallback() {
     let cases = [
@@ -135,6 +137,7 @@ fn every_control_is_stationary_or_a_counted_fallback() {
         (Plant::from_name("hump").unwrap(), 0.2),
     ];
     let (mut calls, mut fallbacks, mut thesis_fallbacks) = (0u64, 0u64, 0u64);
+    let mut saddles = 0u64;
     for (plant, sigma) in cases {
         let problem = Problem::thesis(plant.clone(), sigma).unwrap();
         let r2 = tree_options(2, TreeWeights::Probability, TreeBeyond::Zero);
@@ -198,8 +201,12 @@ fn every_control_is_stationary_or_a_counted_fallback() {
                 }
             }
         }
+        for st in [tree.stats(), tree2.stats(), saa.stats(), moments.stats()] {
+            assert!(st.saddles <= st.fallbacks, "a saddle is a fallback");
+            saddles += st.saddles;
+        }
     }
-    eprintln!("{fallbacks} fallbacks in {calls} calls");
+    eprintln!("{fallbacks} fallbacks ({saddles} at a saddle) in {calls} calls");
     // Counting is not a licence: on the thesis' plants every call converges.
     assert_eq!(thesis_fallbacks, 0);
     assert!(

@@ -11,9 +11,12 @@
 //! on the control Hessian's diagonal; it is relaxed after each iteration, so
 //! near a minimum the step is Newton's) and an Armijo backtracking line search
 //! on the surrogate's objective. A call converges when the largest absolute entry of
-//! the objective's gradient is below [`TOL`]; a call that does not converge
-//! applies `init`'s first control instead and is counted (`dp_to_init` in
-//! [`Fallbacks`](super::Fallbacks), the counter of every fallback to init).
+//! the objective's gradient is below [`TOL`] at a point where the Hessian is
+//! positive definite (a strict local minimum; a stationary point with a
+//! non-positive pivot is a saddle and counts as not converged); a call that
+//! does not converge applies `init`'s first control instead and is counted
+//! (`dp_to_init` in [`Fallbacks`](super::Fallbacks), the counter of every
+//! fallback to init).
 
 mod moments;
 mod saa;
@@ -195,6 +198,10 @@ pub struct NewtonStats {
     pub shifted: u64,
     /// Calls that did not converge and applied init's control.
     pub fallbacks: u64,
+    /// Of those, calls whose Newton stopped at a stationary point that is no
+    /// strict local minimum (the Hessian there not positive definite: a
+    /// saddle, or a maximum in some direction).
+    pub saddles: u64,
 }
 
 /// The counters of a controller that starts from `init`: init's own, and its

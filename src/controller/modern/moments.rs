@@ -223,7 +223,12 @@ impl Moments {
             }
             self.residual = max_abs(&self.grad[..n]);
             if self.residual < TOL {
-                return Some(j);
+                // A minimum only if the unshifted pivots are positive.
+                let minimum = self.riccati(0.0).is_ok();
+                if !minimum {
+                    self.stats.saddles += 1;
+                }
+                return minimum.then_some(j);
             }
             if !self.residual.is_finite() {
                 return None;

@@ -194,7 +194,13 @@ impl Saa {
             self.derivatives();
             self.residual = max_abs(&self.grad[..n]);
             if self.residual < TOL {
-                return Some(j);
+                // A minimum only if the Hessian factors without a modified pivot.
+                let minimum =
+                    cholesky(&self.hess[..n * n], a, n, &mut self.chol[..n * n]) == Some(0);
+                if !minimum {
+                    self.stats.saddles += 1;
+                }
+                return minimum.then_some(j);
             }
             if !self.residual.is_finite() {
                 return None;

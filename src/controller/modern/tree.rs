@@ -234,7 +234,15 @@ impl Tree {
             }
             self.residual = max_abs(&self.grad);
             if self.residual < TOL {
-                return Some(j);
+                // A minimum only if the unshifted pivots are positive.
+                let minimum = self
+                    .ric
+                    .solve(&self.problem, shape, &self.path, &self.lam, &self.u, 0.0)
+                    .is_ok();
+                if !minimum {
+                    self.stats.saddles += 1;
+                }
+                return minimum.then_some(j);
             }
             if !self.residual.is_finite() {
                 return None;
