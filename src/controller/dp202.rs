@@ -214,8 +214,9 @@ impl Workspace {
             for d in 1..POINTS {
                 self.kernel[last - d] = self.kernel[last + d];
             }
-            // Cells farther than `reach` carry no mass (gauss::NEGLIGIBLE_TAIL).
-            let reach = (0..POINTS)
+            // Cells farther than `reach` carry no mass (gauss::NEGLIGIBLE_TAIL,
+            // and the kernel is 0 beyond dmax).
+            let reach = (0..=dmax)
                 .rev()
                 .find(|&d| self.kernel[last + d] != 0.0)
                 .unwrap_or(0);

@@ -204,6 +204,18 @@ pub struct NewtonStats {
     pub saddles: u64,
 }
 
+impl NewtonStats {
+    /// The outcome of a call whose gradient is below [`TOL`] with objective
+    /// `j`: converged at a strict local minimum, or (`minimum` false) a
+    /// saddle, counted, and `None` like any other call that does not converge.
+    fn stationary(&mut self, minimum: bool, j: f64) -> Option<f64> {
+        if !minimum {
+            self.saddles += 1;
+        }
+        minimum.then_some(j)
+    }
+}
+
 /// The counters of a controller that starts from `init`: init's own, and its
 /// Newton's fallbacks to init's control.
 fn init_fallbacks(init: &Init, newton_fallbacks: u64) -> Fallbacks {

@@ -225,10 +225,7 @@ impl Moments {
             if self.residual < TOL {
                 // A minimum only if the unshifted pivots are positive.
                 let minimum = self.riccati(0.0).is_ok();
-                if !minimum {
-                    self.stats.saddles += 1;
-                }
-                return minimum.then_some(j);
+                return self.stats.stationary(minimum, j);
             }
             if !self.residual.is_finite() {
                 return None;

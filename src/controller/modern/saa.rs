@@ -197,10 +197,7 @@ impl Saa {
                 // A minimum only if the Hessian factors without a modified pivot.
                 let minimum =
                     cholesky(&self.hess[..n * n], a, n, &mut self.chol[..n * n]) == Some(0);
-                if !minimum {
-                    self.stats.saddles += 1;
-                }
-                return minimum.then_some(j);
+                return self.stats.stationary(minimum, j);
             }
             if !self.residual.is_finite() {
                 return None;

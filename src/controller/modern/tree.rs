@@ -217,21 +217,18 @@ impl Tree {
     /// Newton from init's solution; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
         let a = self.problem.cost.a;
-        let c = self.problem.cost.c;
         let shape = &self.shape;
         let mut j = forward(&self.problem, shape, x0, &self.u, &mut self.path);
         let mut mu = 0.0;
         for _ in 0..=MAX_NEWTON {
-            // Costates and gradient.
-            let leaves = shape.stage_start[self.problem.horizon];
-            for n in leaves..shape.nodes() {
-                self.lam[n] = shape.p[n] * (self.path.x[n] - c);
-            }
-            for n in (0..shape.controls).rev() {
-                let lb: f64 = shape.children(n).map(|ch| self.lam[ch]).sum();
-                self.grad[n] = shape.p[n] * a * self.u[n] + lb;
-                self.lam[n] = shape.p[n] * (self.path.x[n] - c) + self.path.f1[n] * lb;
-            }
+            costates(
+                &self.problem,
+                shape,
+                &self.path,
+                &self.u,
+                &mut self.lam,
+                &mut self.grad,
+            );
             self.residual = max_abs(&self.grad);
             if self.residual < TOL {
                 // A minimum only if the unshifted pivots are positive.
@@ -239,10 +236,7 @@ impl Tree {
                     .ric
                     .solve(&self.problem, shape, &self.path, &self.lam, &self.u, 0.0)
                     .is_ok();
-                if !minimum {
-                    self.stats.saddles += 1;
-                }
-                return minimum.then_some(j);
+                return self.stats.stationary(minimum, j);
             }
             if !self.residual.is_finite() {
                 return None;
@@ -359,6 +353,28 @@ impl Riccati {
     }
 }
 
+/// The costates `lam` of every node and the objective's gradient `grad` at
+/// the controls `u` whose states and f0 derivatives are in `path`.
+fn costates(
+    problem: &Problem,
+    shape: &Shape,
+    path: &Path,
+    u: &[f64],
+    lam: &mut [f64],
+    grad: &mut [f64],
+) {
+    let (a, c) = (problem.cost.a, problem.cost.c);
+    let leaves = shape.stage_start[problem.horizon];
+    for n in leaves..shape.nodes() {
+        lam[n] = shape.p[n] * (path.x[n] - c);
+    }
+    for n in (0..shape.controls).rev() {
+        let lb: f64 = shape.children(n).map(|ch| lam[ch]).sum();
+        grad[n] = shape.p[n] * a * u[n] + lb;
+        lam[n] = shape.p[n] * (path.x[n] - c) + path.f1[n] * lb;
+    }
+}
+
 /// The states along the tree for controls `u` from `x0`, with f0's
 /// derivatives at the control nodes; returns the objective.
 fn forward(problem: &Problem, shape: &Shape, x0: f64, u: &[f64], path: &mut Path) -> f64 {
@@ -446,21 +462,11 @@ mod tests {
     use super::*;
     use crate::problem::Plant;
 
-    /// The gradient at `u` by the costate recursion (as in `newton`).
+    /// The gradient at `u` by the costate recursion of `newton`.
     fn gradient(t: &mut Tree, x0: f64, u: &[f64]) -> Vec<f64> {
-        let (a, c) = (t.problem.cost.a, t.problem.cost.c);
         t.u.copy_from_slice(u);
         forward(&t.problem, &t.shape, x0, &t.u, &mut t.path);
-        let shape = &t.shape;
-        let leaves = shape.stage_start[t.problem.horizon];
-        for n in leaves..shape.nodes() {
-            t.lam[n] = shape.p[n] * (t.path.x[n] - c);
-        }
-        for n in (0..shape.controls).rev() {
-            let lb: f64 = shape.children(n).map(|ch| t.lam[ch]).sum();
-            t.grad[n] = shape.p[n] * a * t.u[n] + lb;
-            t.lam[n] = shape.p[n] * (t.path.x[n] - c) + t.path.f1[n] * lb;
-        }
+        costates(&t.problem, &t.shape, &t.path, &t.u, &mut t.lam, &mut t.grad);
         t.grad.clone()
     }
 
