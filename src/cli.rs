@@ -762,9 +762,21 @@ struct ControlReport {
     x: f64,
     u: f64,
     u_sequence: Option<Vec<f64>>,
+    /// tree: one control per node in stage order; saa, moments: their
+    /// open-loop sequence.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    solution: Option<Vec<f64>>,
     value: Option<f64>,
     fallbacks: u64,
     halved_steps: u64,
+}
+
+/// What `control` prints a controller's own solution as.
+fn solution_label(kind: ControllerKind) -> &'static str {
+    match kind {
+        ControllerKind::Tree => "controls per tree node (stage order)",
+        _ => "own U",
+    }
 }
 
 /// `mpclab control`.
@@ -803,6 +815,7 @@ pub fn control(args: &ControlArgs) -> Result<(), Error> {
         x: args.x,
         u: d.u,
         u_sequence: ctrl.plan().map(<[f64]>::to_vec),
+        solution: ctrl.solution().map(<[f64]>::to_vec),
         value: d.value,
         fallbacks: fb.total(),
         halved_steps: fb.halved_steps,
@@ -834,6 +847,10 @@ pub fn control(args: &ControlArgs) -> Result<(), Error> {
         if let Some(seq) = &report.u_sequence {
             let s: Vec<String> = seq.iter().map(|u| format!("{u:.9}")).collect();
             println!("  init U  = [{}]", s.join(", "));
+        }
+        if let Some(sol) = &report.solution {
+            let s: Vec<String> = sol.iter().map(|u| format!("{u:.9}")).collect();
+            println!("  {} = [{}]", solution_label(kind), s.join(", "));
         }
         println!(
             "  fallbacks = {} (halved continuation steps: {})",

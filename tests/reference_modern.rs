@@ -19,6 +19,10 @@
 //! mpclab agrees with one of the others, or mpclab's objective is lower than
 //! BFGS's. Such points are listed, and their number is capped per method
 //! ([`max_other_minima`]), so the test fails if more differ.
+//!
+//! And the layout of `tree`'s node controls in `control --json` (`solution`),
+//! which `tests/reference/dompc_check.py` maps onto do-mpc's scenario tree:
+//! the objective evaluated scenario by scenario from them is the reported value.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -146,4 +150,112 @@ fn tree_r2_agrees_with_the_dense_reference() {
 #[test]
 fn moments_agrees_with_the_dense_reference() {
     compare("moments", "moments", &[]);
+}
+
+/// The objective of the tree with robust horizon `r` at the node controls
+/// `nodes` in `control --json`'s layout (stage order; within the robust
+/// horizon the children of a stage's node j are the next stage's 3j, 3j+1,
+/// 3j+2 for w = -sqrt(3) sigma, 0, +sqrt(3) sigma; beyond it node j's child is
+/// j), evaluated scenario by scenario on the sine plant.
+fn tree_objective_by_scenarios(
+    nodes: &[f64],
+    x0: f64,
+    (sigma, a, c, n): (f64, f64, f64, usize),
+    r: usize,
+    equal: bool,
+    hold: bool,
+) -> f64 {
+    let f0 = |x: f64| (3.0 * std::f64::consts::PI / 4.0 * x).sin();
+    let w = [-(3.0_f64.sqrt()) * sigma, 0.0, 3.0_f64.sqrt() * sigma];
+    let p = if equal {
+        [1.0 / 3.0; 3]
+    } else {
+        [1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0]
+    };
+    let mut stage_start = vec![0];
+    let mut count = 1;
+    for k in 0..n {
+        stage_start.push(stage_start[k] + count);
+        if k < r {
+            count *= 3;
+        }
+    }
+    assert_eq!(nodes.len(), stage_start[n], "one control per node");
+    let mut total = 0.0;
+    let scenarios = 3usize.pow(r as u32);
+    for s in 0..scenarios {
+        let branches: Vec<usize> = (0..r)
+            .map(|k| s / 3usize.pow((r - 1 - k) as u32) % 3)
+            .collect();
+        let prob: f64 = branches.iter().map(|&b| p[b]).product();
+        let (mut x, mut j, mut cost) = (x0, 0usize, 0.0);
+        for k in 0..n {
+            let u = nodes[stage_start[k] + j];
+            cost += 0.5 * (x - c) * (x - c) + 0.5 * a * u * u;
+            let noise = if k < r {
+                j = 3 * j + branches[k];
+                w[branches[k]]
+            } else if hold && r > 0 {
+                w[branches[r - 1]]
+            } else {
+                0.0
+            };
+            x = f0(x) + u + noise;
+        }
+        total += prob * (cost + 0.5 * (x - c) * (x - c));
+    }
+    total
+}
+
+#[test]
+fn tree_solution_is_one_control_per_node_in_stage_order() {
+    for (r, weights, beyond) in [
+        (1, "probability", "zero"),
+        (2, "probability", "zero"),
+        (2, "equal", "hold"),
+    ] {
+        for x in ["-1", "0.4"] {
+            let extra = [
+                "--tree-robust-horizon",
+                &r.to_string(),
+                "--tree-weights",
+                weights,
+                "--tree-beyond",
+                beyond,
+            ];
+            let v = control("sine", "0.2", "tree", &extra, x);
+            let nodes: Vec<f64> = v["solution"]
+                .as_array()
+                .expect("tree gives its node controls as `solution`")
+                .iter()
+                .map(|u| u.as_f64().unwrap())
+                .collect();
+            let ctx = format!("R={r} {weights} {beyond} x={x}");
+            assert_eq!(nodes.len(), if r == 1 { 13 } else { 31 }, "{ctx}");
+            assert_eq!(
+                nodes[0],
+                v["u"].as_f64().unwrap(),
+                "{ctx}: the root's control is u"
+            );
+            let problem = (0.2, v["a"].as_f64().unwrap(), v["c"].as_f64().unwrap(), 5);
+            let j = tree_objective_by_scenarios(
+                &nodes,
+                x.parse().unwrap(),
+                problem,
+                r,
+                weights == "equal",
+                beyond == "hold",
+            );
+            let value = v["value"].as_f64().unwrap();
+            assert!(
+                (j - value).abs() <= 1e-12 * value.abs().max(1.0),
+                "{ctx}: the scenarios give {j}, control says {value}"
+            );
+        }
+    }
+    let init = control("sine", "0.2", "init", &[], "-1");
+    assert!(
+        init.get("solution").is_none(),
+        "init has no solution of its own"
+    );
 }

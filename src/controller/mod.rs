@@ -129,6 +129,13 @@ pub trait Controller: Send {
     fn plan(&self) -> Option<&[f64]> {
         None
     }
+    /// The controller's own optimised controls of the last call, for the
+    /// methods that optimise more than init's sequence: `tree` one per node
+    /// ([`Tree::node_controls`]), `saa` and `moments` their open-loop
+    /// sequence. On a fallback, init's plan in the same layout.
+    fn solution(&self) -> Option<&[f64]> {
+        None
+    }
     /// Numerical-trouble counters since construction.
     fn fallbacks(&self) -> Fallbacks;
     /// The per-stage grids and value functions of the last call (spline family).

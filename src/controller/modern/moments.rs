@@ -371,6 +371,10 @@ impl Controller for Moments {
         Some(self.init.controls())
     }
 
+    fn solution(&self) -> Option<&[f64]> {
+        Some(self.controls())
+    }
+
     fn fallbacks(&self) -> Fallbacks {
         init_fallbacks(&self.init, self.stats.fallbacks)
     }

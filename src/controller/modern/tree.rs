@@ -452,6 +452,10 @@ impl Controller for Tree {
         Some(self.init.controls())
     }
 
+    fn solution(&self) -> Option<&[f64]> {
+        Some(self.node_controls())
+    }
+
     fn fallbacks(&self) -> Fallbacks {
         init_fallbacks(&self.init, self.stats.fallbacks)
     }
