@@ -278,3 +278,50 @@ fn the_factory_threads_the_options() {
     assert_eq!(t0.decide(x).u, init.decide(x).u);
     assert!((t1.decide(x).u - init.decide(x).u).abs() > 1e-6);
 }
+
+/// On an odd plant with target c = 0 the problem at -x is the mirror image of
+/// the problem at x (every noise value negated), and so is `tree`'s iteration:
+/// its sums over a node's children and over a stage's nodes pair each node
+/// with its mirror image, and a failing pivot's shift is its stage's largest.
+/// So the controls at -x are those at x negated, bit for bit, and the minimum
+/// reached is the same (without the pairing, rounding sent x = 0.6 of sine/0.2
+/// to another minimum than x = -0.6).
+#[test]
+fn tree_is_exactly_mirror_symmetric_on_an_odd_plant() {
+    let problem = Problem::thesis(Plant::sine(), 0.2).unwrap();
+    for r in 1..=3 {
+        for w in [TreeWeights::Probability, TreeWeights::Equal] {
+            for b in [TreeBeyond::Zero, TreeBeyond::Hold] {
+                let mut left = Tree::new(&problem, &tree_options(r, w, b));
+                let mut right = left.clone();
+                for x in [0.2, 0.4, 0.6, 0.8, 1.0, 1.7] {
+                    let (dl, dr) = (left.decide(-x), right.decide(x));
+                    assert_eq!(
+                        dl.u.to_bits(),
+                        (-dr.u).to_bits(),
+                        "R={r} {w:?} {b:?} x=+-{x}: u {} and {}",
+                        dl.u,
+                        dr.u
+                    );
+                    assert_eq!(dl.value, dr.value, "R={r} {w:?} {b:?} x=+-{x}");
+                    // A stage's node i mirrors its node m - 1 - i.
+                    let (nl, nr) = (left.node_controls(), right.node_controls());
+                    let mut start = 0;
+                    for k in 0..problem.horizon {
+                        let m = 3usize.pow(k.min(r) as u32);
+                        for i in 0..m {
+                            assert_eq!(
+                                nl[start + i].to_bits(),
+                                (-nr[start + m - 1 - i]).to_bits(),
+                                "R={r} {w:?} {b:?} x=+-{x}: stage {k} node {i}"
+                            );
+                        }
+                        start += m;
+                    }
+                    assert_eq!(start, nl.len());
+                }
+                assert_eq!(left.stats(), right.stats(), "R={r} {w:?} {b:?}");
+            }
+        }
+    }
+}

@@ -30,11 +30,13 @@ use std::process::Command;
 use serde_json::Value;
 
 /// Points per method (of 22) allowed to reach another local minimum: as
-/// measured, all on sine/0.2 (tree R = 1: 3, R = 2: 7), plus one for R = 1;
+/// measured, all on sine/0.2 and in mirror-image pairs (mpclab's tree is
+/// exactly symmetric on the odd plant): R = 1 at x = 0, +-0.6, +-0.8 (the
+/// four at a lower objective than BFGS's), R = 2 at 0, +-0.4, +-0.6, +-0.8;
 /// moments: none.
 fn max_other_minima(name: &str) -> usize {
     match name {
-        "tree-r1" => 4,
+        "tree-r1" => 5,
         "tree-r2" => 7,
         _ => 0,
     }

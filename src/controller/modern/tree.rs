@@ -110,6 +110,38 @@ impl Shape {
     fn children(&self, node: usize) -> std::ops::Range<usize> {
         self.child_first[node]..self.child_first[node] + self.child_count[node]
     }
+
+    /// `sum_children v`, the two outer children (w = -+sqrt(3) sigma) added
+    /// first: the mirror image of the tree (every w negated) swaps them, so on
+    /// an odd plant the problem at -x gives the bits of the problem at x,
+    /// negated, and the same minimum.
+    fn child_sum(&self, node: usize, v: impl Fn(usize) -> f64) -> f64 {
+        let first = self.child_first[node];
+        if self.child_count[node] == 3 {
+            (v(first) + v(first + 2)) + v(first + 1)
+        } else {
+            v(first)
+        }
+    }
+
+    /// `sum v` over the nodes of stages `0..stages`, within a stage node i
+    /// paired with its mirror image (the stage's node `m - 1 - i`), for the
+    /// same reason.
+    fn mirrored_sum(&self, stages: usize, v: impl Fn(usize) -> f64) -> f64 {
+        let mut sum = 0.0;
+        for k in 0..stages {
+            let (mut lo, mut hi) = (self.stage_start[k], self.stage_start[k + 1]);
+            while hi - lo >= 2 {
+                hi -= 1;
+                sum += v(lo) + v(hi);
+                lo += 1;
+            }
+            if hi > lo {
+                sum += v(lo);
+            }
+        }
+        sum
+    }
 }
 
 /// Conditional branch probabilities and noise values of one branching.
@@ -128,6 +160,8 @@ struct Path {
     x: Vec<f64>,
     f1: Vec<f64>,
     f2: Vec<f64>,
+    /// Each node's term of the objective (`p_n g` or `p_n gN`).
+    cost: Vec<f64>,
 }
 
 impl Path {
@@ -136,6 +170,7 @@ impl Path {
             x: vec![0.0; nodes],
             f1: vec![0.0; nodes],
             f2: vec![0.0; nodes],
+            cost: vec![0.0; nodes],
         }
     }
 }
@@ -260,27 +295,27 @@ impl Tree {
             if mu > 0.0 {
                 self.stats.shifted += 1;
             }
+            let n_stages = self.problem.horizon;
             let mut slope = 0.0;
             if ok {
                 self.dx[0] = 0.0;
                 for n in 0..shape.controls {
                     let du = self.ric.kff[n] + self.ric.kfb[n] * self.dx[n];
                     self.du[n] = du;
-                    slope += self.grad[n] * du;
                     let dxc = self.path.f1[n] * self.dx[n] + du;
                     for ch in shape.children(n) {
                         self.dx[ch] = dxc;
                     }
                 }
+                slope = shape.mirrored_sum(n_stages, |n| self.grad[n] * self.du[n]);
             }
             if !ok || !(slope < 0.0) {
                 // Steepest descent, scaled by the control Hessian.
-                slope = 0.0;
                 for n in 0..shape.controls {
                     self.du[n] = -self.grad[n] / (shape.p[n] * a);
                     // (the control Hessian's diagonal: the metric of the shift)
-                    slope += self.grad[n] * self.du[n];
                 }
+                slope = shape.mirrored_sum(n_stages, |n| self.grad[n] * self.du[n]);
             }
             j = backtrack(j, slope, |t| {
                 for n in 0..shape.controls {
@@ -310,7 +345,7 @@ impl Riccati {
     /// `lam`) for the Hessian plus `mu D`, D the control Hessian's diagonal
     /// `p_n a` (so that unlikely nodes are not damped more than likely ones).
     /// At a pivot `Q_uu` that is not positive (or not finite): the shift that
-    /// would lift it to `p_n a`.
+    /// would lift it to `p_n a`, the largest of its stage's.
     fn solve(
         &mut self,
         problem: &Problem,
@@ -327,27 +362,39 @@ impl Riccati {
             self.vp[n] = shape.p[n];
             self.vs[n] = lam[n];
         }
-        for n in (0..shape.controls).rev() {
-            let (mut lb, mut pb, mut sb) = (0.0, 0.0, 0.0);
-            for ch in shape.children(n) {
-                lb += lam[ch];
-                pb += self.vp[ch];
-                sb += self.vs[ch];
+        for k in (0..problem.horizon).rev() {
+            // The nodes of a stage depend only on the next stage's: a failing
+            // pivot ends the recursion after its whole stage, with the
+            // largest shift the stage needs (whatever the nodes' order, so
+            // the same on the tree's mirror image).
+            let mut needed = None::<f64>;
+            for n in shape.stage_start[k]..shape.stage_start[k + 1] {
+                let lb = shape.child_sum(n, |ch| lam[ch]);
+                let pb = shape.child_sum(n, |ch| self.vp[ch]);
+                let sb = shape.child_sum(n, |ch| self.vs[ch]);
+                let p = shape.p[n];
+                let f1 = path.f1[n];
+                let r = p * a;
+                let quu = r * (1.0 + mu) + pb;
+                if !(quu > 1e-10 * (r + pb.abs())) {
+                    let shift = -pb / r;
+                    needed = Some(match needed {
+                        Some(m) if !(shift > m) => m,
+                        _ => shift,
+                    });
+                    continue;
+                }
+                let qux = pb * f1;
+                let qu = r * u[n] + sb;
+                self.kff[n] = -qu / quu;
+                self.kfb[n] = -qux / quu;
+                let hxx = p + path.f2[n] * lb;
+                self.vp[n] = hxx + pb * f1 * f1 - qux * qux / quu;
+                self.vs[n] = p * (path.x[n] - c) + f1 * sb - qux * qu / quu;
             }
-            let p = shape.p[n];
-            let f1 = path.f1[n];
-            let r = p * a;
-            let quu = r * (1.0 + mu) + pb;
-            if !(quu > 1e-10 * (r + pb.abs())) {
-                return Err(-pb / r);
+            if let Some(shift) = needed {
+                return Err(shift);
             }
-            let qux = pb * f1;
-            let qu = r * u[n] + sb;
-            self.kff[n] = -qu / quu;
-            self.kfb[n] = -qux / quu;
-            let hxx = p + path.f2[n] * lb;
-            self.vp[n] = hxx + pb * f1 * f1 - qux * qux / quu;
-            self.vs[n] = p * (path.x[n] - c) + f1 * sb - qux * qu / quu;
         }
         Ok(())
     }
@@ -369,7 +416,7 @@ fn costates(
         lam[n] = shape.p[n] * (path.x[n] - c);
     }
     for n in (0..shape.controls).rev() {
-        let lb: f64 = shape.children(n).map(|ch| lam[ch]).sum();
+        let lb = shape.child_sum(n, |ch| lam[ch]);
         grad[n] = shape.p[n] * a * u[n] + lb;
         lam[n] = shape.p[n] * (path.x[n] - c) + path.f1[n] * lb;
     }
@@ -380,22 +427,21 @@ fn costates(
 fn forward(problem: &Problem, shape: &Shape, x0: f64, u: &[f64], path: &mut Path) -> f64 {
     let cost = &problem.cost;
     path.x[0] = x0;
-    let mut j = 0.0;
     for n in 0..shape.controls {
         let x = path.x[n];
         let (f, f1, f2) = problem.plant.f0_derivs(x);
         path.f1[n] = f1;
         path.f2[n] = f2;
-        j += shape.p[n] * cost.stage(x, u[n]);
+        path.cost[n] = shape.p[n] * cost.stage(x, u[n]);
         let next = f + u[n];
         for ch in shape.children(n) {
             path.x[ch] = next + shape.w_in[ch];
         }
     }
     for n in shape.controls..shape.nodes() {
-        j += shape.p[n] * cost.terminal(path.x[n]);
+        path.cost[n] = shape.p[n] * cost.terminal(path.x[n]);
     }
-    j
+    shape.mirrored_sum(problem.horizon + 1, |n| path.cost[n])
 }
 
 impl Controller for Tree {
