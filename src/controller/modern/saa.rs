@@ -14,7 +14,9 @@
 //! gradient `a u_k + mean_j lambda^j_{k+1}`, and the Hessian is
 //! `a I + mean_j sum_{k=1..N} h^j_k s^j_k s^j_k'`, with the sensitivities
 //! `s_k = dx_k/dU` and the curvatures `h_k = 1 + f0''(x_k) lambda_{k+1}`
-//! (`h_N = 1`). A dense Cholesky solve of the N x N system; a pivot that is
+//! (`h_N = 1`), accumulated in O(N^2) per sample by a backward recursion
+//! over the products of f0' (see `derivatives`). A dense Cholesky solve of
+//! the N x N system; a pivot that is
 //! not positive is replaced by a positive one (a modified Cholesky
 //! factorisation), which keeps the step one of descent.
 
@@ -155,7 +157,6 @@ impl Saa {
             }
         }
         let mut lam = [0.0; MAX_HORIZON + 1];
-        let mut s = [0.0; MAX_HORIZON];
         for j in 0..self.samples {
             let x = &self.x[j * (n + 1)..(j + 1) * (n + 1)];
             let f1 = &self.f1[j * n..(j + 1) * n];
@@ -167,17 +168,21 @@ impl Saa {
             for i in 0..n {
                 self.grad[i] += inv * lam[i + 1];
             }
-            for k in 1..=n {
-                for si in s.iter_mut().take(k - 1) {
-                    *si *= f1[k - 1];
+            // The sample's part of the Hessian, `sum_k h_k s_k s_k'`, entry
+            // (i, l), i >= l: `s_k[i] = f0'(x_{i+1}) ... f0'(x_{k-1})` for
+            // k > i, so it is `(f0'(x_{l+1}) ... f0'(x_i)) T_i` with
+            // `T_i = sum_{k > i} h_k s_k[i]^2 = h_{i+1} + f0'(x_{i+1})^2 T_{i+1}`:
+            // O(N^2) per sample instead of O(N^3).
+            let mut t = inv; // T_{N-1} = h_N / K
+            for i in (0..n).rev() {
+                if i + 1 < n {
+                    let h = 1.0 + f2[i + 1] * lam[i + 2];
+                    t = inv * h + f1[i + 1] * f1[i + 1] * t;
                 }
-                s[k - 1] = 1.0;
-                let h = inv * if k < n { 1.0 + f2[k] * lam[k + 1] } else { 1.0 };
-                for i in 0..k {
-                    let hs = h * s[i];
-                    for l in 0..=i {
-                        self.hess[i * n + l] += hs * s[l];
-                    }
+                let mut p = t;
+                for l in (0..=i).rev() {
+                    self.hess[i * n + l] += p;
+                    p *= f1[l];
                 }
             }
         }
@@ -329,5 +334,66 @@ impl Controller for Saa {
 
     fn fallbacks(&self) -> Fallbacks {
         init_fallbacks(&self.init, self.stats.fallbacks)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::problem::Plant;
+
+    /// The gradient and the Hessian's lower triangle at `u`.
+    fn derivatives_at(s: &mut Saa, x0: f64, u: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let n = s.problem.horizon;
+        s.u_trial[..n].copy_from_slice(u);
+        s.forward_trial(x0);
+        s.swap_trial();
+        s.derivatives();
+        (s.grad[..n].to_vec(), s.hess[..n * n].to_vec())
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences() {
+        for (plant, sigma, x0) in [
+            (Plant::sine(), 0.2, -0.7),
+            (Plant::shifted_sine(), 3.0, 4.0),
+        ] {
+            let problem = Problem::thesis(plant, sigma).unwrap();
+            let options = ControllerOptions {
+                saa_samples: 7,
+                ..Default::default()
+            };
+            let mut s = Saa::new(&problem, &options);
+            let n = problem.horizon;
+            let u: Vec<f64> = (0..n).map(|k| 0.3 - 0.17 * k as f64).collect();
+            let (g, h) = derivatives_at(&mut s, x0, &u);
+            let eps = 1e-5;
+            for i in 0..n {
+                let (mut up, mut um) = (u.clone(), u.clone());
+                up[i] += eps;
+                um[i] -= eps;
+                let objective = |s: &mut Saa, v: &[f64]| {
+                    s.u_trial[..n].copy_from_slice(v);
+                    s.forward_trial(x0)
+                };
+                let fd = (objective(&mut s, &up) - objective(&mut s, &um)) / (2.0 * eps);
+                assert!(
+                    (fd - g[i]).abs() <= 1e-6 * g[i].abs().max(1.0),
+                    "gradient {i}: {} vs finite differences {fd}",
+                    g[i]
+                );
+                let (gp, _) = derivatives_at(&mut s, x0, &up);
+                let (gm, _) = derivatives_at(&mut s, x0, &um);
+                for l in 0..=i {
+                    // Column i of the Hessian, row l <= i: entry (i, l) of the triangle.
+                    let fd = (gp[l] - gm[l]) / (2.0 * eps);
+                    let e = h[i * n + l];
+                    assert!(
+                        (fd - e).abs() <= 1e-6 * e.abs().max(1.0),
+                        "Hessian ({i}, {l}): {e} vs finite differences {fd}"
+                    );
+                }
+            }
+        }
     }
 }
