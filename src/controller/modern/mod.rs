@@ -270,14 +270,44 @@ fn relax_shift(mu: f64) -> f64 {
 /// `slope`: `trial(t)` evaluates the objective at the step `t` (writing the
 /// trial point where its caller keeps it) for `t = 1, 1/2, ...`, at most
 /// [`MAX_BACKTRACK`] times; the first accepted objective, or `None`.
-fn backtrack(j0: f64, slope: f64, mut trial: impl FnMut(f64) -> f64) -> Option<f64> {
+fn backtrack(j0: f64, slope: f64, trial: impl FnMut(f64) -> f64) -> Option<f64> {
+    line_search(j0, slope, trial, |t, _| 0.5 * t)
+}
+
+/// [`backtrack`], but after a rejected step `t` with objective `j` the next
+/// is the minimiser of the parabola through `j0`, `slope` and `j`, kept
+/// within `[t/10, t/2]` (halving where `j` is not finite). `saa` uses it: its
+/// modified-Cholesky steps are often far too long where a pivot was modified,
+/// and on shifted-sine/3 this takes 86 objective evaluations over the 11 grid
+/// points instead of 132, reaching the same minima; on tree's and moments'
+/// Levenberg-shifted steps it saved nothing (tree on sine/0.2: 206 iterations
+/// instead of 158).
+fn backtrack_interpolating(j0: f64, slope: f64, trial: impl FnMut(f64) -> f64) -> Option<f64> {
+    line_search(j0, slope, trial, |t, j| {
+        let q = -slope * t * t / (2.0 * (j - j0 - slope * t));
+        if q.is_finite() {
+            q.clamp(0.1 * t, 0.5 * t)
+        } else {
+            0.5 * t
+        }
+    })
+}
+
+/// The loop of both line searches: `next(t, j)` is the step after `t` was
+/// rejected with objective `j`.
+fn line_search(
+    j0: f64,
+    slope: f64,
+    mut trial: impl FnMut(f64) -> f64,
+    next: impl Fn(f64, f64) -> f64,
+) -> Option<f64> {
     let mut t = 1.0;
     for _ in 0..MAX_BACKTRACK {
         let j = trial(t);
         if armijo(j0, j, t, slope) {
             return Some(j);
         }
-        t *= 0.5;
+        t = next(t, j);
     }
     None
 }

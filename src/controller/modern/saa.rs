@@ -28,7 +28,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::{backtrack, cholesky, cholesky_solve, init_fallbacks, max_abs};
+use super::{backtrack_interpolating, cholesky, cholesky_solve, init_fallbacks, max_abs};
 use super::{ControllerOptions, NewtonStats, MAX_NEWTON, TOL};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::{Problem, MAX_HORIZON};
@@ -230,7 +230,7 @@ impl Saa {
                 }
                 slope = (0..n).map(|i| self.grad[i] * self.du[i]).sum();
             }
-            j = backtrack(j, slope, |t| {
+            j = backtrack_interpolating(j, slope, |t| {
                 for i in 0..n {
                     self.u_trial[i] = self.u[i] + t * self.du[i];
                 }
