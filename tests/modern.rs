@@ -325,3 +325,41 @@ fn tree_is_exactly_mirror_symmetric_on_an_odd_plant() {
         }
     }
 }
+
+/// The same for `saa` (its antithetic pairs are summed as pairs; an odd
+/// sample count's last, noise-free sample is its own mirror image) and
+/// `moments` (the two outer sigma points are summed first).
+#[test]
+fn saa_and_moments_are_exactly_mirror_symmetric_on_an_odd_plant() {
+    let problem = Problem::thesis(Plant::sine(), 0.3).unwrap();
+    type Mirrored = (String, Box<dyn Controller>, Box<dyn Controller>);
+    let mut cases: Vec<Mirrored> = Vec::new();
+    for k in [32, 7, 1] {
+        let o = ControllerOptions {
+            saa_samples: k,
+            ..Default::default()
+        };
+        cases.push((
+            format!("saa K={k}"),
+            Box::new(Saa::new(&problem, &o)),
+            Box::new(Saa::new(&problem, &o)),
+        ));
+    }
+    cases.push((
+        "moments".into(),
+        Box::new(Moments::new(&problem, &Default::default())),
+        Box::new(Moments::new(&problem, &Default::default())),
+    ));
+    for (name, mut left, mut right) in cases {
+        for x in [0.2, 0.4, 0.6, 0.8, 1.0, 1.7] {
+            let (dl, dr) = (left.decide(-x), right.decide(x));
+            assert_eq!(dl.u.to_bits(), (-dr.u).to_bits(), "{name} x=+-{x}");
+            assert_eq!(dl.value, dr.value, "{name} x=+-{x}");
+            let (sl, sr) = (left.solution().unwrap(), right.solution().unwrap());
+            for k in 0..sl.len() {
+                assert_eq!(sl[k].to_bits(), (-sr[k]).to_bits(), "{name} x=+-{x}: u_{k}");
+            }
+        }
+        assert_eq!(left.fallbacks(), right.fallbacks(), "{name}");
+    }
+}

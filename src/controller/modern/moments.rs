@@ -105,28 +105,37 @@ fn moment_step(problem: &Problem, m: f64, v: f64, k: usize, path: &mut Path) -> 
         d1[i] = b;
         d2[i] = c;
     }
-    let mean = W[0] * f[0] + W[1] * f[1] + W[2] * f[2];
-    let mut var = 0.0;
-    let mut gm = [0.0; 2];
-    let mut hm = [0.0; 3];
-    let mut gv = [0.0; 2];
-    let mut hv = [0.0; 3];
+    // The two outer points are added first: on an odd plant with c = 0 the
+    // problem at -m has them swapped and negated, so the sums are the same
+    // bits (negated where odd) and Newton reaches the same minimum.
+    let sum3 = |t: [f64; 3]| t[0] + (t[1] + t[2]);
+    let mean = sum3([W[0] * f[0], W[1] * f[1], W[2] * f[2]]);
+    let mut var = [0.0; 3];
+    let mut gm = [[0.0; 2]; 3];
+    let mut hm = [[0.0; 3]; 3];
+    let mut gv = [[0.0; 2]; 3];
+    let mut hv = [[0.0; 3]; 3];
     for i in 0..3 {
         // Gradient and Hessian of f0(y_i(m, v)).
         let g = [d1[i], d1[i] * yv[i]];
         let h = [d2[i], d2[i] * yv[i], d2[i] * yv[i] * yv[i] + d1[i] * yvv[i]];
         let e = f[i] - mean;
-        var += W[i] * e * e;
+        var[i] = W[i] * e * e;
         for t in 0..2 {
-            gm[t] += W[i] * g[t];
-            gv[t] += 2.0 * W[i] * e * g[t];
+            gm[i][t] = W[i] * g[t];
+            gv[i][t] = 2.0 * W[i] * e * g[t];
         }
         let gg = [g[0] * g[0], g[0] * g[1], g[1] * g[1]];
         for t in 0..3 {
-            hm[t] += W[i] * h[t];
-            hv[t] += 2.0 * W[i] * (gg[t] + e * h[t]);
+            hm[i][t] = W[i] * h[t];
+            hv[i][t] = 2.0 * W[i] * (gg[t] + e * h[t]);
         }
     }
+    let var = sum3(var);
+    let gm: [f64; 2] = std::array::from_fn(|t| sum3([gm[0][t], gm[1][t], gm[2][t]]));
+    let gv: [f64; 2] = std::array::from_fn(|t| sum3([gv[0][t], gv[1][t], gv[2][t]]));
+    let hm: [f64; 3] = std::array::from_fn(|t| sum3([hm[0][t], hm[1][t], hm[2][t]]));
+    let mut hv: [f64; 3] = std::array::from_fn(|t| sum3([hv[0][t], hv[1][t], hv[2][t]]));
     // The variance's Hessian: sum 2 w (g g' + e h) - 2 dmean dmean'.
     hv[0] -= 2.0 * gm[0] * gm[0];
     hv[1] -= 2.0 * gm[0] * gm[1];

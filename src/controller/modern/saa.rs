@@ -148,7 +148,6 @@ impl Saa {
     fn derivatives(&mut self) {
         let n = self.problem.horizon;
         let a = self.problem.cost.a;
-        let c = self.problem.cost.c;
         let inv = 1.0 / self.samples as f64;
         for i in 0..n {
             self.grad[i] = a * self.u[i];
@@ -156,34 +155,60 @@ impl Saa {
                 self.hess[i * n + l] = if i == l { a } else { 0.0 };
             }
         }
-        let mut lam = [0.0; MAX_HORIZON + 1];
-        for j in 0..self.samples {
-            let x = &self.x[j * (n + 1)..(j + 1) * (n + 1)];
-            let f1 = &self.f1[j * n..(j + 1) * n];
-            let f2 = &self.f2[j * n..(j + 1) * n];
-            lam[n] = x[n] - c;
-            for k in (1..n).rev() {
-                lam[k] = x[k] - c + f1[k] * lam[k + 1];
+        // The antithetic pairs (samples 2i, 2i + 1) are added as pairs: on an
+        // odd plant with c = 0 the problem at -x has the pair's paths swapped
+        // and negated, so its sums are the same bits (negated where odd).
+        let (mut ga, mut ha) = ([0.0; MAX_HORIZON], [0.0; MAX_HORIZON * MAX_HORIZON]);
+        let (mut gb, mut hb) = ([0.0; MAX_HORIZON], [0.0; MAX_HORIZON * MAX_HORIZON]);
+        let mut j = 0;
+        while j < self.samples {
+            self.sample_terms(j, inv, &mut ga, &mut ha);
+            let paired = j + 1 < self.samples;
+            if paired {
+                self.sample_terms(j + 1, inv, &mut gb, &mut hb);
             }
             for i in 0..n {
-                self.grad[i] += inv * lam[i + 1];
+                self.grad[i] += if paired { ga[i] + gb[i] } else { ga[i] };
+                for l in 0..=i {
+                    let e = i * n + l;
+                    self.hess[e] += if paired { ha[e] + hb[e] } else { ha[e] };
+                }
             }
-            // The sample's part of the Hessian, `sum_k h_k s_k s_k'`, entry
-            // (i, l), i >= l: `s_k[i] = f0'(x_{i+1}) ... f0'(x_{k-1})` for
-            // k > i, so it is `(f0'(x_{l+1}) ... f0'(x_i)) T_i` with
-            // `T_i = sum_{k > i} h_k s_k[i]^2 = h_{i+1} + f0'(x_{i+1})^2 T_{i+1}`:
-            // O(N^2) per sample instead of O(N^3).
-            let mut t = inv; // T_{N-1} = h_N / K
-            for i in (0..n).rev() {
-                if i + 1 < n {
-                    let h = 1.0 + f2[i + 1] * lam[i + 2];
-                    t = inv * h + f1[i + 1] * f1[i + 1] * t;
-                }
-                let mut p = t;
-                for l in (0..=i).rev() {
-                    self.hess[i * n + l] += p;
-                    p *= f1[l];
-                }
+            j += 2;
+        }
+    }
+
+    /// Sample `j`'s part of the gradient and of the Hessian's lower triangle
+    /// (`g`, `h`), both divided by K (`inv`).
+    fn sample_terms(&self, j: usize, inv: f64, g: &mut [f64], h: &mut [f64]) {
+        let n = self.problem.horizon;
+        let c = self.problem.cost.c;
+        let x = &self.x[j * (n + 1)..(j + 1) * (n + 1)];
+        let f1 = &self.f1[j * n..(j + 1) * n];
+        let f2 = &self.f2[j * n..(j + 1) * n];
+        let mut lam = [0.0; MAX_HORIZON + 1];
+        lam[n] = x[n] - c;
+        for k in (1..n).rev() {
+            lam[k] = x[k] - c + f1[k] * lam[k + 1];
+        }
+        for i in 0..n {
+            g[i] = inv * lam[i + 1];
+        }
+        // Entry (i, l), i >= l, of `sum_k h_k s_k s_k'`: `s_k[i] =
+        // f0'(x_{i+1}) ... f0'(x_{k-1})` for k > i, so it is
+        // `(f0'(x_{l+1}) ... f0'(x_i)) T_i` with `T_i = sum_{k > i} h_k
+        // s_k[i]^2 = h_{i+1} + f0'(x_{i+1})^2 T_{i+1}`: O(N^2) per sample
+        // instead of O(N^3).
+        let mut t = inv; // T_{N-1} = h_N / K
+        for i in (0..n).rev() {
+            if i + 1 < n {
+                let hk = 1.0 + f2[i + 1] * lam[i + 2];
+                t = inv * hk + f1[i + 1] * f1[i + 1] * t;
+            }
+            let mut p = t;
+            for l in (0..=i).rev() {
+                h[i * n + l] = p;
+                p *= f1[l];
             }
         }
     }
@@ -269,6 +294,7 @@ fn forward(
     let d0 = problem.plant.f0_derivs(x0);
     let g0 = cost.stage(x0, u[0]);
     let mut total = 0.0;
+    let mut pair_first = 0.0;
     for j in 0..samples {
         let xs = &mut x[j * (n + 1)..(j + 1) * (n + 1)];
         let (f1s, f2s) = (&mut f1[j * n..(j + 1) * n], &mut f2[j * n..(j + 1) * n]);
@@ -287,7 +313,15 @@ fn forward(
             xk = f + u[k] + ws[k];
         }
         xs[n] = xk;
-        total += jj + cost.terminal(xk);
+        // An antithetic pair's costs are added as a pair (see `derivatives`).
+        let sample = jj + cost.terminal(xk);
+        if j % 2 == 0 && j + 1 < samples {
+            pair_first = sample;
+        } else if j % 2 == 1 {
+            total += pair_first + sample;
+        } else {
+            total += sample;
+        }
     }
     total / samples as f64
 }
