@@ -377,11 +377,10 @@ impl Riccati {
                 let r = p * a;
                 let quu = r * (1.0 + mu) + pb;
                 if !(quu > 1e-10 * (r + pb.abs())) {
+                    // (f64::max ignores a NaN from either side: the same
+                    // whatever the order)
                     let shift = -pb / r;
-                    needed = Some(match needed {
-                        Some(m) if !(shift > m) => m,
-                        _ => shift,
-                    });
+                    needed = Some(needed.map_or(shift, |m| m.max(shift)));
                     continue;
                 }
                 let qux = pb * f1;
