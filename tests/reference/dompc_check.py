@@ -177,15 +177,14 @@ def run(binary):
     rows, failures = [], []
     for plant, sigma in CASES:
         for r in ROBUST:
-            first = mpclab_tree(binary, plant, sigma, r, grid(plant)[0])
+            xs = grid(plant)
+            answers = [mpclab_tree(binary, plant, sigma, r, x) for x in xs]
+            first = answers[0]
             solver = DoMpcTree(plant, float(sigma), r, first["a"], first["c"], first["horizon"])
-            times = []
-            for x in grid(plant):
-                ours = mpclab_tree(binary, plant, sigma, r, x)
+            for x, ours in zip(xs, answers):
                 x0 = float(x)
                 u_w, j_ours_dompc, j_w, _, st_w = solver.solve(x0, ours["solution"])
                 u_d, _, j_d, dt, st_d = solver.solve(x0)
-                times.append(dt)
                 row = {
                     "plant": plant, "sigma": sigma, "robust_horizon": r, "x": x,
                     "mpclab_u": ours["u"], "mpclab_objective": ours["value"],
@@ -206,7 +205,6 @@ def run(binary):
                         and abs(j_w - jo) <= 1e-9 * max(abs(jo), 1.0)):
                     failures.append(f"{ctx}: IPOPT from mpclab's solution went to u {u_w!r} "
                                     f"(J {j_w!r}, {st_w}); mpclab u {ours['u']!r} (J {jo!r})")
-            rows[-1]["median_seconds_case"] = statistics.median(times)
     return rows, failures
 
 
