@@ -361,7 +361,7 @@ impl Plant {
             Drift::ShiftedSine => {
                 std::f64::consts::SQRT_2 * (x + std::f64::consts::FRAC_PI_4).sin() + 0.5 * x - 1.0
             }
-            Drift::Expr(e) => e.eval(x),
+            Drift::Expr(e) => expr_value(e, x),
         }
     }
 
@@ -378,7 +378,7 @@ impl Plant {
                 let r = std::f64::consts::SQRT_2;
                 (r * s + 0.5 * x - 1.0, r * c + 0.5, -r * s)
             }
-            Drift::Expr(e) => e.eval_derivs(x),
+            Drift::Expr(e) => expr_derivs(e, x),
         }
     }
 
@@ -490,6 +490,20 @@ impl serde::Serialize for Plant {
     fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
         s.serialize_str(self.name())
     }
+}
+
+/// The expression branch of [`Plant::f0`] out of line, so that the built-in
+/// plants' few instructions inline into the controllers' loops (the
+/// interpreter's loop would keep `f0` from inlining anywhere).
+#[inline(never)]
+fn expr_value(e: &Expr, x: f64) -> f64 {
+    e.eval(x)
+}
+
+/// The expression branch of [`Plant::f0_derivs`] out of line, likewise.
+#[inline(never)]
+fn expr_derivs(e: &Expr, x: f64) -> (f64, f64, f64) {
+    e.eval_derivs(x)
 }
 
 #[cfg(test)]
