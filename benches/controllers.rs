@@ -26,7 +26,7 @@ fn step_group(
     kinds: &[ControllerKind],
     scheme: Continuation,
 ) {
-    let grid = problem.plant.x0_grid();
+    let grid = problem.plant.x0_values();
     let mut group = c.benchmark_group(name);
     group.warm_up_time(Duration::from_millis(500));
     group.measurement_time(Duration::from_secs(3));
@@ -42,7 +42,7 @@ fn step_group(
         group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
             b.iter(|| {
                 i = (i + 1) % grid.len();
-                black_box(ctrl.decide(black_box(grid[i])))
+                black_box(ctrl.decide(&[black_box(grid[i])]))
             })
         });
     }
@@ -105,7 +105,7 @@ fn static_table(c: &mut Criterion) {
         b.iter(|| black_box(StaticTable::build(black_box(&problem))))
     });
     let table = StaticTable::build(&problem);
-    let grid = Plant::sine().x0_grid();
+    let grid = Plant::sine().x0_values();
     let mut i = 0;
     group.bench_function("lookup/sine/0.2", |b| {
         b.iter(|| {

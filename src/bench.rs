@@ -36,8 +36,9 @@ pub fn run_case(
         TIMING_REPEATS,
     );
     let mut report = Report::new(config, &result, &timing, states.len());
-    if config.controllers.contains(&ControllerKind::Opt) {
-        report.opt_accuracy = Some(OptAccuracy::check(&config.problem, &config.x0)?);
+    if config.controllers.contains(&ControllerKind::Opt) && config.problem.is_thesis_form() {
+        let xs: Vec<f64> = config.x0.iter().map(|x| x.first()).collect();
+        report.opt_accuracy = Some(OptAccuracy::check(&config.problem, &xs)?);
     }
     Ok((report, result))
 }
@@ -256,7 +257,7 @@ fn case_table_header(s: &mut String, first: &[&str], cases: &[CaseOutcome]) {
         let _ = write!(s, " {col} |");
     }
     for c in cases {
-        let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.sigma);
+        let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.sigma());
     }
     s.push_str("\n|");
     for _ in 0..first.len() + cases.len() {
@@ -343,7 +344,7 @@ fn findings_section(s: &mut String, cases: &[CaseOutcome]) {
     for f in thesis_findings() {
         let Some(case) = cases
             .iter()
-            .find(|c| c.problem.plant == f.plant && c.problem.sigma == f.sigma)
+            .find(|c| c.problem.plant == f.plant && c.problem.sigma() == f.sigma)
         else {
             continue;
         };
@@ -477,7 +478,9 @@ fn modern_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind
                 (r.fallbacks > 0).then(|| {
                     format!(
                         "{k} at {}/{}: {} fallbacks to init",
-                        c.problem.plant, c.problem.sigma, r.fallbacks
+                        c.problem.plant,
+                        c.problem.sigma(),
+                        r.fallbacks
                     )
                 })
             })
@@ -498,7 +501,7 @@ fn modern_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind
 fn cost_section(s: &mut String, cases: &[CaseOutcome]) {
     let _ = writeln!(s, "\n## Mean closed-loop cost per x0\n");
     for c in cases {
-        let _ = writeln!(s, "### {}/{}\n", c.problem.plant, c.problem.sigma);
+        let _ = writeln!(s, "### {}/{}\n", c.problem.plant, c.problem.sigma());
         let _ = write!(s, "| x0 |");
         for r in &c.report.controllers {
             let _ = write!(s, " {} |", r.name);

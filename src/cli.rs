@@ -2,14 +2,14 @@
 //! before any work starts; errors carry the exit code `main` uses.
 
 use clap::{Args, Parser, Subcommand};
-use serde::Serialize;
 
 use mpclab::controller::{ControllerKind, ControllerOptions};
-use mpclab::problem::{Cost, Plant, Problem};
+use mpclab::problem::{Cost, Noise, Plant, Problem, MAX_HORIZON, MAX_HORIZON_ND};
 use mpclab::report::{self, Report};
 use mpclab::reproduce::{Progress, ReproduceOptions};
 use mpclab::sim::montecarlo::{McConfig, McOptions, McResult};
 use mpclab::sink::{NullSink, Sink};
+use mpclab::vector::{parse_states, parse_vector, State};
 use mpclab::Error;
 
 /// Stochastic model predictive control, side by side on the same noise.
@@ -34,9 +34,10 @@ pub struct TuiArgs {
     pub problem: ProblemArgs,
     #[command(flatten)]
     pub methods: MethodArgs,
-    /// Initial state of every episode [default: the plant's first initial state].
-    #[arg(long, allow_negative_numbers = true)]
-    pub x0: Option<f64>,
+    /// Initial state of every episode: a number, or n comma-separated
+    /// numbers for a plant of n states [default: the plant's first initial state].
+    #[arg(long, allow_hyphen_values = true)]
+    pub x0: Option<String>,
     /// Seed of the common random numbers.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -59,10 +60,22 @@ impl TuiArgs {
         // Every controller may be switched on in the dashboard; opt's wider
         // grid is not required (a failed opt shows as a failed row).
         mpclab::controller::check_plant(&problem)?;
-        let x0 = self.x0.unwrap_or(problem.plant.x0_grid()[0]);
-        if !x0.is_finite() {
-            return Err(Error::invalid("x0", format!("{x0} (must be finite)")));
-        }
+        let x0 = match &self.x0 {
+            Some(t) => parse_vector("x0", t, problem.states(), false)?,
+            None => problem.plant.x0_grid()[0],
+        };
+        let controllers = parse_controllers(&self.controllers)?;
+        // The default selection is the thesis' one; on another plant it is
+        // the controllers that run there.
+        let controllers = if self.controllers == DASHBOARD_CONTROLLERS {
+            controllers
+                .into_iter()
+                .filter(|k| k.supports(&problem).is_ok())
+                .collect()
+        } else {
+            mpclab::controller::check_supported(&problem, &controllers)?;
+            controllers
+        };
         if self.steps == 0 || self.steps > 10_000 {
             return Err(Error::invalid(
                 "steps",
@@ -75,7 +88,7 @@ impl TuiArgs {
             problem,
             x0,
             seed: self.seed,
-            controllers: parse_controllers(&self.controllers)?,
+            controllers,
             steps: self.steps,
         })
     }
@@ -235,6 +248,20 @@ impl SweepArgs {
             plants.push(Plant::resolve(name)?);
         }
         let list = |what, l: &Option<String>| l.as_deref().map(|l| parse_list(what, l)).transpose();
+        let x0 = match &self.x0 {
+            Some(l) => {
+                let n = plants[0].states();
+                if plants.iter().any(|p| p.states() != n) {
+                    return Err(Error::invalid(
+                        "x0",
+                        "the plants of this sweep differ in their number of states: \
+                         leave out --x0 (each plant's own initial states) or sweep them apart",
+                    ));
+                }
+                Some(parse_states("x0", l, n)?)
+            }
+            None => None,
+        };
         Ok(mpclab::sweep::SweepSpec {
             plants,
             sigmas: list("sigma", &self.sigma)?,
@@ -243,10 +270,7 @@ impl SweepArgs {
             horizons: self.horizon.as_deref().map(parse_horizons).transpose()?,
             controllers: parse_controllers(&self.controllers)?,
             runs: self.runs,
-            x0: match &self.x0 {
-                Some(l) => Some(parse_floats("x0", l)?),
-                None => None,
-            },
+            x0,
             steps: self.steps,
             seed: self.seed,
             threads: self.threads,
@@ -369,16 +393,29 @@ pub struct ProblemArgs {
         allow_hyphen_values = true
     )]
     pub f0: Option<String>,
-    /// Noise standard deviation sigma > 0 [default: the plant's first noise level].
-    #[arg(long, allow_negative_numbers = true)]
-    pub sigma: Option<f64>,
+    /// Noise standard deviation sigma > 0; for a plant of n states one
+    /// number for every state or n comma-separated ones, one per state
+    /// [default: the plant's first noise level].
+    #[arg(long, allow_hyphen_values = true)]
+    pub sigma: Option<String>,
+    /// A full noise covariance instead of --sigma: n x n numbers, row by row,
+    /// comma-separated (symmetric, positive definite).
+    #[arg(
+        long,
+        value_name = "LIST",
+        conflicts_with = "sigma",
+        allow_hyphen_values = true
+    )]
+    pub noise_cov: Option<String>,
     /// Control weight a > 0 of the stage cost 1/2((x-c)^2 + a u^2) [default: the plant's, else 2].
+    /// Plants of the thesis' form only (others have Q, R, P in their file).
     #[arg(long, allow_negative_numbers = true)]
     pub a: Option<f64>,
-    /// Target state c [default: the plant's, else 0].
+    /// Target state c [default: the plant's, else 0]. Plants of the thesis' form only.
     #[arg(long, allow_negative_numbers = true)]
     pub c: Option<f64>,
-    /// MPC horizon N (1..=12) [default: the plant's, else 5].
+    /// MPC horizon N (1..=12; 1..=50 for a plant in several dimensions)
+    /// [default: the plant's, else 5].
     #[arg(long)]
     pub horizon: Option<usize>,
 }
@@ -388,7 +425,19 @@ impl ProblemArgs {
     /// states, from `--x0` where the command has a list).
     pub fn plant(&self, x0: Option<Vec<f64>>) -> Result<Plant, Error> {
         match (&self.f0, &self.plant) {
-            (Some(f0), _) => Plant::inline(f0, self.sigma, x0),
+            (Some(f0), _) => {
+                let sigma = match &self.sigma {
+                    Some(t) => Some(parse_vector::<1>("sigma", t, 1, false)?.first()),
+                    None => None,
+                };
+                if self.noise_cov.is_some() {
+                    return Err(Error::invalid(
+                        "noise-cov",
+                        "--f0 is a plant of one state: give its noise with --sigma",
+                    ));
+                }
+                Plant::inline(f0, sigma, x0)
+            }
             (None, Some(name)) => Plant::resolve(name),
             (None, None) => Ok(Plant::sine()),
         }
@@ -400,16 +449,67 @@ impl ProblemArgs {
     pub fn problem(&self, x0: Option<Vec<f64>>) -> Result<Problem, Error> {
         let plant = self.plant(x0)?;
         let d = plant.defaults();
-        let defaults = Cost::default();
-        let sigma = self.sigma.unwrap_or_else(|| plant.default_sigma());
+        let n = plant.states();
+        let noise = match (&self.sigma, &self.noise_cov) {
+            (Some(t), _) => Noise::from_std(&parse_vector::<8>("sigma", t, n, true)?)?,
+            (None, Some(t)) => {
+                let values = mpclab::vector::parse_states("noise-cov", t, n * n)?;
+                if values.len() != 1 {
+                    return Err(Error::invalid(
+                        "noise-cov",
+                        format!(
+                            "{} numbers, expected {} ({n} x {n})",
+                            values.len() * n * n,
+                            n * n
+                        ),
+                    ));
+                }
+                let flat: Vec<f64> = values[0].iter().copied().collect();
+                Noise::from_cov(&flat, n)?
+            }
+            (None, None) => plant.default_noise(),
+        };
+        if !plant.is_scalar_affine() {
+            if let Some((flag, _)) = [("a", self.a), ("c", self.c)]
+                .iter()
+                .find(|(_, v)| v.is_some())
+            {
+                return Err(Error::invalid(
+                    flag,
+                    format!(
+                        "--a and --c are the thesis' cost 1/2((x - c)^2 + a u^2); plant '{}' has \
+                         {n} states and its own cost (Q, R, P, x_ref, u_ref in its file)",
+                        plant.name()
+                    ),
+                ));
+            }
+            let max = MAX_HORIZON_ND;
+            let horizon = self.horizon.or(d.horizon).unwrap_or(5);
+            if horizon == 0 || horizon > max {
+                return Err(Error::invalid(
+                    "horizon",
+                    format!("{horizon} (must be between 1 and {max})"),
+                ));
+            }
+            let cost = plant.default_cost();
+            return Problem::with_noise(plant, noise, horizon, cost);
+        }
+        let defaults = plant.default_cost();
+        let horizon = self.horizon.or(d.horizon).unwrap_or(5);
+        if horizon > MAX_HORIZON {
+            return Err(Error::invalid(
+                "horizon",
+                format!("{horizon} (must be between 1 and {MAX_HORIZON})"),
+            ));
+        }
         Problem::new(
             plant,
-            sigma,
-            self.horizon.or(d.horizon).unwrap_or(5),
-            Cost {
-                a: self.a.or(d.a).unwrap_or(defaults.a),
-                c: self.c.or(d.c).unwrap_or(defaults.c),
-            },
+            noise.sigma(),
+            horizon,
+            Cost::scalar(
+                self.a.unwrap_or(defaults.a()),
+                self.c.unwrap_or(defaults.c()),
+            ),
         )
     }
 }
@@ -463,9 +563,10 @@ pub struct ControlArgs {
     /// tree, saa, moments, opt.
     #[arg(long, default_value = "init")]
     pub controller: String,
-    /// The measured state x.
-    #[arg(long, allow_negative_numbers = true)]
-    pub x: f64,
+    /// The measured state x: a number, or n comma-separated numbers for a
+    /// plant of n states (e.g. --x 0.3,0.01).
+    #[arg(long, allow_hyphen_values = true)]
+    pub x: String,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -477,7 +578,9 @@ pub struct BenchArgs {
     pub problem: ProblemArgs,
     #[command(flatten)]
     pub methods: MethodArgs,
-    /// Initial states, comma-separated (e.g. --x0=-1,0,1) [default: the plant's initial states].
+    /// Initial states, comma-separated (e.g. --x0=-1,0,1); for a plant of n
+    /// states bracketed vectors (--x0 '[0.3,0.01],[0.5,0.05]') or n numbers
+    /// per state [default: the plant's initial states].
     #[arg(long, allow_hyphen_values = true)]
     pub x0: Option<String>,
     /// Monte-Carlo runs per initial state (M >= 2).
@@ -519,12 +622,16 @@ pub struct BenchArgs {
 impl BenchArgs {
     /// The validated Monte-Carlo configuration.
     pub fn config(&self) -> Result<McConfig, Error> {
-        let listed = match &self.x0 {
-            Some(list) => Some(parse_floats("x0", list)?),
-            None => None,
+        // The inline plant (--f0) takes its initial states from --x0.
+        let inline_x0 = match (&self.x0, &self.problem.f0) {
+            (Some(list), Some(_)) => Some(parse_floats("x0", list)?),
+            _ => None,
         };
-        let problem = self.problem.problem(listed.clone())?;
-        let x0 = listed.unwrap_or_else(|| problem.plant.x0_grid());
+        let problem = self.problem.problem(inline_x0)?;
+        let x0: Vec<State> = match &self.x0 {
+            Some(list) => parse_states("x0", list, problem.states())?,
+            None => problem.plant.x0_grid(),
+        };
         McConfig::new(
             problem,
             x0,
@@ -590,7 +697,11 @@ impl CaseBar {
         ) {
             bar.set_style(style.progress_chars("=> "));
         }
-        bar.set_prefix(format!("{}/{}", config.problem.plant, config.problem.sigma));
+        bar.set_prefix(format!(
+            "{}/{}",
+            config.problem.plant,
+            config.problem.sigma()
+        ));
         CaseBar(Some(bar))
     }
 
@@ -749,113 +860,17 @@ pub fn bench(args: &BenchArgs) -> Result<(), Error> {
     Ok(())
 }
 
-/// The answer of `mpclab control`.
-#[derive(Debug, Serialize)]
-struct ControlReport {
-    plant: Plant,
-    plant_f0: String,
-    sigma: f64,
-    a: f64,
-    c: f64,
-    horizon: usize,
-    controller: &'static str,
-    x: f64,
-    u: f64,
-    u_sequence: Option<Vec<f64>>,
-    /// tree: one control per node in stage order; saa, moments: their
-    /// open-loop sequence.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    solution: Option<Vec<f64>>,
-    value: Option<f64>,
-    fallbacks: u64,
-    halved_steps: u64,
-}
-
-/// What `control` prints a controller's own solution as.
-fn solution_label(kind: ControllerKind) -> &'static str {
-    match kind {
-        ControllerKind::Tree => "controls per tree node (stage order)",
-        _ => "own U",
-    }
-}
-
 /// `mpclab control`.
 pub fn control(args: &ControlArgs) -> Result<(), Error> {
     let problem = args.problem.problem(None)?;
     let kind = ControllerKind::from_name(&args.controller)?;
     let options = args.methods.options()?;
-    mpclab::controller::check_controllers(&problem, &[kind])?;
-    if !args.x.is_finite() {
-        return Err(Error::invalid("x", format!("{} (must be finite)", args.x)));
-    }
-    let mut ctrl = kind.build_with(&problem, &options);
-    let d = ctrl.decide(args.x);
-    let fb = ctrl.fallbacks();
-    let f0 = problem.plant.f0(args.x);
-    if !(d.u.is_finite() && f0.is_finite()) {
-        return Err(Error::non_finite(
-            &problem,
-            kind.name(),
-            format!("f0(x) = {f0}, control u = {}", d.u),
-            args.x,
-        ));
-    }
-    let d = mpclab::Decision {
-        value: d.value.filter(|v| v.is_finite()),
-        ..d
-    };
-    let report = ControlReport {
-        plant_f0: problem.plant.f0_source().to_string(),
-        plant: problem.plant.clone(),
-        sigma: problem.sigma,
-        a: problem.cost.a,
-        c: problem.cost.c,
-        horizon: problem.horizon,
-        controller: kind.name(),
-        x: args.x,
-        u: d.u,
-        u_sequence: ctrl.plan().map(<[f64]>::to_vec),
-        solution: ctrl.solution().map(<[f64]>::to_vec),
-        value: d.value,
-        fallbacks: fb.total(),
-        halved_steps: fb.halved_steps,
-    };
+    let x: State = parse_vector("x", &args.x, problem.states(), false)?;
+    let report = mpclab::control::control(&problem, kind, &options, &x)?;
     if args.json {
-        let text = serde_json::to_string(&report)
-            .map_err(|e| Error::Numerical(format!("cannot encode the report: {e}")))?;
-        println!("{text}");
+        println!("{}", report.to_json()?);
     } else {
-        println!(
-            "{} on {} (sigma {}, N {}, a {}, c {}) at x = {}",
-            report.controller,
-            report.plant,
-            report.sigma,
-            report.horizon,
-            report.a,
-            report.c,
-            report.x
-        );
-        println!("  u       = {:.12}", report.u);
-        if let Some(v) = report.value {
-            let what = if kind == ControllerKind::Init {
-                "approximate value (4.6)"
-            } else {
-                "value estimate"
-            };
-            println!("  {what} = {v:.12}");
-        }
-        if let Some(seq) = &report.u_sequence {
-            let s: Vec<String> = seq.iter().map(|u| format!("{u:.9}")).collect();
-            println!("  init U  = [{}]", s.join(", "));
-        }
-        if let Some(sol) = &report.solution {
-            let s: Vec<String> = sol.iter().map(|u| format!("{u:.9}")).collect();
-            println!("  {} = [{}]", solution_label(kind), s.join(", "));
-        }
-        println!(
-            "  fallbacks = {} (halved continuation steps: {})",
-            report.fallbacks, report.halved_steps
-        );
+        print!("{}", report.to_text());
     }
     Ok(())
 }

@@ -28,13 +28,14 @@ pub enum Error {
     #[error("{0}")]
     Plant(String),
     /// A state, control or cost became non-finite during a run.
-    #[error("plant '{plant}' (f0 = {f0}), controller {controller}: {what} at x = {x}")]
+    #[error("plant '{plant}' ({formula}), controller {controller}: {what} at x = {x}")]
     NonFinite {
         plant: String,
-        f0: String,
+        formula: String,
         controller: String,
         what: String,
-        x: f64,
+        /// The state, as [`crate::vector::State`] prints it.
+        x: String,
     },
     /// Reading or writing a file.
     #[error("{path}: {source}")]
@@ -51,14 +52,14 @@ impl Error {
         problem: &crate::problem::Problem,
         controller: &str,
         what: impl Into<String>,
-        x: f64,
+        x: &[f64],
     ) -> Self {
         Error::NonFinite {
             plant: problem.plant.name().to_string(),
-            f0: problem.plant.f0_source().to_string(),
+            formula: problem.plant.formula(),
             controller: controller.to_string(),
             what: what.into(),
-            x,
+            x: crate::vector::State::from_slice(x).to_string(),
         }
     }
 

@@ -30,13 +30,14 @@
 //! // The thesis' setting: sine plant, sigma = 0.2, a = 2, c = 0, N = 5.
 //! let problem = Problem::thesis(Plant::sine(), 0.2).unwrap();
 //! let mut spline = ControllerKind::Spline.build(&problem);
-//! let decision = spline.decide(-1.0);
-//! assert!((decision.u - 0.5168).abs() < 1e-3);
+//! let decision = spline.decide(&[-1.0]);
+//! assert!((decision.u[0] - 0.5168).abs() < 1e-3);
 //! // init's control sequence, from which the spline DP started:
 //! assert_eq!(spline.plan().unwrap().len(), 5);
 //! ```
 
 pub mod bench;
+pub mod control;
 pub mod controller;
 pub mod error;
 pub mod math;
@@ -52,6 +53,7 @@ pub mod sim;
 pub mod sink;
 pub mod sweep;
 pub mod tui;
+pub mod vector;
 
 pub use controller::{Controller, ControllerKind, Decision, Fallbacks};
 pub use error::{Error, Result};

@@ -83,7 +83,7 @@ pub fn render(spec: &FigureSpec, cases: &[CaseOutcome]) -> Result<String> {
         for (panel, &sigma) in panels.iter().zip(&spec.sigmas) {
             let Some(case) = cases
                 .iter()
-                .find(|c| c.problem.plant == spec.plant && c.problem.sigma == sigma)
+                .find(|c| c.problem.plant == spec.plant && c.problem.sigma() == sigma)
             else {
                 continue;
             };
@@ -106,7 +106,8 @@ fn draw_panel<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    let x0 = &case.report.x0;
+    // The thesis' figures: one state, x0 on the horizontal axis.
+    let x0: Vec<f64> = case.report.x0.iter().map(|x| x.first()).collect();
     let mut shown: Vec<ControllerKind> = spec.controllers.to_vec();
     if case.result.controller(ControllerKind::Opt).is_some() {
         shown.push(ControllerKind::Opt);
@@ -258,7 +259,7 @@ where
                 continue;
             };
             if t > 0.0 && t.is_finite() && gap.is_finite() {
-                points.push((kind, c.problem.sigma, t, gap.max(GAP_FLOOR)));
+                points.push((kind, c.problem.sigma(), t, gap.max(GAP_FLOOR)));
             }
         }
     }

@@ -11,8 +11,10 @@ use serde::Serialize;
 use crate::controller::opt::OptAccuracy;
 use crate::controller::{ControllerKind, ControllerOptions};
 use crate::error::{Error, Result};
+use crate::problem::{Cost, Noise};
 use crate::sim::montecarlo::{McConfig, McResult};
 use crate::sim::stats::StepTime;
+use crate::vector::{Control, State};
 
 /// One controller's line of the report.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -22,8 +24,9 @@ pub struct ControllerReport {
     pub mean_cost: Vec<f64>,
     /// Its standard error per x0.
     pub stderr: Vec<f64>,
-    /// The first control from each x0.
-    pub u0: Vec<f64>,
+    /// The first control from each x0 (a number per x0 for one control, a
+    /// list of m otherwise).
+    pub u0: Vec<Control>,
     /// Per-step controller wall time over all Monte-Carlo calls.
     pub step_time_s: Option<StepTime>,
     /// Median call time on identical states relative to init (Table 4.3).
@@ -50,16 +53,31 @@ pub struct ControllerReport {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Report {
     pub plant: String,
-    /// The plant's f0, as written.
+    /// The plant's f0, as written (scalar form), else its expressions
+    /// joined with `; `.
     pub plant_f0: String,
-    pub sigma: f64,
-    pub a: f64,
-    pub c: f64,
+    /// The noise: a number for one state, the standard deviations per state,
+    /// or `{"cov": [[..], ..]}`.
+    pub sigma: Noise,
+    /// The thesis' cost form's a and c (absent for another cost: see `cost`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub a: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub c: Option<f64>,
+    /// The names of the states and controls (plants in several dimensions).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub states: Option<Vec<String>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub controls: Option<Vec<String>>,
+    /// Q, R, P, x_ref and u_ref, when the cost is not of the thesis' form.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cost: Option<Cost>,
     pub horizon: usize,
     pub steps: usize,
     pub runs: usize,
     pub seed: u64,
-    pub x0: Vec<f64>,
+    /// The initial states (numbers for one state, lists of n otherwise).
+    pub x0: Vec<State>,
     pub controllers: Vec<ControllerReport>,
     /// Worker threads used.
     pub threads: usize,
@@ -138,13 +156,21 @@ impl Report {
                 }
             })
             .collect();
+        let problem = &config.problem;
+        let thesis_cost = problem.cost.is_scalar_thesis();
+        let names = |v: Vec<&str>| {
+            (!problem.plant.is_scalar_affine()).then(|| v.iter().map(|s| s.to_string()).collect())
+        };
         Report {
-            plant: config.problem.plant.name().to_string(),
-            plant_f0: config.problem.plant.f0_source().to_string(),
-            sigma: config.problem.sigma,
-            a: config.problem.cost.a,
-            c: config.problem.cost.c,
-            horizon: config.problem.horizon,
+            plant: problem.plant.name().to_string(),
+            plant_f0: problem.plant.f0_source().to_string(),
+            sigma: problem.noise,
+            a: thesis_cost.then(|| problem.cost.a()),
+            c: thesis_cost.then(|| problem.cost.c()),
+            states: names(problem.plant.state_names()),
+            controls: names(problem.plant.control_names()),
+            cost: (!thesis_cost).then_some(problem.cost),
+            horizon: problem.horizon,
             steps: config.steps,
             runs: config.runs,
             seed: config.seed,
@@ -173,17 +199,18 @@ impl Report {
             )))
         };
         for c in &self.controllers {
+            if c.u0.iter().any(|u| !u.is_finite()) {
+                return bad("u0", c.name);
+            }
             let lists = [
                 Some(&c.mean_cost),
                 Some(&c.stderr),
-                Some(&c.u0),
                 c.gap_to_opt_pct.as_ref(),
                 c.gap_to_opt_stderr_pct.as_ref(),
             ];
             for (what, list) in [
                 "mean_cost",
                 "stderr",
-                "u0",
                 "gap_to_opt_pct",
                 "gap_to_opt_stderr_pct",
             ]
@@ -219,26 +246,56 @@ impl Report {
             .map_err(|e| Error::Numerical(format!("cannot encode the report: {e}")))
     }
 
-    /// The CSV table: one row per (controller, x0).
+    /// The CSV table: one row per (controller, x0). For a plant in several
+    /// dimensions the columns `sigma`, `x0` and `u0` become one per state or
+    /// control (`sigma_cA`, `x0_cA`, `u0_u`, ...; a full covariance adds
+    /// `noise_cov`, its rows).
     pub fn to_csv(&self) -> Result<String> {
         self.check_finite()?;
-        let mut out = String::from(
-            "plant,plant_f0,sigma,controller,x0,runs,mean_cost,stderr,u0,gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks,out_of_range\n",
+        let (sigma_h, x0_h, u0_h) = match (&self.states, &self.controls) {
+            (Some(st), Some(ct)) => {
+                let cols = |p: &str, names: &[String]| {
+                    names
+                        .iter()
+                        .map(|n| format!("{p}_{n}"))
+                        .collect::<Vec<_>>()
+                        .join(",")
+                };
+                let mut sigma = cols("sigma", st);
+                if !self.sigma.is_diagonal() {
+                    sigma.push_str(",noise_cov");
+                }
+                (sigma, cols("x0", st), cols("u0", ct))
+            }
+            _ => ("sigma".to_string(), "x0".to_string(), "u0".to_string()),
+        };
+        let mut out = format!(
+            "plant,plant_f0,{sigma_h},controller,{x0_h},runs,mean_cost,stderr,{u0_h},gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks,out_of_range\n",
         );
         let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
+        let join = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        let mut sigma = join(self.sigma.std());
+        if !self.sigma.is_diagonal() {
+            sigma.push_str(&format!(",\"{}\"", join(self.sigma.cov())));
+        }
         for c in &self.controllers {
             for (i, x0) in self.x0.iter().enumerate() {
                 out.push_str(&format!(
                     "{},\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                     self.plant,
                     self.plant_f0,
-                    self.sigma,
+                    sigma,
                     c.name,
-                    x0,
+                    join(x0),
                     c.runs,
                     c.mean_cost[i],
                     c.stderr[i],
-                    c.u0[i],
+                    join(&c.u0[i]),
                     opt(c.gap_to_opt_pct.as_ref().map(|g| g[i])),
                     opt(c.gap_to_opt_stderr_pct.as_ref().map(|g| g[i])),
                     opt(c.step_time_s.map(|t| t.median)),
@@ -254,13 +311,16 @@ impl Report {
 
     /// A plain-text summary for the terminal.
     pub fn summary(&self) -> String {
+        let cost = match (self.a, self.c) {
+            (Some(a), Some(c)) => format!("a={a} c={c}"),
+            _ => "cost of the plant".to_string(),
+        };
+        let what = if self.states.is_some() { "f" } else { "f0" };
         let mut s = format!(
-            "{} (f0 = {}) sigma={} a={} c={} N={} T={} runs={} seed={} ({} threads, {:.1} s)\n\n",
+            "{} ({what} = {}) sigma={} {cost} N={} T={} runs={} seed={} ({} threads, {:.1} s)\n\n",
             self.plant,
             self.plant_f0,
-            self.sigma,
-            self.a,
-            self.c,
+            self.sigma.label(),
             self.horizon,
             self.steps,
             self.runs,
@@ -268,13 +328,31 @@ impl Report {
             self.threads,
             self.elapsed_s
         );
-        s.push_str(&format!("{:>8}", "x0"));
+        let x0_text: Vec<String> = self
+            .x0
+            .iter()
+            .map(|x| {
+                let parts: Vec<String> = x.iter().map(|v| format!("{v:.3}")).collect();
+                if parts.len() == 1 {
+                    parts[0].clone()
+                } else {
+                    format!("({})", parts.join(", "))
+                }
+            })
+            .collect();
+        let w = x0_text
+            .iter()
+            .map(|t| t.chars().count())
+            .max()
+            .unwrap_or(2)
+            .max(8);
+        s.push_str(&format!("{:>w$}", "x0"));
         for c in &self.controllers {
             s.push_str(&format!(" {:>22}", c.name));
         }
         s.push('\n');
-        for (i, x0) in self.x0.iter().enumerate() {
-            s.push_str(&format!("{x0:>8.3}"));
+        for (i, x0) in x0_text.iter().enumerate() {
+            s.push_str(&format!("{x0:>w$}"));
             for c in &self.controllers {
                 let cell = format!("{:.4} ± {:.4}", c.mean_cost[i], c.stderr[i]);
                 s.push_str(&format!(" {cell:>22}"));

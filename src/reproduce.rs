@@ -75,7 +75,7 @@ pub fn reproduce(
         });
         progress(Progress::CaseFinished);
         let (report, result) = run?;
-        let stem = format!("{}-{}", config.problem.plant, config.problem.sigma);
+        let stem = format!("{}-{}", config.problem.plant, config.problem.sigma());
         report::write_atomic(
             &out.join(format!("{stem}.json")),
             report.to_json()?.as_bytes(),

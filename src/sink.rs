@@ -4,6 +4,7 @@
 
 use crate::controller::{ControllerKind, StageView};
 use crate::problem::Problem;
+use crate::vector::{Control, State};
 
 /// One controller call in a closed loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -16,9 +17,9 @@ pub struct StepEvent {
     /// Step k of the closed loop.
     pub step: usize,
     /// Measured state x_k.
-    pub x: f64,
+    pub x: State,
     /// Applied control u_k.
-    pub u: f64,
+    pub u: Control,
     /// Stage cost g(x_k, u_k).
     pub stage_cost: f64,
     /// Wall time of the controller call, seconds.
@@ -30,7 +31,7 @@ pub struct StepEvent {
 pub struct McSummary<'a> {
     pub problem: &'a Problem,
     pub controller: ControllerKind,
-    pub x0: &'a [f64],
+    pub x0: &'a [State],
     pub mean_cost: &'a [f64],
     pub stderr: &'a [f64],
 }

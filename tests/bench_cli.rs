@@ -271,7 +271,7 @@ fn bad_control_arguments_exit_2() {
         "unknown controller 'lqr'",
     );
     assert_usage_error(
-        &["control", "--x=1", "--plant", "pendulum"],
+        &["control", "--x=1", "--plant", "trebuchet"],
         "unknown plant",
     );
     assert_usage_error(&["control", "--x=1", "--sigma", "0"], "sigma");

@@ -8,20 +8,20 @@ use mpclab::sim::{closed_loop, noise, DEFAULT_STEPS};
 fn trajectory_is_consistent_with_the_plant_and_cost() {
     let problem = Problem::thesis(Plant::shifted_sine(), 3.0).unwrap();
     let mut w = [0.0; DEFAULT_STEPS];
-    noise::fill(1, &problem.plant, problem.sigma, 0, 0, &mut w);
+    noise::fill(1, &problem.plant, &problem.noise, 0, 0, &mut w);
     for kind in ControllerKind::ALL {
         let mut c = kind.build(&problem);
-        let t = closed_loop(c.as_mut(), -10.0, &w).unwrap();
+        let t = closed_loop(c.as_mut(), &[-10.0], &w).unwrap();
         assert_eq!(t.x.len(), DEFAULT_STEPS + 1);
         assert_eq!(t.u.len(), DEFAULT_STEPS);
         assert_eq!(t.step_time.len(), DEFAULT_STEPS);
         for (k, wk) in w.iter().enumerate() {
-            let next = problem.plant.f(t.x[k], t.u[k]) + wk;
-            assert_eq!(t.x[k + 1], next);
-            assert_eq!(t.stage_cost[k], problem.cost.stage(t.x[k], t.u[k]));
+            let next = problem.plant.f(t.x[k].first(), t.u[k].first()) + wk;
+            assert_eq!(t.x[k + 1].first(), next);
+            assert_eq!(t.stage_cost[k], problem.cost.stage(&t.x[k], &t.u[k]));
         }
         let total: f64 =
-            t.stage_cost.iter().sum::<f64>() + problem.cost.terminal(t.x[DEFAULT_STEPS]);
+            t.stage_cost.iter().sum::<f64>() + problem.cost.terminal(&t.x[DEFAULT_STEPS]);
         assert!((t.cost - total).abs() < 1e-12 * total.max(1.0), "{kind}");
     }
 }
@@ -30,11 +30,11 @@ fn trajectory_is_consistent_with_the_plant_and_cost() {
 fn same_noise_same_run() {
     let problem = Problem::thesis(Plant::sine(), 0.3).unwrap();
     let mut w = [0.0; DEFAULT_STEPS];
-    noise::fill(42, &problem.plant, problem.sigma, 3, 17, &mut w);
+    noise::fill(42, &problem.plant, &problem.noise, 3, 17, &mut w);
     let mut a = ControllerKind::Spline.build(&problem);
     let mut b = ControllerKind::Spline.build(&problem);
-    let ta = closed_loop(a.as_mut(), 0.4, &w).unwrap();
-    let tb = closed_loop(b.as_mut(), 0.4, &w).unwrap();
+    let ta = closed_loop(a.as_mut(), &[0.4], &w).unwrap();
+    let tb = closed_loop(b.as_mut(), &[0.4], &w).unwrap();
     assert_eq!(ta.x, tb.x);
     assert_eq!(ta.cost, tb.cost);
 }
@@ -43,7 +43,7 @@ fn same_noise_same_run() {
 fn non_finite_start_is_an_error() {
     let problem = Problem::thesis(Plant::sine(), 0.3).unwrap();
     let mut c = ControllerKind::Init.build(&problem);
-    assert!(closed_loop(c.as_mut(), f64::NAN, &[0.0; 3]).is_err());
+    assert!(closed_loop(c.as_mut(), &[f64::NAN], &[0.0; 3]).is_err());
 }
 
 /// The Monte-Carlo runner computes the first step from each x0 once and
@@ -68,7 +68,7 @@ fn monte_carlo_equals_independent_closed_loops() {
     ];
     let config = McConfig {
         problem: problem.clone(),
-        x0: x0.clone(),
+        x0: mpclab::vector::scalars(&x0),
         runs: 8,
         steps: DEFAULT_STEPS,
         seed: 5,
@@ -88,12 +88,12 @@ fn monte_carlo_equals_independent_closed_loops() {
                 noise::fill(
                     config.seed,
                     &problem.plant,
-                    problem.sigma,
+                    &problem.noise,
                     i,
                     m as u64,
                     &mut w,
                 );
-                cost[i].push(closed_loop(c.as_mut(), x, &w).unwrap().cost);
+                cost[i].push(closed_loop(c.as_mut(), &[x], &w).unwrap().cost);
             }
         }
         let r = result.controller(kind).unwrap();

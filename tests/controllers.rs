@@ -21,7 +21,7 @@ fn init_satisfies_stationarity_on_the_thesis_grids() {
     for plant in Plant::thesis() {
         let problem = Problem::thesis(plant.clone(), plant.default_sigma()).unwrap();
         let mut init = Init::new(&problem);
-        for x0 in plant.x0_grid() {
+        for x0 in plant.x0_values() {
             init.solve(x0);
             let r = init.stationarity_residual(x0);
             assert!(r < 1e-8, "{plant} x0={x0}: residual {r}");
@@ -118,13 +118,13 @@ fn spline_and_dp202_agree_closely() {
         let scale = extent(&problem);
         let mut diffs: Vec<f64> = problem
             .plant
-            .x0_grid()
+            .x0_values()
             .into_iter()
-            .map(|x0| (s.decide(x0).u - d.decide(x0).u).abs() / scale)
+            .map(|x0| (s.decide(&[x0]).u[0] - d.decide(&[x0]).u[0]).abs() / scale)
             .collect();
         diffs.sort_by(f64::total_cmp);
         let (median, worst) = (diffs[diffs.len() / 2], diffs[diffs.len() - 1]);
-        let case = format!("{} sigma {}", problem.plant, problem.sigma);
+        let case = format!("{} sigma {}", problem.plant, problem.sigma());
         assert!(
             median < 0.02,
             "{case}: median |u_spline - u_dp202| / scale = {median}"
@@ -146,7 +146,7 @@ fn every_controller_returns_finite_controls_over_wide_ranges() {
             let mut c = kind.build(&problem);
             for i in 0..=40 {
                 let x = -range + 2.0 * range * i as f64 / 40.0;
-                let d = c.decide(x);
+                let d = c.decide(&[x]);
                 assert!(d.u.is_finite(), "{kind} at {x}: {d:?}");
                 if let Some(v) = d.value {
                     assert!(v.is_finite(), "{kind} at {x}: {d:?}");
@@ -163,8 +163,8 @@ fn static_matches_init_at_small_noise() {
     let problem = Problem::thesis(Plant::sine(), 0.1).unwrap();
     let mut s = ControllerKind::Static.build(&problem);
     let mut i = ControllerKind::Init.build(&problem);
-    for x0 in Plant::sine().x0_grid() {
-        let (us, ui) = (s.decide(x0).u, i.decide(x0).u);
+    for x0 in Plant::sine().x0_values() {
+        let (us, ui) = (s.decide(&[x0]).u[0], i.decide(&[x0]).u[0]);
         assert!((us - ui).abs() < 0.1, "x0={x0}: static {us} init {ui}");
     }
 }
@@ -190,7 +190,7 @@ fn the_factory_knows_every_name_and_rejects_others() {
 fn extent(problem: &Problem) -> f64 {
     problem
         .plant
-        .x0_grid()
+        .x0_values()
         .iter()
         .fold(0.0f64, |m, x| m.max(x.abs()))
 }

@@ -19,6 +19,7 @@
 //! returns there.
 
 use mpclab::controller::{Continuation, Init};
+use mpclab::problem::Noise;
 use mpclab::problem::{Plant, Problem};
 use mpclab::sim::{noise, DEFAULT_STEPS};
 
@@ -140,10 +141,10 @@ fn closed_loops(plant: Plant, sigma: f64) -> Tally {
     assert_eq!(adaptive.continuation_scheme(), Continuation::Adaptive);
     let mut tally = Tally::default();
     let mut w = [0.0; DEFAULT_STEPS];
-    for (i, &x0) in plant.x0_grid().iter().enumerate() {
+    for (i, &x0) in plant.x0_values().iter().enumerate() {
         let u0 = tally.compare(&mut fixed, &mut adaptive, x0);
         for run in 0..RUNS {
-            noise::fill(1, &plant, sigma, i, run, &mut w);
+            noise::fill(1, &plant, &Noise::scalar(sigma).unwrap(), i, run, &mut w);
             let mut x = problem.plant.f(x0, u0) + w[0];
             for wk in &w[1..] {
                 let u = tally.compare(&mut fixed, &mut adaptive, x);
@@ -240,7 +241,10 @@ fn beyond_the_grids_the_adaptive_scheme_stays_on_a_branch_of_minima() {
              scheme halved, ended at a saddle or fell back at {trouble}",
             tally.differ.len()
         );
-        let edge = plant.x0_grid().iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        let edge = plant
+            .x0_values()
+            .iter()
+            .fold(0.0_f64, |m, x| m.max(x.abs()));
         for d in &tally.differ {
             assert!(d.x.abs() > edge, "{plant}: within the thesis grid: {d:?}");
             assert!(
@@ -262,7 +266,10 @@ fn on_the_example_plants_the_schemes_differ_only_where_the_fixed_newton_jumps() 
     // residual below the tolerance.
     for name in ["bistable", "hump", "nearly-linear"] {
         let plant = Plant::from_name(name).unwrap();
-        let edge = plant.x0_grid().iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        let edge = plant
+            .x0_values()
+            .iter()
+            .fold(0.0_f64, |m, x| m.max(x.abs()));
         let problem = Problem::thesis(plant.clone(), plant.default_sigma()).unwrap();
         let mut fixed = Init::with_continuation(&problem, Continuation::Fixed);
         let mut adaptive = Init::new(&problem);

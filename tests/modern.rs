@@ -66,10 +66,10 @@ fn variants(problem: &Problem) -> Vec<(String, Box<dyn Controller>)> {
 fn on_a_linear_plant_all_three_return_the_lq_control() {
     let plant = Plant::inline("x", Some(0.5), None).unwrap();
     for (sigma, a, c, n) in [(0.5, 2.0, 0.0, 5), (2.0, 0.7, 1.5, 8)] {
-        let problem = Problem::new(plant.clone(), sigma, n, Cost { a, c }).unwrap();
+        let problem = Problem::new(plant.clone(), sigma, n, Cost::scalar(a, c)).unwrap();
         for (name, mut ctrl) in variants(&problem) {
             for x in [-3.0, -1.0, 0.0, 0.4, 2.5] {
-                let u = ctrl.decide(x).u;
+                let u = ctrl.decide(&[x]).u[0];
                 let lq = lq_first_control(a, n, x - c);
                 assert!(
                     (u - lq).abs() < 1e-9,
@@ -84,14 +84,14 @@ fn on_a_linear_plant_all_three_return_the_lq_control() {
 #[test]
 fn as_sigma_vanishes_they_tend_to_inits_control() {
     for plant in Plant::thesis() {
-        let grid = plant.x0_grid();
+        let grid = plant.x0_values();
         let mut gaps = [0.0_f64; 2];
         for (j, sigma) in [1e-2, 1e-4].into_iter().enumerate() {
             let problem = Problem::thesis(plant.clone(), sigma).unwrap();
             let mut init = Init::new(&problem);
             for (name, mut ctrl) in variants(&problem) {
                 for &x in &grid {
-                    let u = ctrl.decide(x).u;
+                    let u = ctrl.decide(&[x]).u[0];
                     let u_init = init.solve(x)[0];
                     let gap = (u - u_init).abs();
                     gaps[j] = gaps[j].max(gap);
@@ -115,8 +115,8 @@ fn robust_horizon_zero_is_inits_control_exactly() {
         let mut init = Init::new(&problem);
         for b in [TreeBeyond::Zero, TreeBeyond::Hold] {
             let mut tree = Tree::new(&problem, &tree_options(0, TreeWeights::Probability, b));
-            for x in plant.x0_grid() {
-                let u = tree.decide(x).u;
+            for x in plant.x0_values() {
+                let u = tree.decide(&[x]).u[0];
                 assert_eq!(u.to_bits(), init.solve(x)[0].to_bits(), "{plant} x={x}");
             }
         }
@@ -145,7 +145,7 @@ fn every_control_is_stationary_or_a_counted_fallback() {
         let mut tree2 = Tree::new(&problem, &r2);
         let mut saa = Saa::new(&problem, &Default::default());
         let mut moments = Moments::new(&problem, &Default::default());
-        let mut states = plant.x0_grid();
+        let mut states = plant.x0_values();
         states.extend([-30.0, 2.5, 17.0]);
         for &x in &states {
             let before = [
@@ -155,10 +155,10 @@ fn every_control_is_stationary_or_a_counted_fallback() {
                 moments.stats().fallbacks,
             ];
             let us = [
-                tree.decide(x).u,
-                tree2.decide(x).u,
-                saa.decide(x).u,
-                moments.decide(x).u,
+                tree.decide(&[x]).u[0],
+                tree2.decide(&[x]).u[0],
+                saa.decide(&[x]).u[0],
+                moments.decide(&[x]).u[0],
             ];
             let after = [
                 (
@@ -235,10 +235,10 @@ fn calls_allocate_nothing_after_the_first_at_any_option() {
         ctrls.push(kind.build(&problem));
     }
     for c in &mut ctrls {
-        c.decide(-10.0);
+        c.decide(&[-10.0]);
         let before = allocations();
         for x in [-10.0, -4.0, 0.0, 3.0, 10.0, 25.0] {
-            std::hint::black_box(c.decide(x));
+            std::hint::black_box(c.decide(&[x]));
         }
         assert_eq!(allocations() - before, 0, "{}", c.name());
     }
@@ -275,8 +275,8 @@ fn the_factory_threads_the_options() {
     let mut t1 = ControllerKind::Tree.build(&problem);
     let mut init = ControllerKind::Init.build(&problem);
     let x = -0.6;
-    assert_eq!(t0.decide(x).u, init.decide(x).u);
-    assert!((t1.decide(x).u - init.decide(x).u).abs() > 1e-6);
+    assert_eq!(t0.decide(&[x]).u[0], init.decide(&[x]).u[0]);
+    assert!((t1.decide(&[x]).u[0] - init.decide(&[x]).u[0]).abs() > 1e-6);
 }
 
 /// On an odd plant with target c = 0 the problem at -x is the mirror image of
@@ -295,10 +295,10 @@ fn tree_is_exactly_mirror_symmetric_on_an_odd_plant() {
                 let mut left = Tree::new(&problem, &tree_options(r, w, b));
                 let mut right = left.clone();
                 for x in [0.2, 0.4, 0.6, 0.8, 1.0, 1.7] {
-                    let (dl, dr) = (left.decide(-x), right.decide(x));
+                    let (dl, dr) = (left.decide(&[-x]), right.decide(&[x]));
                     assert_eq!(
-                        dl.u.to_bits(),
-                        (-dr.u).to_bits(),
+                        dl.u[0].to_bits(),
+                        (-dr.u[0]).to_bits(),
                         "R={r} {w:?} {b:?} x=+-{x}: u {} and {}",
                         dl.u,
                         dr.u
@@ -352,8 +352,8 @@ fn saa_and_moments_are_exactly_mirror_symmetric_on_an_odd_plant() {
     ));
     for (name, mut left, mut right) in cases {
         for x in [0.2, 0.4, 0.6, 0.8, 1.0, 1.7] {
-            let (dl, dr) = (left.decide(-x), right.decide(x));
-            assert_eq!(dl.u.to_bits(), (-dr.u).to_bits(), "{name} x=+-{x}");
+            let (dl, dr) = (left.decide(&[-x]), right.decide(&[x]));
+            assert_eq!(dl.u[0].to_bits(), (-dr.u[0]).to_bits(), "{name} x=+-{x}");
             assert_eq!(dl.value, dr.value, "{name} x=+-{x}");
             let (sl, sr) = (left.solution().unwrap(), right.solution().unwrap());
             for k in 0..sl.len() {

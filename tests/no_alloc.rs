@@ -18,18 +18,18 @@ fn an_mpc_step_allocates_nothing_after_the_first() {
         (Plant::from_name("bistable").unwrap(), 0.3),
         (custom, 0.4),
     ] {
-        let grid = plant.x0_grid();
+        let grid = plant.x0_values();
         let problem = Problem::thesis(plant.clone(), sigma).unwrap();
         for kind in ControllerKind::ALL {
             let mut c = kind.build(&problem);
-            c.decide(grid[0]);
+            c.decide(&[grid[0]]);
             let before = allocations();
             for &x in &grid {
-                std::hint::black_box(c.decide(x));
+                std::hint::black_box(c.decide(&[x]));
             }
             // Far states too, where init halves steps or falls back.
             for x in [-30.0, 2.5, 17.0] {
-                std::hint::black_box(c.decide(x));
+                std::hint::black_box(c.decide(&[x]));
             }
             let n = allocations() - before;
             assert_eq!(

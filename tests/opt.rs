@@ -5,6 +5,7 @@
 
 mod common;
 
+use mpclab::problem::Noise;
 use std::sync::Arc;
 
 use common::allocations;
@@ -34,7 +35,7 @@ fn thesis_cases() -> Vec<Problem> {
 fn max_differences(a: &OptTable, b: &OptTable) -> (f64, f64) {
     let plant = a.problem().plant.clone();
     let (mut du, mut dj) = (0.0f64, 0.0f64);
-    for x in plant.x0_grid() {
+    for x in plant.x0_values() {
         let (ua, ja) = a.decide(x);
         let (ub, jb) = b.decide(x);
         du = du.max((ua - ub).abs());
@@ -98,7 +99,7 @@ fn widening_the_range_changes_nothing_measurable() {
         let wide = OptTable::build(
             &problem,
             &OptConfig {
-                widen: 2.0 * problem.sigma + 1.0,
+                widen: 2.0 * problem.sigma() + 1.0,
                 ..OptConfig::default()
             },
         )
@@ -176,7 +177,7 @@ fn expectation_is_exact_and_gauss_hermite_is_not() {
         let table = table_for(&problem);
         let grid = table.grid();
         let first = *grid.successor_indices().start();
-        let sweep = plant.x0_grid();
+        let sweep = plant.x0_values();
         let (mut err_cf, mut err_gl, mut err_gh) = (0.0f64, 0.0f64, 0.0f64);
         for k in 1..problem.horizon {
             let mut jk = CubicSpline::new();
@@ -225,12 +226,12 @@ fn linear_plant_reproduces_the_riccati_solution() {
     ] {
         let grid = StateGrid::with_points(c - 4.0, c + 4.0, 1201, sigma, 9.0).unwrap();
         let kernel = Expectation::new(&grid, sigma);
-        let cost = Cost { a, c };
+        let cost = Cost::scalar(a, c);
         let mut gains = vec![0.0; n_steps];
         let mut ks = vec![0.0; n_steps + 1];
         scalar_gains(slope, 1.0, 0.5, 0.5 * a, 0.5, &mut gains, &mut ks);
         let xs = grid.points();
-        let mut j: Vec<f64> = xs.iter().map(|&x| cost.terminal(x)).collect();
+        let mut j: Vec<f64> = xs.iter().map(|&x| cost.terminal1(x)).collect();
         let mut constant = 0.0;
         for k in (0..n_steps).rev() {
             let stage = dp_stage(&grid, &kernel, &j, |x| slope * x, &cost).unwrap();
@@ -281,25 +282,25 @@ fn monte_carlo_of_the_n_step_problem_agrees_with_j0() {
             let mut opt_costs = Vec::with_capacity(runs as usize);
             let mut diffs = vec![Vec::with_capacity(runs as usize); others.len()];
             for m in 0..runs {
-                noise::fill(77, &plant, sigma, ix, m, &mut w);
+                noise::fill(77, &plant, &Noise::scalar(sigma).unwrap(), ix, m, &mut w);
                 let mut x = x0;
                 let mut total = 0.0;
                 for (k, &wk) in w.iter().enumerate() {
                     let (u, _) = table.decide_stage(k, x);
-                    total += problem.cost.stage(x, u);
+                    total += problem.cost.stage1(x, u);
                     x = plant.f(x, u) + wk;
                 }
-                total += problem.cost.terminal(x);
+                total += problem.cost.terminal1(x);
                 opt_costs.push(total);
                 for (o, d) in others.iter_mut().zip(diffs.iter_mut()) {
                     let mut x = x0;
                     let mut c = 0.0;
                     for &wk in &w {
-                        let u = o.decide(x).u;
-                        c += problem.cost.stage(x, u);
+                        let u = o.decide(&[x]).u[0];
+                        c += problem.cost.stage1(x, u);
                         x = plant.f(x, u) + wk;
                     }
-                    c += problem.cost.terminal(x);
+                    c += problem.cost.terminal1(x);
                     d.push(c - total);
                 }
             }
@@ -366,18 +367,18 @@ fn wide_ranges_are_finite_and_decide_allocates_nothing() {
     for problem in thesis_cases() {
         let wide = 4.0 * extent(&problem);
         let mut opt = Opt::new(&problem);
-        opt.decide(0.3);
+        opt.decide(&[0.3]);
         let before = allocations();
         for i in 0..=800 {
             let x = -wide + 2.0 * wide * i as f64 / 800.0;
-            let d = opt.decide(x);
+            let d = opt.decide(&[x]);
             let v = d.value.unwrap();
             assert!(
                 d.u.is_finite() && v.is_finite() && v > 0.0,
                 "{problem:?} x={x}: {d:?}"
             );
             // The stage cost alone bounds the value from below.
-            assert!(v >= problem.cost.terminal(x), "{problem:?} x={x}");
+            assert!(v >= problem.cost.terminal1(x), "{problem:?} x={x}");
         }
         assert_eq!(allocations() - before, 0, "{problem:?}: decide allocated");
         assert_eq!(opt.clamped_calls(), 0, "{problem:?}");
@@ -388,7 +389,7 @@ fn wide_ranges_are_finite_and_decide_allocates_nothing() {
     // clamped to its border, finite, and counted.
     let problem = Problem::thesis(Plant::shifted_sine(), 1.0).unwrap();
     let mut opt = Opt::new(&problem);
-    let d = opt.decide(-400.0);
+    let d = opt.decide(&[-400.0]);
     assert!(d.u.is_finite() && d.value.unwrap().is_finite());
     assert_eq!(opt.clamped_calls(), 1);
 }
@@ -404,18 +405,18 @@ fn table_is_cached_and_range_rule_is_sane() {
     for problem in thesis_cases() {
         let t = table_for(&problem);
         let (lo, hi) = t.grid().range();
-        let sweep = problem.plant.x0_grid();
+        let sweep = problem.plant.x0_values();
         assert!(lo < sweep[0] && hi > sweep[10]);
         let (s_lo, s_hi) = t.grid().successor_range();
         let (r_lo, r_hi) = successor_range(
             &problem.plant,
-            problem.sigma,
-            problem.cost.c,
+            problem.sigma(),
+            problem.cost.c(),
             t.config().tail_sds,
         );
         let h = t.grid().spacing();
         assert!((s_lo - r_lo).abs() < 1e-9 && s_hi > r_hi - 1e-9 && s_hi < r_hi + h);
-        assert!(s_lo - lo >= 9.0 * problem.sigma && hi - s_hi >= 9.0 * problem.sigma);
+        assert!(s_lo - lo >= 9.0 * problem.sigma() && hi - s_hi >= 9.0 * problem.sigma());
     }
     // Another target moves the range with it.
     let (lo, hi) = successor_range(&Plant::sine(), 0.2, 5.0, 9.0);
@@ -426,7 +427,7 @@ fn table_is_cached_and_range_rule_is_sane() {
 fn extent(problem: &Problem) -> f64 {
     problem
         .plant
-        .x0_grid()
+        .x0_values()
         .iter()
         .fold(0.0f64, |m, x| m.max(x.abs()))
 }

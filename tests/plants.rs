@@ -1,6 +1,7 @@
 //! Your own plant: plant files, `--f0`, the bad plants and their messages,
 //! and the thesis' sine written as a plant file against the built-in.
 
+use mpclab::problem::Noise;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -241,7 +242,7 @@ fn an_f0_that_turns_non_finite_in_a_run_names_plant_controller_and_state() {
         ControllerKind::Static,
     ] {
         let mut c = kind.build(&problem);
-        let err = closed_loop(c.as_mut(), 0.0, &w).expect_err("the run must stop");
+        let err = closed_loop(c.as_mut(), &[0.0], &w).expect_err("the run must stop");
         assert!(matches!(err, Error::NonFinite { .. }), "{err:?}");
         let msg = err.to_string();
         for s in ["custom", "ln(x + 3)", kind.name(), "x = "] {
@@ -327,15 +328,15 @@ fn the_sine_as_a_plant_file_gives_the_built_ins_controls() {
         Plant::sine().noise_id(),
         "same name and f0"
     );
-    assert_eq!(file.x0_grid(), Plant::sine().x0_grid());
+    assert_eq!(file.x0_values(), Plant::sine().x0_values());
     let mut worst = (0.0f64, String::new());
     for sigma in Plant::sine().sigma_sweep() {
         let a = Problem::thesis(Plant::sine(), sigma).unwrap();
         let b = Problem::thesis(file.clone(), sigma).unwrap();
         for kind in ControllerKind::ALL {
             let (mut ca, mut cb) = (kind.build(&a), kind.build(&b));
-            for x in Plant::sine().x0_grid() {
-                let du = (ca.decide(x).u - cb.decide(x).u).abs();
+            for x in Plant::sine().x0_values() {
+                let du = (ca.decide(&[x]).u[0] - cb.decide(&[x]).u[0]).abs();
                 if du > worst.0 {
                     worst = (du, format!("{kind} sigma={sigma} x={x}"));
                 }
@@ -354,14 +355,21 @@ fn the_sine_as_a_plant_file_gives_the_built_ins_bench_numbers() {
     for kind in ControllerKind::ALL {
         let mut ca = kind.build(&Problem::thesis(Plant::sine(), 0.3).unwrap());
         let mut cb = kind.build(&Problem::thesis(file.clone(), 0.3).unwrap());
-        for (i, x0) in Plant::sine().x0_grid().into_iter().enumerate() {
+        for (i, x0) in Plant::sine().x0_values().into_iter().enumerate() {
             for run in 0..3 {
-                noise::fill(5, &Plant::sine(), 0.3, i, run, &mut w);
+                noise::fill(
+                    5,
+                    &Plant::sine(),
+                    &Noise::scalar(0.3).unwrap(),
+                    i,
+                    run,
+                    &mut w,
+                );
                 let mut w2 = [0.0; DEFAULT_STEPS];
-                noise::fill(5, &file, 0.3, i, run, &mut w2);
+                noise::fill(5, &file, &Noise::scalar(0.3).unwrap(), i, run, &mut w2);
                 assert_eq!(w, w2, "the same noise");
-                let a = closed_loop(ca.as_mut(), x0, &w).unwrap().cost;
-                let b = closed_loop(cb.as_mut(), x0, &w).unwrap().cost;
+                let a = closed_loop(ca.as_mut(), &[x0], &w).unwrap().cost;
+                let b = closed_loop(cb.as_mut(), &[x0], &w).unwrap().cost;
                 assert!(
                     (a - b).abs() <= 1e-10 * a.abs().max(1.0),
                     "{kind} x0={x0} run {run}: {a} vs {b}"

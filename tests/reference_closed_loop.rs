@@ -79,7 +79,7 @@ fn init_static_and_opt_run_costs_match_the_reference() {
         );
         let problem = Problem::thesis(r.plant.clone(), r.sigma).unwrap();
         let mut c = r.controller.build(&problem);
-        let ours = closed_loop(c.as_mut(), r.x0, &r.noise).unwrap().cost;
+        let ours = closed_loop(c.as_mut(), &[r.x0], &r.noise).unwrap().cost;
         rows.push((r, ours));
     }
     // init and static compute the same thing as the reference (1e-6); opt's

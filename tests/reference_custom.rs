@@ -75,7 +75,7 @@ fn plant_of(case: &Value, dir: &Path, x0: &[f64]) -> Plant {
             f0,
             "built-in {name} differs from the reference's"
         );
-        assert_eq!(p.x0_grid(), x0, "built-in {name}'s initial states");
+        assert_eq!(p.x0_values(), x0, "built-in {name}'s initial states");
         return p;
     }
     let list: Vec<String> = x0.iter().map(|x| format!("{x:?}")).collect();
@@ -117,9 +117,9 @@ fn init_agrees_with_the_reference_where_the_path_does_not_fold() {
         let mut init = ControllerKind::Init.build_with(&problem, &FIXED);
         let mut here = 0;
         for (x, r) in xs.iter().zip(case["results"].as_array().unwrap()) {
-            let ctx = format!("{} s={} x={x}", problem.plant, problem.sigma);
+            let ctx = format!("{} s={} x={x}", problem.plant, problem.sigma());
             let before = init.fallbacks();
-            let d = init.decide(*x);
+            let d = init.decide(&[*x]);
             let ours = init.fallbacks().since(&before);
             let (halved, global) = (
                 r["halvings"].as_u64().unwrap(),
@@ -142,7 +142,7 @@ fn init_agrees_with_the_reference_where_the_path_does_not_fold() {
                 .zip(&theirs)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
-            if (d.u - r["u"].as_f64().unwrap()).abs() > 1e-6 || worst > 1e-6 {
+            if (d.u[0] - r["u"].as_f64().unwrap()).abs() > 1e-6 || worst > 1e-6 {
                 failures.push(format!("{ctx}: U ours {ours:?} theirs {theirs:?}"));
             }
             compared += 1;
@@ -151,7 +151,7 @@ fn init_agrees_with_the_reference_where_the_path_does_not_fold() {
         println!(
             "{}/{}: {here} of {} points compared",
             problem.plant,
-            problem.sigma,
+            problem.sigma(),
             xs.len()
         );
         total += xs.len();
@@ -186,8 +186,8 @@ fn opt_agrees_with_the_reference_at_every_initial_state() {
                 r["clamped"], false,
                 "the reference's range is too narrow at {x}"
             );
-            let d = opt.decide(*x);
-            let du = (d.u - r["u"].as_f64().unwrap()).abs();
+            let d = opt.decide(&[*x]);
+            let du = (d.u[0] - r["u"].as_f64().unwrap()).abs();
             let v = r["value"].as_f64().unwrap();
             let dv = (d.value.unwrap() - v).abs() / v.abs().max(1.0);
             worst_u = worst_u.max(du);
@@ -195,7 +195,10 @@ fn opt_agrees_with_the_reference_at_every_initial_state() {
             if du > 1e-4 || dv > 1e-5 {
                 failures.push(format!(
                     "{}/{} x={x}: u {} vs {} (du {du:.2e}), value rel {dv:.2e}",
-                    problem.plant, problem.sigma, d.u, r["u"]
+                    problem.plant,
+                    problem.sigma(),
+                    d.u,
+                    r["u"]
                 ));
             }
         }
@@ -235,12 +238,14 @@ fn closed_loop_run_costs_agree_with_the_reference() {
         let x0 = r["x0"].as_f64().unwrap();
         let w = floats(&r["noise"]);
         let before = c.fallbacks();
-        let ours = closed_loop(c.as_mut(), x0, &w).unwrap().cost;
+        let ours = closed_loop(c.as_mut(), &[x0], &w).unwrap().cost;
         let theirs = r["cost"].as_f64().unwrap();
         let rel = (ours - theirs).abs() / theirs.abs().max(1.0);
         let ctx = format!(
             "{}/{} {kind} x0={x0} run {}",
-            problem.plant, problem.sigma, r["run"]
+            problem.plant,
+            problem.sigma(),
+            r["run"]
         );
         let safeguarded = c.fallbacks().since(&before) != Default::default();
         if kind == ControllerKind::Init && safeguarded {

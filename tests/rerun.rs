@@ -9,6 +9,7 @@
 //! Python.
 #![cfg(feature = "rerun")]
 
+use mpclab::vector::{scalars, Control, State};
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{BufReader, Read as _, Seek as _, SeekFrom};
 use std::net::{TcpListener, TcpStream};
@@ -554,7 +555,7 @@ impl Sink for Tee<'_> {
     fn on_summary(&mut self, s: &McSummary<'_>) {
         self.given.summaries.push(GivenSummary {
             controller: s.controller,
-            x0: s.x0.to_vec(),
+            x0: s.x0.iter().map(|x| x.first()).collect(),
             mean: s.mean_cost.to_vec(),
             stderr: s.stderr.to_vec(),
         });
@@ -577,7 +578,7 @@ struct Bench {
 fn run_bench(sink: &mut dyn Sink) -> Bench {
     let config = McConfig {
         problem: Problem::thesis(Plant::sine(), 0.3).expect("problem"),
-        x0: vec![-1.0, 0.5, 2.0],
+        x0: scalars(&[-1.0, 0.5, 2.0]),
         runs: 2,
         steps: 4,
         seed: 7,
@@ -605,8 +606,8 @@ type Quantity = fn(&StepEvent) -> f64;
 /// The step-level quantities, each logged on `/<quantity>/<name>/x0_<i>`,
 /// and how the sink derives each from a step.
 const QUANTITIES: [(&str, Quantity); 4] = [
-    ("state", |e| e.x),
-    ("control", |e| e.u),
+    ("state", |e| e.x.first()),
+    ("control", |e| e.u.first()),
     ("stage_cost", |e| e.stage_cost),
     ("step_time_us", |e| e.seconds * 1e6),
 ];
@@ -649,7 +650,7 @@ fn assert_problem(rec: &Recording, problem: &Problem) {
     for line in [
         format!("| plant | {} |", problem.plant.name()),
         format!("| f0(x) | `{}` |", problem.plant.f0_source()),
-        format!("| sigma | {} |", problem.sigma),
+        format!("| sigma | {} |", problem.sigma()),
         format!("| horizon N | {} |", problem.horizon),
     ] {
         assert!(text.contains(&line), "{line:?} not in {text:?}");
@@ -805,13 +806,17 @@ fn assert_bench_recording(rec: &Recording, bench: &Bench, app_id: &str) {
         let report = result.controller(s.controller).expect("in the report");
         let mean: Vec<f64> = report.cost.iter().map(|w| w.mean()).collect();
         let stderr: Vec<f64> = report.cost.iter().map(|w| w.stderr()).collect();
-        assert_eq!((&s.mean, &s.stderr, &s.x0), (&mean, &stderr, &config.x0));
+        assert_eq!((&s.mean, &s.stderr), (&mean, &stderr));
+        assert_eq!(
+            s.x0,
+            config.x0.iter().map(|x| x.first()).collect::<Vec<_>>()
+        );
         assert!(mean.iter().chain(&stderr).all(|v| v.is_finite()));
-        let pt = |i: usize, y: f64| [config.x0[i] as f32, y as f32];
+        let pt = |i: usize, y: f64| [config.x0[i].first() as f32, y as f32];
         let curve: Vec<[f32; 2]> = (0..nx).map(|i| pt(i, mean[i])).collect();
         let (m, se): (Vec<f32>, Vec<f32>) =
             (0..nx).map(|i| (mean[i] as f32, stderr[i] as f32)).unzip();
-        let x = |i: usize| config.x0[i] as f32;
+        let x = |i: usize| config.x0[i].first() as f32;
         let base = format!("/montecarlo/{}", s.controller.name());
         let strip = rec.static_row(&format!("{base}/mean_cost"), "LineStrips2D:strips");
         assert_eq!(
@@ -1081,8 +1086,8 @@ fn step(controller: ControllerKind, episode: u64, step: usize) -> StepEvent {
         episode,
         x0_index: 0,
         step,
-        x: (step as f64 * 0.3).sin(),
-        u: -0.1 * step as f64,
+        x: State::scalar((step as f64 * 0.3).sin()),
+        u: Control::scalar(-0.1 * step as f64),
         stage_cost: 0.5,
         seconds: 1e-5,
     }
@@ -1380,7 +1385,7 @@ fn a_viewer_closed_mid_stream_warns_once_and_the_run_goes_on() {
         .map(|r| r.scalar())
         .collect();
     assert!(!xs.is_empty() && xs.len() <= sent.len(), "{xs:?}");
-    let sent_xs: Vec<f64> = sent[..xs.len()].iter().map(|e| e.x).collect();
+    let sent_xs: Vec<f64> = sent[..xs.len()].iter().map(|e| e.x.first()).collect();
     assert_eq!(xs, sent_xs);
     assert_eq!(
         server.message_count(),

@@ -36,7 +36,7 @@ impl Sink for Collect {
 fn config(record_runs: usize) -> McConfig {
     McConfig {
         problem: Problem::thesis(Plant::sine(), 0.2).unwrap(),
-        x0: vec![-1.0, 0.4],
+        x0: mpclab::vector::scalars(&[-1.0, 0.4]),
         runs: 6,
         steps: 10,
         seed: 3,
@@ -63,7 +63,7 @@ fn recorded_runs_reach_the_sink_in_order() {
         .iter()
         .all(|e| e.controller == ControllerKind::Init));
     assert!(first[..10].iter().enumerate().all(|(k, e)| e.step == k));
-    assert_eq!(first[0].x, -1.0);
+    assert_eq!(first[0].x.first(), -1.0);
     assert!(sink.steps[40..].iter().all(|e| e.episode == 1));
     // the spline family's value functions at the initial state, N + 1 stages
     assert_eq!(sink.stages.len(), 4);

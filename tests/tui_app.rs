@@ -2,6 +2,8 @@
 //! a terminal.
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use mpclab::problem::Noise;
+use mpclab::vector::State;
 
 use mpclab::controller::ControllerKind;
 use mpclab::problem::{Plant, Problem, MAX_HORIZON};
@@ -11,7 +13,7 @@ use mpclab::tui::{Command, Report, Simulation, TuiOptions};
 fn options(controllers: &[ControllerKind]) -> TuiOptions {
     TuiOptions {
         problem: Problem::thesis(Plant::sine(), 0.2).unwrap(),
-        x0: -1.0,
+        x0: State::scalar(-1.0),
         seed: 1,
         controllers: controllers.to_vec(),
         steps: 10,
@@ -34,7 +36,7 @@ fn pump(app: &mut App, sim: &mut Simulation, steps: usize) {
     for cmd in app.take_commands() {
         match cmd {
             Command::Reset(cfg) => {
-                *sim = Simulation::new(cfg);
+                *sim = Simulation::new(*cfg);
                 sim.build_enabled(&mut out);
             }
             Command::Enable(k, on) => sim.set_enabled(k, on, &mut out),
@@ -157,11 +159,11 @@ fn problem_keys_change_the_problem_and_reset() {
     let mut app = App::new(&options(&ControllerKind::ALL));
     let g0 = app.generation;
     press(&mut app, 'S');
-    assert_eq!(app.problem.sigma, 0.3);
+    assert_eq!(app.problem.sigma(), 0.3);
     assert!(app.generation > g0);
     match app.take_commands().as_slice() {
         [Command::Reset(cfg)] => {
-            assert_eq!(cfg.problem.sigma, 0.3);
+            assert_eq!(cfg.problem.sigma(), 0.3);
             assert_eq!(cfg.generation, app.generation);
             assert_eq!(cfg.enabled, ControllerKind::ALL.to_vec());
         }
@@ -169,19 +171,19 @@ fn problem_keys_change_the_problem_and_reset() {
     }
     press(&mut app, 's');
     press(&mut app, 's');
-    assert_eq!(app.problem.sigma, 0.1);
+    assert_eq!(app.problem.sigma(), 0.1);
     press(&mut app, 'X');
-    assert_eq!(app.x0, -0.8);
+    assert_eq!(app.x0.first(), -0.8);
     press(&mut app, 'x');
     press(&mut app, 'x');
-    assert_eq!(app.x0, -1.2);
+    assert_eq!(app.x0.first(), -1.2);
     press(&mut app, 'A');
-    assert_eq!(app.problem.cost.a, 4.0);
+    assert_eq!(app.problem.cost.a(), 4.0);
     press(&mut app, 'a');
     press(&mut app, 'a');
-    assert_eq!(app.problem.cost.a, 1.0);
+    assert_eq!(app.problem.cost.a(), 1.0);
     press(&mut app, 'C');
-    assert_eq!(app.problem.cost.c, 0.1);
+    assert_eq!(app.problem.cost.c(), 0.1);
     press(&mut app, 'N');
     assert_eq!(app.problem.horizon, 6);
     for _ in 0..20 {
@@ -195,13 +197,13 @@ fn problem_keys_change_the_problem_and_reset() {
     // Plant switch: the new plant's default sigma and first x0.
     press(&mut app, 'p');
     assert_eq!(app.problem.plant, Plant::shifted_sine());
-    assert_eq!(app.problem.sigma, Plant::shifted_sine().default_sigma());
-    assert_eq!(app.x0, -10.0);
+    assert_eq!(app.problem.sigma(), Plant::shifted_sine().default_sigma());
+    assert_eq!(app.x0.first(), -10.0);
     // Then the shipped examples, and round to the first again.
     press(&mut app, 'p');
     assert_eq!(app.problem.plant.name(), "bistable");
-    assert_eq!(app.x0, -3.0);
-    for _ in 0..3 {
+    assert_eq!(app.x0.first(), -3.0);
+    for _ in 0..Plant::builtins().len() - 2 {
         press(&mut app, 'p');
     }
     assert_eq!(app.problem.plant, Plant::sine());
@@ -232,7 +234,7 @@ fn reports_fill_trajectories_and_monte_carlo_statistics() {
     for r in &app.rows {
         assert_eq!(r.u.len(), 3);
         assert_eq!(r.x.len(), 4);
-        assert_eq!(r.x[0], -1.0);
+        assert_eq!(r.x[0].first(), -1.0);
         assert_eq!(r.mc.n, 0);
     }
     // Common noise: the first step of every controller starts at x0, and the
@@ -240,7 +242,7 @@ fn reports_fill_trajectories_and_monte_carlo_statistics() {
     let w: Vec<f64> = app
         .rows
         .iter()
-        .map(|r| r.x[1] - Plant::sine().f(r.x[0], r.u[0]))
+        .map(|r| r.x[1].first() - Plant::sine().f(r.x[0].first(), r.u[0].first()))
         .collect();
     assert!(w.iter().all(|&wi| (wi - w[0]).abs() < 1e-12), "{w:?}");
     pump(&mut app, &mut sim, 7 + 10 * 4);
@@ -258,9 +260,16 @@ fn reports_fill_trajectories_and_monte_carlo_statistics() {
     assert!(best > 0.0);
     // Episode costs are the closed-loop costs of mpclab::sim on the same noise.
     let mut noise = vec![0.0; 10];
-    mpclab::sim::noise::fill(1, &Plant::sine(), 0.2, 0, 0, &mut noise);
+    mpclab::sim::noise::fill(
+        1,
+        &Plant::sine(),
+        &Noise::scalar(0.2).unwrap(),
+        0,
+        0,
+        &mut noise,
+    );
     let mut init = ControllerKind::Init.build(&app.problem);
-    let traj = mpclab::sim::closed_loop(init.as_mut(), -1.0, &noise).unwrap();
+    let traj = mpclab::sim::closed_loop(init.as_mut(), &[-1.0], &noise).unwrap();
     let (mut a, mut s2) = started(&[ControllerKind::Init]);
     pump(&mut a, &mut s2, 10);
     assert!((a.rows[0].mc.mean().unwrap() - traj.cost).abs() < 1e-12);
@@ -434,9 +443,9 @@ fn f0_editor_parses_as_you_type_and_enter_switches_to_the_custom_plant() {
     assert_eq!(app.problem.plant.name(), "custom");
     assert_eq!(app.problem.plant.f0_source(), "0.5*x + x");
     assert_eq!(app.problem.plant.f0(2.0), 3.0);
-    assert_eq!(app.problem.sigma, 0.2, "the current sigma");
+    assert_eq!(app.problem.sigma(), 0.2, "the current sigma");
     assert_eq!(app.problem.plant.sigmas(), &[0.2]);
-    assert_eq!(app.problem.plant.x0_grid(), Plant::sine().x0_grid());
+    assert_eq!(app.problem.plant.x0_values(), Plant::sine().x0_values());
     assert_eq!(app.x0, x0);
     assert!(app.generation > g0, "a reset");
     match app.take_commands().as_slice() {
@@ -453,7 +462,7 @@ fn f0_editor_parses_as_you_type_and_enter_switches_to_the_custom_plant() {
         press(&mut app, 'p');
     }
     assert_eq!(app.problem.plant.f0_source(), "0.5*x + x");
-    assert_eq!(app.problem.sigma, 0.2, "its own sigma");
+    assert_eq!(app.problem.sigma(), 0.2, "its own sigma");
     press(&mut app, 'f');
     type_text(&mut app, " - 1");
     app.on_key(key(KeyCode::Enter));

@@ -20,9 +20,9 @@ impl From<&Problem> for ProblemKey {
     fn from(p: &Problem) -> Self {
         ProblemKey {
             plant: p.plant.clone(),
-            sigma: p.sigma.to_bits(),
-            a: p.cost.a.to_bits(),
-            c: p.cost.c.to_bits(),
+            sigma: p.sigma().to_bits(),
+            a: p.cost.a().to_bits(),
+            c: p.cost.c().to_bits(),
             horizon: p.horizon,
         }
     }

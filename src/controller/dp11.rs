@@ -37,9 +37,14 @@ fn dynamic_programming(
     grid: &AdaptiveGrid,
     x0: f64,
 ) -> Option<(f64, f64)> {
-    let (n, cost, plant, sigma) = (problem.horizon, problem.cost, &problem.plant, problem.sigma);
+    let (n, cost, plant, sigma) = (
+        problem.horizon,
+        problem.cost,
+        &problem.plant,
+        problem.sigma(),
+    );
     for (v, &x) in values[n].iter_mut().zip(grid.ext(n)) {
-        *v = cost.terminal(x);
+        *v = cost.terminal1(x);
     }
     let mut masses = [0.0; EXT_POINTS];
     let mut e = [0.0; INIT_POINTS];
@@ -60,7 +65,7 @@ fn dynamic_programming(
             let (mut best_v, mut best_u) = (f64::INFINITY, f64::NAN);
             for j in 0..INIT_POINTS {
                 let u = next_init[j] - drift;
-                let v = cost.stage(xi, u) + e[j];
+                let v = cost.stage1(xi, u) + e[j];
                 if better(v, u, best_v, best_u) {
                     (best_v, best_u) = (v, u);
                 }

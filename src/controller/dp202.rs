@@ -180,11 +180,15 @@ impl Workspace {
         grid: &AdaptiveGrid,
         x0: f64,
     ) -> Option<(f64, f64)> {
-        let (n, cost, plant, sigma) =
-            (problem.horizon, problem.cost, &problem.plant, problem.sigma);
+        let (n, cost, plant, sigma) = (
+            problem.horizon,
+            problem.cost,
+            &problem.plant,
+            problem.sigma(),
+        );
         let mut h = stage_points(grid, n, &mut self.next_pts);
         for (v, &x) in self.next_val.iter_mut().zip(&self.next_pts) {
-            *v = cost.terminal(x);
+            *v = cost.terminal1(x);
         }
         let last = POINTS - 1;
         for k in (0..n).rev() {
@@ -243,7 +247,7 @@ impl Workspace {
                 return None;
             }
             if k > 0 && !self.exhaustive {
-                self.hull.build(succ, expect, cost.a);
+                self.hull.build(succ, expect, cost.a());
             }
             let hull = &self.hull;
             let vals = &mut self.vals[..succ.len()];
@@ -253,7 +257,7 @@ impl Workspace {
                 if k > 0 && !self.exhaustive {
                     let (best_v, _) = hull.minimum(drift, &mut hint, |t| {
                         let u = succ[t] - drift;
-                        (cost.stage(xi, u) + expect[t], u)
+                        (cost.stage1(xi, u) + expect[t], u)
                     });
                     if !best_v.is_finite() {
                         return None;
@@ -263,7 +267,7 @@ impl Workspace {
                 }
                 // Values first (a branch-free loop), then the minimum with its ties.
                 for t in 0..vals.len() {
-                    vals[t] = cost.stage(xi, succ[t] - drift) + expect[t];
+                    vals[t] = cost.stage1(xi, succ[t] - drift) + expect[t];
                 }
                 let best_v = min_of(vals);
                 if !best_v.is_finite() {
@@ -480,7 +484,10 @@ mod tests {
         let mut states = 0;
         let mut ties = 0;
         for plant in Plant::thesis() {
-            let edge = plant.x0_grid().iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+            let edge = plant
+                .x0_grid()
+                .iter()
+                .fold(0.0_f64, |m, x| m.max(x.first().abs()));
             for sigma in plant.sigma_sweep() {
                 let problem = Problem::thesis(plant.clone(), sigma).unwrap();
                 let mut init = Init::new(&problem);

@@ -8,6 +8,7 @@ use super::init::{Continuation, Init};
 use super::{Controller, Decision, Fallbacks, StageView};
 use crate::math::unscented;
 use crate::problem::Problem;
+use crate::vector::Control;
 
 /// Points of `P_k` and `G_k^init`.
 pub const INIT_POINTS: usize = 7;
@@ -58,9 +59,9 @@ impl AdaptiveGrid {
     /// (`u.len()` = N). Allocation-free.
     pub fn build(&mut self, problem: &Problem, x0: f64, u: &[f64]) {
         let n = problem.horizon;
-        let sigma = problem.sigma;
+        let sigma = problem.sigma();
         let plant = &problem.plant;
-        let c = problem.cost.c;
+        let c = problem.cost.c();
         self.means[0] = x0;
         self.vars[0] = 0.0;
         for k in 1..=n {
@@ -206,11 +207,14 @@ impl AdaptiveFront {
     /// numerically, init's control, counted as a fallback.
     pub fn decision(&mut self, dp: Option<(f64, f64)>) -> Decision {
         match dp {
-            Some((u, v)) => Decision { u, value: Some(v) },
+            Some((u, v)) => Decision {
+                u: Control::scalar(u),
+                value: Some(v),
+            },
             None => {
                 self.dp_failures += 1;
                 Decision {
-                    u: self.plan[0],
+                    u: Control::scalar(self.plan[0]),
                     value: self.init.value(),
                 }
             }
@@ -283,7 +287,8 @@ impl<W: GridDp> Controller for OnGrid<W> {
         self.front.problem()
     }
 
-    fn decide(&mut self, x: f64) -> Decision {
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let x = x[0];
         let work = &mut self.work;
         self.front.decide(x, |problem, grid| {
             work.dynamic_programming(problem, grid, x)

@@ -24,6 +24,7 @@
 //! noise-free N-step cost (deterministic DP on a fine grid, polished by Newton
 //! at gamma = 1). Both events are counted.
 
+use crate::vector::Control;
 use serde::Serialize;
 
 use super::{Controller, Decision, Fallbacks};
@@ -183,7 +184,7 @@ impl Init {
             1.0,
             1.0,
             0.5,
-            0.5 * problem.cost.a,
+            0.5 * problem.cost.a(),
             0.5,
             &mut lq_gains[..n],
             &mut k[..=n],
@@ -282,15 +283,15 @@ impl Init {
             gamma,
             x0,
             d0,
-            a: problem.cost.a,
-            c: problem.cost.c,
+            a: problem.cost.a(),
+            c: problem.cost.c(),
         }
     }
 
     fn continuation(&mut self, x0: f64) -> bool {
         // gamma = 0: the LQ solution, exact (F = 0 up to rounding).
         let n = self.problem.horizon;
-        let mut z = x0 - self.problem.cost.c;
+        let mut z = x0 - self.problem.cost.c();
         for (u, l) in self.u[..n].iter_mut().zip(&self.lq_gains) {
             *u = -l * z;
             z += *u;
@@ -342,7 +343,7 @@ impl Init {
         self.refresh_d0(x0);
         let model = Init::model(&self.problem, self.d0, 1.0, x0);
         let n = self.problem.horizon;
-        let sigma = self.problem.sigma;
+        let sigma = self.problem.sigma();
         with_horizon!(n, value_kernel(&model, &self.u, sigma))
     }
 
@@ -649,7 +650,7 @@ fn corrector<const N: usize>(
 fn adaptive<const N: usize>(init: &mut Init, x0: f64) -> Option<()> {
     init.refresh_d0(x0);
     let (d0, problem) = (init.d0, init.problem.clone());
-    let floor = PIVOT_FLOOR * problem.cost.a;
+    let floor = PIVOT_FLOOR * problem.cost.a();
     let model = |gamma: f64| Init::model(&problem, d0, gamma, x0);
     let mut u = [0.0; N];
     u.copy_from_slice(&init.u[..N]);
@@ -793,10 +794,10 @@ pub fn deterministic_cost(problem: &Problem, x0: f64, u: &[f64]) -> f64 {
     let mut x = x0;
     let mut total = 0.0;
     for &uk in u {
-        total += problem.cost.stage(x, uk);
+        total += problem.cost.stage1(x, uk);
         x = problem.plant.f(x, uk);
     }
-    total + problem.cost.terminal(x)
+    total + problem.cost.terminal1(x)
 }
 
 /// Global minimiser of the noise-free N-step cost by deterministic DP over a
@@ -829,15 +830,15 @@ impl GlobalMinimiser {
         let m = FALLBACK_GRID;
         // States between x0 and the target, with a margin: the optimum of a
         // quadratic tracking cost does not wander far beyond them.
-        let spread = (x0 - cost.c).abs();
-        let lo = x0.min(cost.c) - 1.0 - 0.5 * spread;
-        let hi = x0.max(cost.c) + 1.0 + 0.5 * spread;
+        let spread = (x0 - cost.c()).abs();
+        let lo = x0.min(cost.c()) - 1.0 - 0.5 * spread;
+        let hi = x0.max(cost.c()) + 1.0 + 0.5 * spread;
         let h = (hi - lo) / (m - 1) as f64;
         for i in 0..m {
             let y = lo + h * i as f64;
             self.grid[i] = y;
             self.drift[i] = problem.plant.f0(y);
-            self.j_next[i] = cost.terminal(y);
+            self.j_next[i] = cost.terminal1(y);
         }
         // Stages N-1 .. 1 over the grid.
         for k in (1..n).rev() {
@@ -846,7 +847,7 @@ impl GlobalMinimiser {
                 let mut best = f64::INFINITY;
                 let mut arg = 0;
                 for l in 0..m {
-                    let v = cost.stage(xi, self.grid[l] - fi) + self.j_next[l];
+                    let v = cost.stage1(xi, self.grid[l] - fi) + self.j_next[l];
                     if v < best {
                         best = v;
                         arg = l;
@@ -862,7 +863,7 @@ impl GlobalMinimiser {
         let mut best = f64::INFINITY;
         let mut idx = 0;
         for l in 0..m {
-            let v = cost.stage(x0, self.grid[l] - f0) + self.j_next[l];
+            let v = cost.stage1(x0, self.grid[l] - f0) + self.j_next[l];
             if v < best {
                 best = v;
                 idx = l;
@@ -886,10 +887,11 @@ impl Controller for Init {
         &self.problem
     }
 
-    fn decide(&mut self, x: f64) -> Decision {
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let x = x[0];
         self.solve(x);
         Decision {
-            u: self.u[0],
+            u: Control::scalar(self.u[0]),
             value: self.value,
         }
     }
@@ -918,7 +920,7 @@ mod tests {
     /// A path at an arbitrary (not stationary) U, with curvature and a
     /// non-trivial gamma, so every term of the recursions is exercised.
     fn sample(plant: Plant, gamma: f64) -> (Problem, [f64; 5], f64) {
-        let problem = Problem::new(plant, 0.3, 5, Cost { a: 1.5, c: 0.4 }).unwrap();
+        let problem = Problem::new(plant, 0.3, 5, Cost::scalar(1.5, 0.4)).unwrap();
         (problem, [0.3, -0.7, 0.2, 0.9, -0.1], gamma)
     }
 

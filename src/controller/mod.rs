@@ -19,6 +19,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::problem::Problem;
+use crate::vector::{Control, State};
 
 pub use dp11::Dp11;
 pub use dp202::Dp202;
@@ -31,8 +32,8 @@ pub use static_dp::{StaticDp, StaticTable};
 /// What a controller decided at one measured state.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Decision {
-    /// The control to apply (always finite).
-    pub u: f64,
+    /// The control to apply (always finite), m entries.
+    pub u: Control,
     /// The controller's own estimate of the N-step expected cost from this
     /// state, where it has one (`init`: the approximation (4.6)).
     pub value: Option<f64>,
@@ -86,14 +87,20 @@ impl Fallbacks {
     }
 }
 
-/// Checks, before any work, that the plant's `f0` is finite and twice
-/// differentiable where the states of `problem` go: over the `static`
-/// controller's state range (the plant's initial states and target, one step
-/// of the drift, three noise standard deviations; [`static_dp::grid_ranges`]).
-/// A sampling check ([`crate::plant::Expr::check_on`]); a state that leaves
-/// the range during a run is still checked, by the closed loop.
-/// [`check_controllers`] adds what particular controllers need.
+/// Checks, before any work, that the plant is finite and (scalar form) twice
+/// differentiable where the states of `problem` go. For the thesis' form:
+/// over the `static` controller's state range (the plant's initial states
+/// and target, one step of the drift, three noise standard deviations;
+/// [`static_dp::grid_ranges`]), a sampling check
+/// ([`crate::plant::Expr::check_on`]). For any other plant: `f` and its
+/// derivatives finite at every initial state and at the target, with the
+/// target control. A state that leaves the domain during a run is still
+/// checked, by the closed loop. [`check_controllers`] adds what particular
+/// controllers need.
 pub fn check_plant(problem: &Problem) -> Result<()> {
+    if !problem.plant.is_scalar_affine() {
+        return check_model(problem);
+    }
     let ((lo, hi), _) = static_dp::grid_ranges(problem);
     if !(lo.is_finite() && hi.is_finite()) {
         return Err(Error::Plant(format!(
@@ -105,13 +112,77 @@ pub fn check_plant(problem: &Problem) -> Result<()> {
     problem.plant.check_on(lo, hi)
 }
 
-/// [`check_plant`], and `opt`'s wider grid when `opt` is among `kinds`.
+/// [`check_plant`] for a plant in several dimensions.
+fn check_model(problem: &Problem) -> Result<()> {
+    let plant = &problem.plant;
+    let (n, m) = (plant.states(), plant.controls());
+    let d = n + m;
+    let (mut f, mut jac, mut hess) = (vec![0.0; n], vec![0.0; n * d], vec![0.0; n * d * d]);
+    let u = problem.cost.u_ref();
+    let mut points: Vec<State> = plant.x0_grid();
+    points.push(State::from_slice(problem.cost.x_ref()));
+    for x in &points {
+        plant.derivs(x, u, &mut f, &mut jac, &mut hess);
+        if !(f.iter().chain(&jac).chain(&hess).all(|v| v.is_finite())) {
+            return Err(Error::Plant(format!(
+                "plant '{}': f or its derivatives are not finite at x = {x}, u = {} ({})",
+                plant.name(),
+                Control::from_slice(u),
+                plant.formula()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// [`check_plant`], that every controller of `kinds` supports the problem
+/// ([`ControllerKind::supports`]), and `opt`'s wider grid when `opt` is
+/// among `kinds`.
 pub fn check_controllers(problem: &Problem, kinds: &[ControllerKind]) -> Result<()> {
+    check_supported(problem, kinds)?;
     check_plant(problem)?;
-    if kinds.contains(&ControllerKind::Opt) {
+    if kinds.contains(&ControllerKind::Opt) && problem.is_thesis_form() {
         opt::check_domain(problem)?;
     }
     Ok(())
+}
+
+/// That every controller of `kinds` supports `problem`, else an error that
+/// says which problems each unsupported one takes and which controllers
+/// take this one.
+pub fn check_supported(problem: &Problem, kinds: &[ControllerKind]) -> Result<()> {
+    let Some(&bad) = kinds.iter().find(|k| k.supports(problem).is_err()) else {
+        return Ok(());
+    };
+    let why = bad.supports(problem).err().unwrap_or_default();
+    let usable: Vec<&str> = ControllerKind::ALL
+        .iter()
+        .filter(|k| k.supports(problem).is_ok())
+        .map(|k| k.name())
+        .collect();
+    Err(Error::invalid(
+        "controllers",
+        format!(
+            "{} does not run on plant '{}' ({}): {why}. Controllers for this problem: {}",
+            bad.name(),
+            problem.plant.name(),
+            dims_label(problem),
+            usable.join(", ")
+        ),
+    ))
+}
+
+/// `2 states (cA, cB), 1 control (u)`.
+pub fn dims_label(problem: &Problem) -> String {
+    let plant = &problem.plant;
+    let (n, m) = (plant.states(), plant.controls());
+    format!(
+        "{n} state{} ({}), {m} control{} ({})",
+        if n == 1 { "" } else { "s" },
+        plant.state_names().join(", "),
+        if m == 1 { "" } else { "s" },
+        plant.control_names().join(", ")
+    )
 }
 
 /// A model predictive controller for one [`Problem`].
@@ -120,19 +191,21 @@ pub trait Controller: Send {
     fn name(&self) -> &'static str;
     /// The problem it was built for.
     fn problem(&self) -> &Problem;
-    /// Solves the N-step problem from the measured state `x` (finite) and
-    /// returns the first control.
-    fn decide(&mut self, x: f64) -> Decision;
+    /// Solves the N-step problem from the measured state `x` (finite, n
+    /// entries) and returns the first control.
+    fn decide(&mut self, x: &[f64]) -> Decision;
     /// `init`'s whole control sequence `U` of the last call, for the
     /// controllers that compute it (init, the spline family, dp11, dp202, and
-    /// tree, saa and moments, which start their Newton iteration from it).
+    /// tree, saa and moments, which start their Newton iteration from it):
+    /// `N m` numbers, stage by stage (`u_0` first, m entries each).
     fn plan(&self) -> Option<&[f64]> {
         None
     }
     /// The controller's own optimised controls of the last call, for the
     /// methods that optimise more than init's sequence: `tree` one per node
     /// ([`Tree::node_controls`]), `saa` and `moments` their open-loop
-    /// sequence. On a fallback, init's plan in the same layout.
+    /// sequence, m numbers per node or stage. On a fallback, init's plan in
+    /// the same layout.
     fn solution(&self) -> Option<&[f64]> {
         None
     }
@@ -232,6 +305,24 @@ impl ControllerKind {
                 name: name.to_string(),
                 expected: ControllerKind::ALL.map(|k| k.name()).join(", "),
             })
+    }
+
+    /// The problems this controller runs on: `Err` says which it takes. The
+    /// thesis' grid controllers (spline family, dp11, dp202, static) are
+    /// written for its scalar form; init, tree, saa and moments run in any
+    /// dimension; opt in up to two states and two controls.
+    pub fn supports(self, problem: &Problem) -> std::result::Result<(), String> {
+        use ControllerKind::*;
+        if problem.is_thesis_form() {
+            return Ok(());
+        }
+        const THESIS_FORM: &str = "it is written for the thesis' form: one state, one control, \
+            x+ = f0(x) + u, the cost 1/2((x - c)^2 + a u^2)";
+        match self {
+            Spline | SplineUt | SplineUtScaled | Dp11 | Dp202 | Static => Err(THESIS_FORM.into()),
+            Init | Tree | Saa | Moments => Err("not yet in several dimensions".into()),
+            Opt => Err("not yet in several dimensions".into()),
+        }
     }
 
     /// The execution time relative to init measured in the thesis (Table 4.3),

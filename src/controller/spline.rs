@@ -89,7 +89,7 @@ impl SplineDp {
     /// The controller for `problem` with expectation rule `rule`.
     pub fn new(problem: &Problem, rule: ExpectationRule) -> SplineDp {
         let n = problem.horizon;
-        let sigma = problem.sigma;
+        let sigma = problem.sigma();
         let sp = match rule {
             ExpectationRule::ScaledUnscented => {
                 unscented::scaled_sigma_points(0.0, sigma * sigma, 2.0, SCALED_ALPHA, 0.0)
@@ -151,7 +151,7 @@ impl Workspace {
             let last = &mut self.stages[n];
             last.points.extend_from_slice(grid.ext(n));
             last.values
-                .extend(last.points.iter().map(|&x| cost.terminal(x)));
+                .extend(last.points.iter().map(|&x| cost.terminal1(x)));
             last.spline.fit(&last.points, &last.values).ok()?;
         }
         let mut e = [0.0; INIT_POINTS];
@@ -160,7 +160,7 @@ impl Workspace {
             let next_ext = grid.ext(k + 1);
             let (lo, hi) = (next_ext[0], next_ext[EXT_POINTS - 1]);
             for (ej, &xj) in e.iter_mut().zip(&next_init) {
-                *ej = self.expectation(&self.stages[k + 1].spline, xj, problem.sigma, lo, hi);
+                *ej = self.expectation(&self.stages[k + 1].spline, xj, problem.sigma(), lo, hi);
                 if !ej.is_finite() {
                     return None;
                 }
@@ -179,8 +179,8 @@ impl Workspace {
             let st = &mut self.stages[k];
             for &xi in states {
                 let drift = plant.f0(xi);
-                let (s_star, w_star) = self.efit.minimum_with_parabola(cost.a, drift, s_lo, s_hi);
-                let (ustar, vstar) = (s_star - drift, cost.stage(xi, 0.0) + w_star);
+                let (s_star, w_star) = self.efit.minimum_with_parabola(cost.a(), drift, s_lo, s_hi);
+                let (ustar, vstar) = (s_star - drift, cost.stage1(xi, 0.0) + w_star);
                 if !(ustar.is_finite() && vstar.is_finite()) {
                     return None;
                 }

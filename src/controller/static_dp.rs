@@ -14,6 +14,7 @@
 //! Tables are built once per (plant, sigma, a, c, N) and shared through a
 //! process-wide cache.
 
+use crate::vector::Control;
 use std::sync::Arc;
 
 use super::cache::TableCache;
@@ -44,16 +45,16 @@ pub const CONTROLS: usize = 300;
 /// state of the range to any state of the range,
 /// `[lo - max f0, hi - min f0]` over the range.
 pub fn grid_ranges(problem: &Problem) -> ((f64, f64), (f64, f64)) {
-    let (plant, sigma) = (&problem.plant, problem.sigma);
+    let (plant, sigma) = (&problem.plant, problem.sigma());
     let table = plant.static_ranges();
     if !table.is_empty() {
         let (lo, hi) = interpolate_ranges(table, sigma);
         return ((lo, hi), (lo - 1.0, hi + 1.0));
     }
     let x0 = plant.x0_grid();
-    let c = problem.cost.c;
-    let h_lo = x0.iter().copied().fold(c, f64::min);
-    let h_hi = x0.iter().copied().fold(c, f64::max);
+    let c = problem.cost.c();
+    let h_lo = x0.iter().map(|x| x.first()).fold(c, f64::min);
+    let h_hi = x0.iter().map(|x| x.first()).fold(c, f64::max);
     let (f_lo, f_hi) = plant.f0_range(h_lo, h_hi);
     let lo = h_lo.min(f_lo - 3.0 * sigma);
     let hi = h_hi.max(f_hi + 3.0 * sigma);
@@ -89,7 +90,7 @@ impl StaticTable {
     /// Runs the N-stage DP for `problem` (O(N (250^2 + 250 * 300))).
     pub fn build(problem: &Problem) -> StaticTable {
         let ((lo, hi), (ulo, uhi)) = grid_ranges(problem);
-        let (plant, cost, sigma) = (&problem.plant, problem.cost, problem.sigma);
+        let (plant, cost, sigma) = (&problem.plant, problem.cost, problem.sigma());
         let dx = (hi - lo) / (STATES - 1) as f64;
         let du = (uhi - ulo) / (CONTROLS - 1) as f64;
         let xs: Vec<f64> = (0..STATES).map(|i| lo + dx * i as f64).collect();
@@ -109,7 +110,7 @@ impl StaticTable {
         let mut tail = vec![0.0; STATES];
         gauss::uniform_cell_kernel(dx / sigma, &mut interior, &mut tail);
         let last = STATES - 1;
-        let mut j_next: Vec<f64> = xs.iter().map(|&x| cost.terminal(x)).collect();
+        let mut j_next: Vec<f64> = xs.iter().map(|&x| cost.terminal1(x)).collect();
         let mut j_cur = vec![0.0; STATES];
         let mut expect = vec![0.0; STATES];
         let mut controls = vec![0.0; STATES];
@@ -127,7 +128,7 @@ impl StaticTable {
                 let mut best = f64::INFINITY;
                 let mut arg = 0;
                 for (t, (&u, &n)) in us.iter().zip(row).enumerate() {
-                    let v = cost.stage(x, u) + expect[n as usize];
+                    let v = cost.stage1(x, u) + expect[n as usize];
                     if v < best {
                         best = v;
                         arg = t;
@@ -221,12 +222,13 @@ impl Controller for StaticDp {
         &self.problem
     }
 
-    fn decide(&mut self, x: f64) -> Decision {
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let x = x[0];
         if !self.table.covers(x) {
             self.out_of_range += 1;
         }
         Decision {
-            u: self.table.control(x),
+            u: Control::scalar(self.table.control(x)),
             value: Some(self.table.value(x)),
         }
     }

@@ -1,27 +1,39 @@
-//! Plants `x_{k+1} = f0(x_k) + u_k + w_k`: the thesis' two, the examples that
-//! ship with mpclab, and the user's own, from an expression or a TOML file.
+//! Plants `x_{k+1} = f(x_k, u_k) + w_k` with n states and m controls: the
+//! thesis' two, the examples that ship with mpclab, and the user's own, from
+//! an expression or a TOML file.
+//!
+//! Two forms. The thesis' scalar form `f(x, u) = f0(x) + u` (n = m = 1),
+//! which its grid controllers and the scalar kernels of the others are
+//! written for; and any `f(x, u)` in up to 8 states and 4 controls, a
+//! discrete map or an ODE integrated by RK4 ([`model`]).
 //!
 //! A [`Plant`] is cheap to clone (shared, immutable) and carries, besides
-//! `f0`, what the front ends need to run it: the noise levels it offers (the
-//! first is the default), its initial states, optional defaults for a, c and
-//! N, and optional state ranges for the `static` controller's table. Its
-//! identity is its name and the canonical form of `f0`: two plants with the
-//! same name and expression get the same common random numbers in every
-//! command.
+//! `f`, what the front ends need to run it: the names of its states and
+//! controls, the noise levels it offers (the first is the default), its
+//! initial states, its cost and optional defaults for the horizon and the
+//! episode length, and (scalar form) state ranges for the `static`
+//! controller's table. Its identity is its name and the canonical form of its
+//! expressions: two plants with the same name and expressions get the same
+//! common random numbers in every command.
 //!
-//! `f0` and its derivatives are exact: the thesis' two plants use
-//! hand-derived formulas (property-tested against finite differences and
-//! against their own expressions), every other plant a compiled expression
-//! with second-order forward-mode automatic differentiation ([`expr`]).
+//! Derivatives are exact: the thesis' two plants use hand-derived formulas
+//! (property-tested against finite differences and against their own
+//! expressions), every other plant compiled expressions with second-order
+//! forward-mode automatic differentiation ([`expr`], [`model`]; through the
+//! integrator for an ODE).
 
 pub mod expr;
 mod file;
+pub mod model;
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
 use crate::error::{Error, Result};
+use crate::problem::{Cost, Noise};
+use crate::vector::State;
 pub use expr::{DomainIssue, Expr, ExprError};
+pub use model::{Dynamics, Model};
 
 /// `q = 3 pi / 4` of the sine plant (4.1).
 const Q_SINE: f64 = 3.0 * std::f64::consts::FRAC_PI_4;
@@ -37,12 +49,25 @@ enum Drift {
     Expr(Expr),
 }
 
-/// Defaults a plant may give for the cost and the horizon.
+/// Defaults a plant may give for the cost, the horizon and the episode length.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PlantDefaults {
+    /// The thesis' control weight (scalar form).
     pub a: Option<f64>,
+    /// The thesis' target (scalar form).
     pub c: Option<f64>,
     pub horizon: Option<usize>,
+    /// Closed-loop steps of an episode.
+    pub steps: Option<usize>,
+}
+
+/// How `f` is evaluated.
+#[derive(Clone, Debug)]
+enum Map {
+    /// `f0(x) + u`.
+    Affine(Drift),
+    /// Any `f(x, u)`.
+    General(Model),
 }
 
 /// Where a plant came from.
@@ -60,12 +85,21 @@ pub enum Origin {
 struct Spec {
     name: String,
     description: String,
-    f0_source: String,
+    states: Vec<String>,
+    controls: Vec<String>,
+    /// The expressions as written: `f0` (scalar form), or one per state.
+    sources: Vec<String>,
+    /// `sources` joined with `; `.
+    source_line: String,
     canonical: String,
-    drift: Drift,
+    map: Map,
+    parameters: Vec<(String, f64)>,
+    levels: Vec<Noise>,
+    /// The standard deviation of each level (scalar form; empty otherwise).
     sigmas: Vec<f64>,
-    x0: Vec<f64>,
+    x0: Vec<State>,
     defaults: PlantDefaults,
+    cost: Cost,
     /// `(sigma, lo, hi)` sorted by sigma; empty: the static range rule.
     static_ranges: Vec<(f64, f64, f64)>,
     origin: Origin,
@@ -73,7 +107,8 @@ struct Spec {
     identity: u64,
 }
 
-/// A scalar, input-affine plant `f(x, u) = f0(x) + u`.
+/// A plant `x+ = f(x, u)`: the scalar form `f0(x) + u`, or any map in n states
+/// and m controls.
 #[derive(Clone, Debug)]
 pub struct Plant(Arc<Spec>);
 
@@ -82,7 +117,7 @@ pub struct Plant(Arc<Spec>);
 type Builtin = (&'static str, &'static str, Option<fn() -> Drift>);
 
 /// The plants compiled into mpclab.
-const BUILTINS: [Builtin; 5] = [
+const BUILTINS: [Builtin; 9] = [
     (
         "sine",
         include_str!("../../assets/plants/sine.toml"),
@@ -102,6 +137,26 @@ const BUILTINS: [Builtin; 5] = [
     (
         "nearly-linear",
         include_str!("../../assets/plants/nearly-linear.toml"),
+        None,
+    ),
+    (
+        "reactor",
+        include_str!("../../assets/plants/reactor.toml"),
+        None,
+    ),
+    (
+        "pendulum",
+        include_str!("../../assets/plants/pendulum.toml"),
+        None,
+    ),
+    (
+        "sine-pair",
+        include_str!("../../assets/plants/sine-pair.toml"),
+        None,
+    ),
+    (
+        "sine-chain",
+        include_str!("../../assets/plants/sine-chain.toml"),
         None,
     ),
 ];
@@ -138,6 +193,37 @@ fn builtins() -> &'static [Plant] {
             })
             .collect()
     })
+}
+
+/// The canonical text of a plant's expressions: `f0`'s for the scalar form
+/// (as it always was); for another plant its states, controls, dynamics,
+/// expressions and parameter values.
+fn canonical_of(def: &file::PlantDef) -> String {
+    match &def.map {
+        file::DefMap::Affine(e) => e.canonical(),
+        file::DefMap::General(m) => {
+            let mut out = format!(
+                "states {}; controls {}; ",
+                def.states.join(","),
+                def.controls.join(",")
+            );
+            match m.dynamics() {
+                Dynamics::Map => out.push_str("map; "),
+                Dynamics::Ode { dt, substeps } => out.push_str(&format!(
+                    "ode rk4 dt {:016x} substeps {substeps}; ",
+                    dt.to_bits()
+                )),
+            }
+            for t in m.tapes() {
+                out.push_str(t.canonical());
+                out.push_str("; ");
+            }
+            for (k, v) in &def.parameters {
+                out.push_str(&format!("{k} = {:016x}; ", v.to_bits()));
+            }
+            out
+        }
+    }
 }
 
 /// FNV-1a, 64 bit: a stable hash (the same on every machine and build), for
@@ -236,13 +322,22 @@ impl Plant {
     /// states as given, or [`INLINE_SIGMA`] and [`inline_x0`].
     pub fn inline(f0: &str, sigma: Option<f64>, x0: Option<Vec<f64>>) -> Result<Plant> {
         let expr = Expr::parse(f0).map_err(|e| Error::Plant(format!("--f0: {}", e.render(f0))))?;
+        let sigma = sigma.unwrap_or(INLINE_SIGMA);
         let def = file::PlantDef {
             name: "custom".to_string(),
             description: String::new(),
-            f0: expr,
-            sigmas: vec![sigma.unwrap_or(INLINE_SIGMA)],
-            x0: x0.unwrap_or_else(inline_x0),
+            states: vec!["x".into()],
+            controls: vec!["u".into()],
+            map: file::DefMap::Affine(expr),
+            parameters: Vec::new(),
+            levels: vec![Noise::scalar(sigma)?],
+            x0: x0
+                .unwrap_or_else(inline_x0)
+                .into_iter()
+                .map(State::scalar)
+                .collect(),
             defaults: PlantDefaults::default(),
+            cost: Cost::default(),
             static_ranges: Vec::new(),
         };
         Ok(Plant::from_user_def(def, Origin::Inline))
@@ -252,7 +347,7 @@ impl Plant {
     /// the same name and expression (so a file holding the thesis' sine gets
     /// its legacy stream), else its own.
     fn from_user_def(def: file::PlantDef, origin: Origin) -> Plant {
-        let canonical = def.f0.canonical();
+        let canonical = canonical_of(&def);
         let same = builtins()
             .iter()
             .find(|b| b.name() == def.name && b.f0_canonical() == canonical)
@@ -267,18 +362,42 @@ impl Plant {
         native: Option<Drift>,
         noise_id: Option<u64>,
     ) -> Plant {
-        let canonical = def.f0.canonical();
+        let canonical = canonical_of(&def);
         let noise_id =
             noise_id.unwrap_or_else(|| stable_hash(&[def.name.as_bytes(), canonical.as_bytes()]));
         let mut key = format!("{}\n{canonical}\n", def.name);
-        for s in &def.sigmas {
-            key.push_str(&format!("{:016x} ", s.to_bits()));
+        let affine = matches!(def.map, file::DefMap::Affine(_));
+        for level in &def.levels {
+            // The scalar form keys a level by its sigma, as it always did.
+            let words = if affine { level.std() } else { level.cov() };
+            for s in words {
+                key.push_str(&format!("{:016x} ", s.to_bits()));
+            }
+            if !affine {
+                key.push(';');
+            }
         }
         key.push('\n');
         for x in &def.x0 {
-            key.push_str(&format!("{:016x} ", x.to_bits()));
+            for v in x.iter() {
+                key.push_str(&format!("{:016x} ", v.to_bits()));
+            }
         }
         key.push('\n');
+        if !affine {
+            let c = &def.cost;
+            for v in c
+                .q()
+                .iter()
+                .chain(c.r())
+                .chain(c.p())
+                .chain(c.x_ref())
+                .chain(c.u_ref())
+            {
+                key.push_str(&format!("{:016x} ", v.to_bits()));
+            }
+            key.push('\n');
+        }
         for (s, lo, hi) in &def.static_ranges {
             key.push_str(&format!(
                 "{:016x} {:016x} {:016x} ",
@@ -288,17 +407,36 @@ impl Plant {
             ));
         }
         let identity = stable_hash(&[key.as_bytes()]);
-        let f0_source = def.f0.source().to_string();
-        let drift = native.unwrap_or(Drift::Expr(def.f0));
+        let (sources, map) = match def.map {
+            file::DefMap::Affine(e) => (
+                vec![e.source().to_string()],
+                Map::Affine(native.unwrap_or(Drift::Expr(e))),
+            ),
+            file::DefMap::General(m) => (
+                m.tapes().iter().map(|t| t.source().to_string()).collect(),
+                Map::General(m),
+            ),
+        };
+        let sigmas = if def.states.len() == 1 {
+            def.levels.iter().map(|l| l.std()[0]).collect()
+        } else {
+            Vec::new()
+        };
         Plant(Arc::new(Spec {
             name: def.name,
             description: def.description,
-            f0_source,
+            states: def.states,
+            controls: def.controls,
+            source_line: sources.join("; "),
+            sources,
             canonical,
-            drift,
-            sigmas: def.sigmas,
+            map,
+            parameters: def.parameters,
+            levels: def.levels,
+            sigmas,
             x0: def.x0,
             defaults: def.defaults,
+            cost: def.cost,
             static_ranges: def.static_ranges,
             origin,
             noise_id,
@@ -316,14 +454,96 @@ impl Plant {
         &self.0.description
     }
 
-    /// `f0` as written.
+    /// `f0` as written (scalar form), else the expressions of `f` or
+    /// `dx/dt` as written, joined with `; `.
     pub fn f0_source(&self) -> &str {
-        &self.0.f0_source
+        &self.0.source_line
     }
 
-    /// `f0` in canonical form (the plant's identity, with its name).
+    /// The expressions as written: `f0` (scalar form), or one per state
+    /// (of `f`, or of `dx/dt`).
+    pub fn sources(&self) -> &[String] {
+        &self.0.sources
+    }
+
+    /// The canonical form of the plant's expressions (its identity, with its
+    /// name): `f0`'s for the scalar form.
     pub fn f0_canonical(&self) -> &str {
         &self.0.canonical
+    }
+
+    /// States n.
+    pub fn states(&self) -> usize {
+        self.0.states.len()
+    }
+
+    /// Controls m.
+    pub fn controls(&self) -> usize {
+        self.0.controls.len()
+    }
+
+    /// The states' names (`x` for the scalar form).
+    pub fn state_names(&self) -> Vec<&str> {
+        self.0.states.iter().map(String::as_str).collect()
+    }
+
+    /// The controls' names (`u` for the scalar form).
+    pub fn control_names(&self) -> Vec<&str> {
+        self.0.controls.iter().map(String::as_str).collect()
+    }
+
+    /// The named parameters of a plant file, sorted by name.
+    pub fn parameters(&self) -> &[(String, f64)] {
+        &self.0.parameters
+    }
+
+    /// Whether the plant has the thesis' scalar form `f(x, u) = f0(x) + u`.
+    pub fn is_scalar_affine(&self) -> bool {
+        matches!(self.0.map, Map::Affine(_))
+    }
+
+    /// The n-dimensional model (`None` for the scalar form).
+    pub fn model(&self) -> Option<&Model> {
+        match &self.0.map {
+            Map::General(m) => Some(m),
+            Map::Affine(_) => None,
+        }
+    }
+
+    /// What `f` is, in one line: `f0(x) = ...` or `x+ = f(x, u)` /
+    /// `dx/dt, RK4 over dt = ...` with the expressions.
+    pub fn formula(&self) -> String {
+        match &self.0.map {
+            Map::Affine(_) => format!("f0 = {}", self.0.sources[0]),
+            Map::General(m) => {
+                let lhs = |s: &str| match m.dynamics() {
+                    Dynamics::Map => format!("{s}+ = "),
+                    Dynamics::Ode { .. } => format!("d{s}/dt = "),
+                };
+                let eqs: Vec<String> = self
+                    .0
+                    .states
+                    .iter()
+                    .zip(&self.0.sources)
+                    .map(|(s, e)| format!("{}{e}", lhs(s)))
+                    .collect();
+                let tail = match m.dynamics() {
+                    Dynamics::Map => String::new(),
+                    Dynamics::Ode { dt, substeps } => {
+                        format!(
+                            " (RK4, dt = {dt}, {substeps} substep{})",
+                            if *substeps == 1 { "" } else { "s" }
+                        )
+                    }
+                };
+                format!("{}{tail}", eqs.join(", "))
+            }
+        }
+    }
+
+    /// The plant's cost (the thesis' a = 2, c = 0 unless the file gives others).
+    pub fn default_cost(&self) -> Cost {
+        self.0.cost
     }
 
     /// Where the plant came from.
@@ -353,10 +573,20 @@ impl Plant {
         &self.0.static_ranges
     }
 
-    /// The drift `f0(x)`.
+    /// The drift of the scalar form (panics for another plant: the callers
+    /// are the scalar kernels, built only for plants of that form).
+    #[inline]
+    fn drift(&self) -> &Drift {
+        match &self.0.map {
+            Map::Affine(d) => d,
+            Map::General(_) => panic!("plant '{}' is not of the form x+ = f0(x) + u", self.0.name),
+        }
+    }
+
+    /// The drift `f0(x)` (scalar form).
     #[inline]
     pub fn f0(&self, x: f64) -> f64 {
-        match &self.0.drift {
+        match self.drift() {
             Drift::Sine => (Q_SINE * x).sin(),
             Drift::ShiftedSine => {
                 std::f64::consts::SQRT_2 * (x + std::f64::consts::FRAC_PI_4).sin() + 0.5 * x - 1.0
@@ -368,7 +598,7 @@ impl Plant {
     /// `(f0(x), f0'(x), f0''(x))`, exact. One `sin_cos` call for the thesis' plants.
     #[inline]
     pub fn f0_derivs(&self, x: f64) -> (f64, f64, f64) {
-        match &self.0.drift {
+        match self.drift() {
             Drift::Sine => {
                 let (s, c) = (Q_SINE * x).sin_cos();
                 (s, Q_SINE * c, -Q_SINE * Q_SINE * s)
@@ -382,20 +612,85 @@ impl Plant {
         }
     }
 
-    /// The plant `f(x, u) = f0(x) + u` (noise-free part of (2.1)).
+    /// The plant `f(x, u) = f0(x) + u` (noise-free part of (2.1); scalar form).
     #[inline]
     pub fn f(&self, x: f64, u: f64) -> f64 {
         self.f0(x) + u
     }
 
+    /// `x+ = f(x, u)` (noise-free) into `out`, for any plant.
+    #[inline]
+    pub fn step(&self, x: &[f64], u: &[f64], out: &mut [f64]) {
+        match &self.0.map {
+            Map::Affine(_) => out[0] = self.f(x[0], u[0]),
+            Map::General(m) => m.f(x, u, out),
+        }
+    }
+
+    /// `f(x, u)` and its Jacobian in `v = (x, u)`: `jac[i * d + j] = d f_i /
+    /// d v_j`, `d = n + m`.
+    pub fn jacobian(&self, x: &[f64], u: &[f64], f: &mut [f64], jac: &mut [f64]) {
+        match &self.0.map {
+            Map::Affine(_) => {
+                let (f0, d1, _) = self.f0_derivs(x[0]);
+                f[0] = f0 + u[0];
+                jac[0] = d1;
+                jac[1] = 1.0;
+            }
+            Map::General(m) => m.jacobian(x, u, f, jac),
+        }
+    }
+
+    /// `f(x, u)`, its Jacobian (as [`Plant::jacobian`]) and its second
+    /// derivatives `hess[(i * d + j) * d + l] = d2 f_i / d v_j d v_l`.
+    pub fn derivs(&self, x: &[f64], u: &[f64], f: &mut [f64], jac: &mut [f64], hess: &mut [f64]) {
+        match &self.0.map {
+            Map::Affine(_) => {
+                let (f0, d1, d2) = self.f0_derivs(x[0]);
+                f[0] = f0 + u[0];
+                jac[0] = d1;
+                jac[1] = 1.0;
+                hess[..4].copy_from_slice(&[d2, 0.0, 0.0, 0.0]);
+            }
+            Map::General(m) => m.derivs(x, u, f, jac, hess),
+        }
+    }
+
     /// The plant's initial states (the thesis' `X_1`, `X_2` for its plants).
-    pub fn x0_grid(&self) -> Vec<f64> {
+    pub fn x0_grid(&self) -> Vec<State> {
         self.0.x0.clone()
     }
 
+    /// The initial states of a plant of one state, as numbers.
+    pub fn x0_values(&self) -> Vec<f64> {
+        self.0.x0.iter().map(|x| x.first()).collect()
+    }
+
     /// The noise levels the plant offers, as given (the first is the default).
+    pub fn noise_levels(&self) -> &[Noise] {
+        &self.0.levels
+    }
+
+    /// The noise standard deviations the plant offers, as given (scalar
+    /// form; empty for a plant in several dimensions).
     pub fn sigmas(&self) -> &[f64] {
         &self.0.sigmas
+    }
+
+    /// The noise levels, sorted by their standard deviations (the sweep of
+    /// `reproduce` and of the dashboard's key).
+    pub fn noise_sweep(&self) -> Vec<Noise> {
+        let mut s = self.0.levels.clone();
+        s.sort_by(|a, b| {
+            a.std()
+                .iter()
+                .zip(b.std())
+                .map(|(x, y)| x.total_cmp(y))
+                .find(|o| o.is_ne())
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        s.dedup();
+        s
     }
 
     /// The noise levels in increasing order (the thesis' `S_1`, `S_2`).
@@ -406,9 +701,15 @@ impl Plant {
         s
     }
 
-    /// The default noise level: the first the plant lists.
+    /// The default noise standard deviation: the first level the plant
+    /// lists (scalar form).
     pub fn default_sigma(&self) -> f64 {
-        self.0.sigmas[0]
+        self.0.levels[0].std()[0]
+    }
+
+    /// The default noise level: the first the plant lists.
+    pub fn default_noise(&self) -> Noise {
+        self.0.levels[0]
     }
 
     /// The range of `f0` over `[lo, hi]`, sampled at [`RANGE_SAMPLES`] evenly
@@ -445,7 +746,10 @@ impl Plant {
     /// (a sampling check; see [`Expr::check_on`]). The thesis' plants are
     /// smooth everywhere.
     pub fn check_on(&self, lo: f64, hi: f64) -> Result<()> {
-        match &self.0.drift {
+        let Map::Affine(drift) = &self.0.map else {
+            return Ok(());
+        };
+        match drift {
             Drift::Expr(e) => e.check_on(lo, hi).map_err(|issue| {
                 Error::Plant(format!(
                     "plant '{}': f0 = {} {issue} (the controllers need f0 finite and \
@@ -514,7 +818,7 @@ mod tests {
     proptest! {
         #[test]
         fn derivatives_match_finite_differences(x in -25.0f64..25.0) {
-            for plant in Plant::builtins() {
+            for plant in Plant::builtins().iter().filter(|p| p.is_scalar_affine()) {
                 let (f, d1, d2) = plant.f0_derivs(x);
                 prop_assert!((f - plant.f0(x)).abs() < 1e-14 * (1.0 + f.abs()));
                 let h = 1e-5;
@@ -531,7 +835,10 @@ mod tests {
             for (name, text, _) in BUILTINS.iter().take(2) {
                 let def = file::parse(text, name).unwrap();
                 let native = Plant::from_name(name).unwrap().f0_derivs(x);
-                let e = def.f0.eval_derivs(x);
+                let file::DefMap::Affine(f0) = &def.map else {
+                    panic!("{name} is of the scalar form");
+                };
+                let e = f0.eval_derivs(x);
                 prop_assert!((native.0 - e.0).abs() <= 4e-16 * (1.0 + e.0.abs()), "{name} f0 at {x}");
                 prop_assert!((native.1 - e.1).abs() <= 4e-16 * (1.0 + e.1.abs()), "{name} f' at {x}");
                 prop_assert!((native.2 - e.2).abs() <= 4e-16 * (1.0 + e.2.abs()), "{name} f'' at {x}");
@@ -560,10 +867,11 @@ mod tests {
 
     #[test]
     fn grids_are_the_thesis_grids() {
-        let g = Plant::sine().x0_grid();
+        let scalars = |p: Plant| p.x0_grid().iter().map(|x| x.first()).collect::<Vec<_>>();
+        let g = scalars(Plant::sine());
         assert_eq!(g.len(), 11);
         assert_eq!(g, (-5..=5).map(|i| i as f64 / 5.0).collect::<Vec<_>>());
-        let g = Plant::shifted_sine().x0_grid();
+        let g = scalars(Plant::shifted_sine());
         assert_eq!(g, (-5..=5).map(|i| i as f64 * 2.0).collect::<Vec<_>>());
         assert_eq!(Plant::sine().sigma_sweep(), vec![0.1, 0.2, 0.3]);
         assert_eq!(Plant::shifted_sine().sigma_sweep(), vec![1.0, 3.0, 5.0]);
@@ -573,7 +881,12 @@ mod tests {
 
     #[test]
     fn from_to_step_grids_are_the_decimals() {
-        let g = Plant::from_name("bistable").unwrap().x0_grid();
+        let g: Vec<f64> = Plant::from_name("bistable")
+            .unwrap()
+            .x0_grid()
+            .iter()
+            .map(|x| x.first())
+            .collect();
         assert_eq!(g.len(), 11);
         assert_eq!(g[0], -3.0);
         assert_eq!(g[1], -2.4);

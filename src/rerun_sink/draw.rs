@@ -29,10 +29,10 @@ pub(super) fn problem_markdown(p: &Problem) -> String {
         "# Problem\n\n| | |\n|---|---|\n| plant | {} |\n| f0(x) | `{}` |\n| sigma | {} |\n| horizon N | {} |\n| a | {} |\n| c | {} |\n",
         p.plant.name(),
         p.plant.f0_source(),
-        p.sigma,
+        p.noise.label(),
         p.horizon,
-        p.cost.a,
-        p.cost.c
+        p.cost.a(),
+        p.cost.c()
     )
 }
 

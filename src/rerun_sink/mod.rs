@@ -413,8 +413,8 @@ impl Sink for RerunSink {
         self.set_time(ev.episode, ev.step, ev.x0_index);
         let label = format!("{} x0[{}]", kind.name(), ev.x0_index);
         let values = [
-            ("state", ev.x),
-            ("control", ev.u),
+            ("state", ev.x.first()),
+            ("control", ev.u.first()),
             ("stage_cost", ev.stage_cost),
             ("step_time_us", ev.seconds * 1e6),
         ];
@@ -481,9 +481,9 @@ impl Sink for RerunSink {
                 .zip(s.mean_cost)
                 .zip(s.stderr)
                 .filter(|((x, m), _)| x.is_finite() && m.is_finite())
-                .map(|((&x, &m), &se)| {
+                .map(|((x, &m), &se)| {
                     (
-                        x as f32,
+                        x.first() as f32,
                         m as f32,
                         if se.is_finite() { se as f32 } else { 0.0 },
                     )

@@ -12,6 +12,7 @@ use serde::Serialize;
 use crate::controller::{Controller, Decision};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
+use crate::vector::{Control, State};
 
 /// Closed-loop steps of the thesis (Section 4.1).
 pub const DEFAULT_STEPS: usize = 10;
@@ -20,9 +21,9 @@ pub const DEFAULT_STEPS: usize = 10;
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Trajectory {
     /// States `x_0..x_T`.
-    pub x: Vec<f64>,
+    pub x: Vec<State>,
     /// Controls `u_0..u_{T-1}`.
-    pub u: Vec<f64>,
+    pub u: Vec<Control>,
     /// Stage costs `g(x_k, u_k)`; the terminal cost is `cost - sum(stage_cost)`.
     pub stage_cost: Vec<f64>,
     /// Wall time of each controller call, seconds.
@@ -31,22 +32,28 @@ pub struct Trajectory {
     pub cost: f64,
 }
 
-/// Runs `controller` in closed loop from `x0` for `noise.len()` steps with the
-/// given noise realisation `w_k` (already scaled by sigma).
+/// Runs `controller` in closed loop from `x0` with the given noise
+/// realisation `w_0, w_1, ...` (already scaled, n numbers per step, step by
+/// step: `noise.len() / n` steps).
 ///
 /// Fails only if a control, state or cost becomes non-finite (a plant whose
-/// f0 overflows or leaves its domain), with an error naming plant,
-/// controller and state.
-pub fn closed_loop(controller: &mut dyn Controller, x0: f64, noise: &[f64]) -> Result<Trajectory> {
+/// f overflows or leaves its domain), with an error naming plant,
+/// controller, step and state.
+pub fn closed_loop(
+    controller: &mut dyn Controller,
+    x0: &[f64],
+    noise: &[f64],
+) -> Result<Trajectory> {
+    let steps = noise.len() / x0.len().max(1);
     let mut traj = Trajectory {
-        x: Vec::with_capacity(noise.len() + 1),
-        u: Vec::with_capacity(noise.len()),
-        stage_cost: Vec::with_capacity(noise.len()),
-        step_time: Vec::with_capacity(noise.len()),
+        x: Vec::with_capacity(steps + 1),
+        u: Vec::with_capacity(steps),
+        stage_cost: Vec::with_capacity(steps),
+        step_time: Vec::with_capacity(steps),
         cost: 0.0,
     };
     // x_T; NaN for a run of no steps.
-    let mut last = f64::NAN;
+    let mut last = State::from_slice(&vec![f64::NAN; x0.len()]);
     traj.cost = run(controller, x0, noise, |step| {
         traj.x.push(step.x);
         traj.u.push(step.u);
@@ -64,9 +71,9 @@ pub struct Step {
     /// Step index k.
     pub k: usize,
     /// Measured state `x_k`.
-    pub x: f64,
+    pub x: State,
     /// Applied control `u_k`.
-    pub u: f64,
+    pub u: Control,
     /// `g(x_k, u_k)`.
     pub stage_cost: f64,
     /// Wall time of the controller call, seconds.
@@ -74,7 +81,7 @@ pub struct Step {
     /// The controller's value estimate at `x_k`, if it has one.
     pub value: Option<f64>,
     /// `x_{k+1} = f(x_k, u_k) + w_k`.
-    pub x_next: f64,
+    pub x_next: State,
 }
 
 /// Step `k` of a closed loop: the controller decides at `x` (only this call
@@ -82,13 +89,13 @@ pub struct Step {
 /// to `f(x, u) + w`.
 ///
 /// Fails if the control, the stage cost or the next state is non-finite,
-/// with an error naming plant, controller and state.
+/// with an error naming plant, controller, step and state.
 pub fn step(
     controller: &mut dyn Controller,
     problem: &Problem,
     k: usize,
-    x: f64,
-    w: f64,
+    x: &[f64],
+    w: &[f64],
 ) -> Result<Step> {
     let t0 = Instant::now();
     let decision = controller.decide(x);
@@ -102,8 +109,8 @@ fn apply(
     controller: &dyn Controller,
     problem: &Problem,
     k: usize,
-    x: f64,
-    w: f64,
+    x: &[f64],
+    w: &[f64],
     d: Decision,
     seconds: f64,
 ) -> Result<Step> {
@@ -111,18 +118,22 @@ fn apply(
         return Err(non_finite(
             controller,
             problem,
-            "the control became non-finite",
+            &format!("the control became non-finite at step {k}"),
             x,
         ));
     }
-    let stage_cost = problem.cost.stage(x, d.u);
-    let x_next = problem.plant.f(x, d.u) + w;
+    let stage_cost = problem.cost.stage(x, &d.u);
+    let mut x_next = State::zeros(x.len());
+    problem.plant.step(x, &d.u, &mut x_next);
+    for (xi, wi) in x_next.iter_mut().zip(w) {
+        *xi += wi;
+    }
     if !(x_next.is_finite() && stage_cost.is_finite()) {
-        return Err(successor_non_finite(controller, problem, k, x, d.u));
+        return Err(successor_non_finite(controller, problem, k, x, &d.u));
     }
     Ok(Step {
         k,
-        x,
+        x: State::from_slice(x),
         u: d.u,
         stage_cost,
         seconds,
@@ -136,7 +147,7 @@ fn apply(
 /// A step that fails ([`step`]) is not handed on: the run ends with its error.
 pub fn run(
     controller: &mut dyn Controller,
-    x0: f64,
+    x0: &[f64],
     noise: &[f64],
     on_step: impl FnMut(Step),
 ) -> Result<f64> {
@@ -156,36 +167,48 @@ pub struct FirstStep {
 /// the given decision is applied (and reported with its original time).
 pub fn run_from(
     controller: &mut dyn Controller,
-    x0: f64,
+    x0: &[f64],
     noise: &[f64],
     first: Option<FirstStep>,
     mut on_step: impl FnMut(Step),
 ) -> Result<f64> {
-    if !x0.is_finite() {
-        return Err(Error::invalid("x0", format!("{x0} (must be finite)")));
-    }
     let problem = controller.problem().clone();
-    let mut x = x0;
+    let n = problem.states();
+    if x0.len() != n {
+        return Err(Error::invalid(
+            "x0",
+            format!(
+                "{} entries, but plant '{}' has {n} states ({})",
+                x0.len(),
+                problem.plant.name(),
+                problem.plant.state_names().join(", ")
+            ),
+        ));
+    }
+    if let Some(v) = x0.iter().find(|v| !v.is_finite()) {
+        return Err(Error::invalid("x0", format!("{v} (must be finite)")));
+    }
+    let mut x = State::from_slice(x0);
     let mut total = 0.0;
-    for (k, &w) in noise.iter().enumerate() {
+    for (k, w) in noise.chunks_exact(n).enumerate() {
         let s = match first {
-            Some(f) if k == 0 => apply(controller, &problem, k, x, w, f.decision, f.seconds)?,
-            _ => step(controller, &problem, k, x, w)?,
+            Some(f) if k == 0 => apply(controller, &problem, k, &x, w, f.decision, f.seconds)?,
+            _ => step(controller, &problem, k, &x, w)?,
         };
         on_step(s);
         total += s.stage_cost;
         // Finite stage costs can still sum to infinity.
         if !total.is_finite() {
-            return Err(successor_non_finite(controller, &problem, k, x, s.u));
+            return Err(successor_non_finite(controller, &problem, k, &x, &s.u));
         }
         x = s.x_next;
     }
-    Ok(total + problem.cost.terminal(x))
+    Ok(total + problem.cost.terminal(&x))
 }
 
 /// The error of a run that left the finite numbers: names plant, controller
 /// and state, so that no NaN reaches a report or the screen silently.
-fn non_finite(controller: &dyn Controller, problem: &Problem, what: &str, x: f64) -> Error {
+fn non_finite(controller: &dyn Controller, problem: &Problem, what: &str, x: &[f64]) -> Error {
     Error::non_finite(problem, controller.name(), what, x)
 }
 
@@ -194,9 +217,16 @@ fn successor_non_finite(
     controller: &dyn Controller,
     problem: &Problem,
     k: usize,
-    x: f64,
-    u: f64,
+    x: &[f64],
+    u: &[f64],
 ) -> Error {
-    let what = format!("f0(x) + u + w became non-finite at step {k} (u = {u})");
+    let what = if problem.plant.is_scalar_affine() {
+        format!("f0(x) + u + w became non-finite at step {k} (u = {})", u[0])
+    } else {
+        format!(
+            "f(x, u) + w became non-finite at step {k} (u = {})",
+            Control::from_slice(u)
+        )
+    };
     non_finite(controller, problem, &what, x)
 }

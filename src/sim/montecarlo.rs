@@ -29,13 +29,14 @@ use crate::controller::{Controller, ControllerKind, ControllerOptions, Fallbacks
 use crate::error::{Error, Result};
 use crate::problem::Problem;
 use crate::sink::{McSummary, Sink, StepEvent};
+use crate::vector::{Control, State};
 
 /// What to simulate.
 #[derive(Clone, Debug, PartialEq)]
 pub struct McConfig {
     pub problem: Problem,
     /// Initial states; the noise of x0[i] is keyed by its index i.
-    pub x0: Vec<f64>,
+    pub x0: Vec<State>,
     /// Runs per initial state (M).
     pub runs: usize,
     /// Closed-loop steps per run (T).
@@ -81,7 +82,7 @@ impl McConfig {
     /// the flag (`runs`, `steps`, `threads`, `dp202-runs`, ...), which the
     /// command line reports as usage errors. Nothing is recorded for a sink
     /// (`record_runs` 0).
-    pub fn new(problem: Problem, x0: Vec<f64>, options: McOptions) -> Result<McConfig> {
+    pub fn new(problem: Problem, x0: Vec<State>, options: McOptions) -> Result<McConfig> {
         let McOptions {
             runs,
             steps,
@@ -155,6 +156,19 @@ impl McConfig {
         if let Some(x) = self.x0.iter().find(|x| !x.is_finite()) {
             return Err(Error::invalid("x0", format!("{x} (must be finite)")));
         }
+        let n = self.problem.states();
+        if let Some(x) = self.x0.iter().find(|x| x.len() != n) {
+            return Err(Error::invalid(
+                "x0",
+                format!(
+                    "{x} has {} entries, but plant '{}' has {n} states ({})",
+                    x.len(),
+                    self.problem.plant.name(),
+                    self.problem.plant.state_names().join(", ")
+                ),
+            ));
+        }
+        crate::controller::check_supported(&self.problem, &self.controllers)?;
         if self.runs == 0 {
             return Err(Error::invalid("runs", "0 (must be at least 1)"));
         }
@@ -186,7 +200,7 @@ pub struct ControllerResult {
     /// Cost statistics per x0.
     pub cost: Vec<Welford>,
     /// The first control from each x0.
-    pub u0: Vec<f64>,
+    pub u0: Vec<Control>,
     /// Wall time of every controller call in the runs.
     pub step_times: TimeHistogram,
     /// Fallback counters summed over all runs.
@@ -463,7 +477,7 @@ fn worker(
         .map(|k| k.build_with(&config.problem, &config.controller_options))
         .collect();
     let mut hists = vec![TimeHistogram::default(); ctrls.len()];
-    let mut noise_buf = vec![0.0; config.steps];
+    let mut noise_buf = vec![0.0; config.steps * config.problem.states()];
     let nx = config.x0.len();
     // Step 0 of every run from x0[i] is the same call: made once per worker,
     // with its fallback counts, which are added again for every run reusing it.
@@ -482,7 +496,7 @@ fn worker(
         noise::fill(
             config.seed,
             &problem.plant,
-            problem.sigma,
+            &problem.noise,
             i,
             m as u64,
             &mut noise_buf,
@@ -497,7 +511,7 @@ fn worker(
             let kind = config.controllers[a];
             if let Some(rec) = recorded.as_mut() {
                 // The value functions at the initial state: one extra call.
-                c.decide(config.x0[i]);
+                c.decide(&config.x0[i]);
                 if let Some(st) = c.stages() {
                     rec.stages.push((kind, st.to_vec()));
                 }
@@ -512,7 +526,7 @@ fn worker(
             } else {
                 let before = c.fallbacks();
                 let t0 = Instant::now();
-                let decision = c.decide(config.x0[i]);
+                let decision = c.decide(&config.x0[i]);
                 let seconds = t0.elapsed().as_secs_f64();
                 hists[a].push(seconds);
                 let f = FirstStep { decision, seconds };
@@ -539,7 +553,7 @@ fn worker(
                     });
                 }
             };
-            match super::run_from(c.as_mut(), config.x0[i], &noise_buf, shared, on_step) {
+            match super::run_from(c.as_mut(), &config.x0[i], &noise_buf, shared, on_step) {
                 Ok(cost) => costs[a] = cost,
                 Err(e) => {
                     result = Err(e);
@@ -565,9 +579,9 @@ fn worker(
 }
 
 /// The first control each x0 gets from a fresh controller.
-fn first_controls(config: &McConfig, kind: ControllerKind) -> Vec<f64> {
+fn first_controls(config: &McConfig, kind: ControllerKind) -> Vec<Control> {
     let mut c = kind.build_with(&config.problem, &config.controller_options);
-    config.x0.iter().map(|&x| c.decide(x).u).collect()
+    config.x0.iter().map(|x| c.decide(x).u).collect()
 }
 
 /// Table 4.3's measurement: the median wall time of one controller call on
@@ -576,7 +590,7 @@ pub fn timing_pass(
     problem: &Problem,
     options: &ControllerOptions,
     kinds: &[ControllerKind],
-    states: &[f64],
+    states: &[State],
     repeats: usize,
 ) -> Vec<(ControllerKind, f64)> {
     kinds
@@ -584,12 +598,12 @@ pub fn timing_pass(
         .map(|&kind| {
             let mut c = kind.build_with(problem, options);
             // Warm up: workspaces, tables, caches.
-            for &x in states.iter().take(3) {
+            for x in states.iter().take(3) {
                 std::hint::black_box(c.decide(x));
             }
             let mut times = Vec::with_capacity(states.len() * repeats);
             for _ in 0..repeats {
-                for &x in states {
+                for x in states {
                     let t = Instant::now();
                     std::hint::black_box(c.decide(std::hint::black_box(x)));
                     times.push(t.elapsed().as_secs_f64());
@@ -602,16 +616,16 @@ pub fn timing_pass(
 
 /// States for [`timing_pass`]: the x0's and the states `init` visits in
 /// closed loop from each of them (run 0 of the common noise).
-pub fn timing_states(config: &McConfig) -> Vec<f64> {
+pub fn timing_states(config: &McConfig) -> Vec<State> {
     let problem = &config.problem;
     let mut init = ControllerKind::Init.build(problem);
-    let mut noise_buf = vec![0.0; config.steps];
+    let mut noise_buf = vec![0.0; config.steps * problem.states()];
     let mut states = Vec::new();
-    for (i, &x0) in config.x0.iter().enumerate() {
+    for (i, x0) in config.x0.iter().enumerate() {
         noise::fill(
             config.seed,
             &problem.plant,
-            problem.sigma,
+            &problem.noise,
             i,
             0,
             &mut noise_buf,

@@ -75,26 +75,28 @@ pub struct CellFile {
 pub fn rows(cell: &Cell, report: &Report, wall_time_s: f64) -> Vec<Vec<String>> {
     let num = |x: f64| format!("{x}");
     let opt = |x: Option<f64>| x.map_or(String::new(), num);
+    // A vector in one column: its entries separated by spaces.
+    let vec = |v: &[f64]| v.iter().map(|&x| num(x)).collect::<Vec<_>>().join(" ");
     let mut out = Vec::new();
     for c in &report.controllers {
-        for (i, &x0) in report.x0.iter().enumerate() {
+        for (i, x0) in report.x0.iter().enumerate() {
             out.push(vec![
                 cell.id.clone(),
                 report.plant.clone(),
                 report.plant_f0.clone(),
-                num(report.sigma),
-                num(report.a),
-                num(report.c),
+                vec(report.sigma.std()),
+                opt(report.a),
+                opt(report.c),
                 report.horizon.to_string(),
                 report.steps.to_string(),
                 report.runs.to_string(),
                 report.seed.to_string(),
                 c.name.to_string(),
                 i.to_string(),
-                num(x0),
+                vec(x0),
                 num(c.mean_cost[i]),
                 num(c.stderr[i]),
-                num(c.u0[i]),
+                vec(&c.u0[i]),
                 opt(c.gap_to_opt_pct.as_ref().map(|g| g[i])),
                 opt(c.gap_to_opt_stderr_pct.as_ref().map(|g| g[i])),
                 c.fallbacks.to_string(),

@@ -31,8 +31,9 @@ use sha2::{Digest, Sha256};
 
 use crate::controller::ControllerKind;
 use crate::error::{Error, Result};
-use crate::problem::{Cost, Plant, Problem};
+use crate::problem::{Cost, Noise, Plant, Problem};
 use crate::sim::montecarlo::{McConfig, McOptions};
+use crate::vector::State;
 
 /// Version of the canonical encoding, the cell files and the manifest. A
 /// change of any of them that could change a number or a column bumps it, so
@@ -48,18 +49,20 @@ pub const MAX_CELLS: usize = 100_000;
 #[derive(Clone, Debug)]
 pub struct SweepSpec {
     pub plants: Vec<Plant>,
-    /// Noise levels; `None`: each plant's own levels.
+    /// Noise levels, each a standard deviation on every state; `None`: each
+    /// plant's own levels.
     pub sigmas: Option<Vec<f64>>,
-    /// Control weights; `None`: the plant's default, else 2.
+    /// Control weights (plants of the thesis' form); `None`: the plant's
+    /// default, else 2.
     pub a: Option<Vec<f64>>,
-    /// Targets; `None`: the plant's default, else 0.
+    /// Targets (plants of the thesis' form); `None`: the plant's default, else 0.
     pub c: Option<Vec<f64>>,
     /// Horizons; `None`: the plant's default, else 5.
     pub horizons: Option<Vec<usize>>,
     pub controllers: Vec<ControllerKind>,
     pub runs: usize,
     /// Initial states of every cell; `None`: each plant's own.
-    pub x0: Option<Vec<f64>>,
+    pub x0: Option<Vec<State>>,
     pub steps: usize,
     pub seed: u64,
     /// Worker threads per cell (not part of a cell: results do not depend on it).
@@ -80,9 +83,17 @@ pub struct Cell {
 pub struct ManifestCell {
     pub id: String,
     pub plant: String,
+    /// The noise standard deviation (of the first state, for a plant in
+    /// several dimensions: `noise` has them all).
     pub sigma: f64,
-    pub a: f64,
-    pub c: f64,
+    /// The standard deviations per state, for a plant in several dimensions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<Vec<f64>>,
+    /// a and c of the thesis' cost form (absent for a plant's own cost).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub a: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub c: Option<f64>,
     pub horizon: usize,
     pub canonical: String,
 }
@@ -90,10 +101,23 @@ pub struct ManifestCell {
 impl ManifestCell {
     /// `plant sigma=.. a=.. c=.. N=..`, for messages.
     pub fn describe(&self) -> String {
-        format!(
-            "{} sigma={} a={} c={} N={}",
-            self.plant, self.sigma, self.a, self.c, self.horizon
-        )
+        let sigma = match &self.noise {
+            Some(std) => format!(
+                "({})",
+                std.iter()
+                    .map(|s| s.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            None => self.sigma.to_string(),
+        };
+        match (self.a, self.c) {
+            (Some(a), Some(c)) => format!(
+                "{} sigma={sigma} a={a} c={c} N={}",
+                self.plant, self.horizon
+            ),
+            _ => format!("{} sigma={sigma} N={}", self.plant, self.horizon),
+        }
     }
 }
 
@@ -138,24 +162,44 @@ impl Sweep {
         let mut cells = Vec::new();
         for plant in &spec.plants {
             let d = plant.defaults();
-            let sigmas = spec
-                .sigmas
-                .clone()
-                .unwrap_or_else(|| plant.sigmas().to_vec());
+            let scalar = plant.is_scalar_affine();
+            if !scalar && (spec.a.is_some() || spec.c.is_some()) {
+                return Err(Error::invalid(
+                    if spec.a.is_some() { "a" } else { "c" },
+                    format!(
+                        "--a and --c are the thesis' cost 1/2((x - c)^2 + a u^2); plant '{}' has \
+                         {} states and its own cost (Q, R, P, x_ref, u_ref in its file)",
+                        plant.name(),
+                        plant.states()
+                    ),
+                ));
+            }
+            let levels: Vec<Noise> = match &spec.sigmas {
+                Some(list) => list
+                    .iter()
+                    .map(|&s| Noise::from_std(&vec![s; plant.states()]))
+                    .collect::<Result<_>>()?,
+                None => plant.noise_levels().to_vec(),
+            };
             let a_list = spec
                 .a
                 .clone()
-                .unwrap_or_else(|| vec![d.a.unwrap_or(Cost::default().a)]);
+                .unwrap_or_else(|| vec![d.a.unwrap_or(Cost::default().a())]);
             let c_list = spec
                 .c
                 .clone()
-                .unwrap_or_else(|| vec![d.c.unwrap_or(Cost::default().c)]);
+                .unwrap_or_else(|| vec![d.c.unwrap_or(Cost::default().c())]);
+            let (a_list, c_list) = if scalar {
+                (a_list, c_list)
+            } else {
+                (vec![f64::NAN], vec![f64::NAN])
+            };
             let n_list = spec
                 .horizons
                 .clone()
                 .unwrap_or_else(|| vec![d.horizon.unwrap_or(5)]);
             let x0 = spec.x0.clone().unwrap_or_else(|| plant.x0_grid());
-            for &sigma in &sigmas {
+            for noise in &levels {
                 for &a in &a_list {
                     for &c in &c_list {
                         for &n in &n_list {
@@ -165,7 +209,11 @@ impl Sweep {
                                     format!("more than {MAX_CELLS} cells"),
                                 ));
                             }
-                            let problem = Problem::new(plant.clone(), sigma, n, Cost { a, c })?;
+                            let problem = if scalar {
+                                Problem::new(plant.clone(), noise.sigma(), n, Cost::scalar(a, c))?
+                            } else {
+                                Problem::with_noise(plant.clone(), *noise, n, plant.default_cost())?
+                            };
                             let config = McConfig::new(
                                 problem,
                                 x0.clone(),
@@ -216,12 +264,14 @@ impl Cell {
 
     pub fn manifest_cell(&self) -> ManifestCell {
         let p = &self.config.problem;
+        let thesis = p.is_thesis_form();
         ManifestCell {
             id: self.id.clone(),
             plant: p.plant.name().to_string(),
-            sigma: p.sigma,
-            a: p.cost.a,
-            c: p.cost.c,
+            sigma: p.noise.std()[0],
+            noise: (p.states() > 1).then(|| p.noise.std().to_vec()),
+            a: thesis.then(|| p.cost.a()),
+            c: thesis.then(|| p.cost.c()),
             horizon: p.horizon,
             canonical: self.canonical.clone(),
         }
@@ -242,16 +292,39 @@ pub fn canonical(config: &McConfig) -> String {
     let _ = writeln!(s, "f0 {}", p.plant.f0_canonical());
     let _ = writeln!(s, "noise_id {:016x}", p.plant.noise_id());
     let _ = writeln!(s, "plant_identity {:016x}", p.plant.identity());
-    let _ = writeln!(s, "sigma {}", exact(p.sigma));
-    let _ = writeln!(s, "a {}", exact(p.cost.a));
-    let _ = writeln!(s, "c {}", exact(p.cost.c));
+    if p.states() == 1 {
+        let _ = writeln!(s, "sigma {}", exact(p.sigma()));
+    } else {
+        let cov: Vec<String> = p.noise.cov().iter().map(|&v| exact(v)).collect();
+        let _ = writeln!(s, "noise_cov {}", cov.join(" "));
+    }
+    if p.is_thesis_form() {
+        let _ = writeln!(s, "a {}", exact(p.cost.a()));
+        let _ = writeln!(s, "c {}", exact(p.cost.c()));
+    } else {
+        let c = &p.cost;
+        let all: Vec<String> = c
+            .q()
+            .iter()
+            .chain(c.r())
+            .chain(c.p())
+            .chain(c.x_ref())
+            .chain(c.u_ref())
+            .map(|&v| exact(v))
+            .collect();
+        let _ = writeln!(s, "cost {}", all.join(" "));
+    }
     let _ = writeln!(s, "horizon {}", p.horizon);
     let names: Vec<&str> = config.controllers.iter().map(|k| k.name()).collect();
     let _ = writeln!(s, "controllers {}", names.join(","));
     let _ = writeln!(s, "runs {}", config.runs);
     let _ = writeln!(s, "steps {}", config.steps);
     let _ = writeln!(s, "seed {}", config.seed);
-    let x0: Vec<String> = config.x0.iter().map(|&x| exact(x)).collect();
+    let x0: Vec<String> = config
+        .x0
+        .iter()
+        .map(|x| x.iter().map(|&v| exact(v)).collect::<Vec<_>>().join(","))
+        .collect();
     let _ = writeln!(s, "x0 {}", x0.join(" "));
     s
 }
@@ -612,8 +685,11 @@ pub fn explain_difference(old: &Manifest, new: &Manifest, old_name: &str) -> Str
         (
             c.plant.clone(),
             c.sigma.to_bits(),
-            c.a.to_bits(),
-            c.c.to_bits(),
+            c.noise
+                .as_ref()
+                .map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>()),
+            c.a.map(f64::to_bits),
+            c.c.map(f64::to_bits),
             c.horizon,
         )
     };
@@ -764,7 +840,7 @@ mod tests {
         let problem = Problem::thesis(Plant::sine(), 0.2).unwrap();
         let config = McConfig::new(
             problem,
-            vec![-1.0, 0.5],
+            vec![State::scalar(-1.0), State::scalar(0.5)],
             McOptions {
                 runs: 8,
                 steps: 5,

@@ -3,6 +3,7 @@
 //! worker's [`Report`]s. No terminal code and no layout here; what the
 //! worker must do is queued as [`Command`]s for the event loop.
 
+use crate::vector::{Control, State};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
@@ -116,9 +117,9 @@ pub struct ControllerRow {
     /// Episode the trajectory belongs to.
     pub episode: u64,
     /// `x_0..x_{k+1}` of the current episode.
-    pub x: Vec<f64>,
+    pub x: Vec<State>,
     /// `u_0..u_k`.
-    pub u: Vec<f64>,
+    pub u: Vec<Control>,
     /// `g(x_0, u_0)..g(x_k, u_k)`.
     pub g: Vec<f64>,
     /// Cost of the current episode so far (with `gN(x_T)` once finished).
@@ -164,9 +165,19 @@ impl ControllerRow {
     }
 
     /// The last measured state and the control applied there.
-    pub fn last_decision(&self) -> Option<(f64, f64)> {
+    pub fn last_decision(&self) -> Option<(State, Control)> {
         let k = self.u.len().checked_sub(1)?;
         Some((self.x[k], self.u[k]))
+    }
+
+    /// State `i` along the episode: `x_0[i], x_1[i], ...`.
+    pub fn state_series(&self, i: usize) -> Vec<f64> {
+        self.x.iter().map(|x| x[i]).collect()
+    }
+
+    /// Control `j` along the episode.
+    pub fn control_series(&self, j: usize) -> Vec<f64> {
+        self.u.iter().map(|u| u[j]).collect()
     }
 
     /// Median of the recent `decide` wall times, seconds.
@@ -194,7 +205,7 @@ impl ControllerRow {
         self.g.push(r.stage_cost);
         self.cost = self.g.iter().sum::<f64>();
         if r.k + 1 == steps {
-            self.cost += cost.terminal(r.x_next);
+            self.cost += cost.terminal(&r.x_next);
         }
         self.value = r.value;
         self.stages = r.stages;
@@ -221,7 +232,7 @@ pub struct UiStats {
 #[derive(Clone, Debug)]
 pub struct App {
     pub problem: Problem,
-    pub x0: f64,
+    pub x0: State,
     pub seed: u64,
     /// Closed-loop steps per episode (T).
     pub steps: usize,
@@ -553,6 +564,7 @@ impl App {
         for row in &mut self.rows {
             *row = ControllerRow::new(row.kind, row.enabled);
         }
-        self.commands.push(Command::Reset(self.sim_config()));
+        self.commands
+            .push(Command::Reset(Box::new(self.sim_config())));
     }
 }

@@ -8,7 +8,8 @@ use super::app::{App, View, SIGMAS};
 use super::editor::{F0Editor, Verdict};
 use crate::controller::check_plant;
 use crate::plant::Origin;
-use crate::problem::{Cost, Plant, Problem, MAX_HORIZON};
+use crate::problem::{Cost, Noise, Plant, Problem, MAX_HORIZON, MAX_HORIZON_ND};
+use crate::vector::State;
 
 impl App {
     /// Handles one key press.
@@ -105,7 +106,8 @@ impl App {
     }
 
     /// Enter in the editor: the plant `custom` with the edited f0, the
-    /// current sigma and the current plant's initial states, if the text
+    /// current sigma and the current plant's initial states (the inline
+    /// defaults when the current plant has several states), if the text
     /// parses and the plant check accepts it (else the editor stays open and
     /// says why). Replaces an earlier `custom` in the plant menu.
     fn apply_editor(&mut self) {
@@ -116,8 +118,23 @@ impl App {
             return;
         }
         let p = &self.problem;
-        let problem = Plant::inline(&ed.text, Some(p.sigma), Some(p.plant.x0_grid()))
-            .and_then(|plant| Problem::new(plant, p.sigma, p.horizon, p.cost))
+        let scalar = p.is_thesis_form();
+        let (sigma, x0) = if scalar {
+            let x0 = p.plant.x0_grid().iter().map(|x| x.first()).collect();
+            (Some(p.sigma()), Some(x0))
+        } else {
+            (None, None)
+        };
+        let (horizon, cost) = if scalar {
+            (p.horizon, p.cost)
+        } else {
+            (5, Cost::default())
+        };
+        let problem = Plant::inline(&ed.text, sigma, x0)
+            .and_then(|plant| {
+                let sigma = plant.default_sigma();
+                Problem::new(plant, sigma, horizon, cost)
+            })
             .and_then(|problem| check_plant(&problem).map(|()| problem));
         let problem = match problem {
             Ok(problem) => problem,
@@ -133,19 +150,27 @@ impl App {
             Some(i) => self.plants[i] = plant.clone(),
             None => self.plants.push(plant.clone()),
         }
+        if !scalar {
+            self.x0 = plant.x0_grid()[0];
+        }
         self.problem = problem;
         self.restart();
         self.say(format!(
             "plant {plant}: f0 = {}, sigma {}, x0 {}",
             plant.f0_source(),
-            self.problem.sigma,
+            self.problem.sigma(),
             self.x0
         ));
     }
 
     /// Replaces the problem if it is valid, restarting; else says why not.
-    fn set_problem(&mut self, plant: Plant, sigma: f64, horizon: usize, cost: Cost) {
-        match Problem::new(plant, sigma, horizon, cost) {
+    fn set_problem(&mut self, plant: Plant, noise: Noise, horizon: usize, cost: Cost) {
+        let problem = if plant.is_scalar_affine() {
+            Problem::new(plant, noise.sigma(), horizon, cost)
+        } else {
+            Problem::with_noise(plant, noise, horizon, cost)
+        };
+        match problem {
             Ok(p) => {
                 self.problem = p;
                 self.restart();
@@ -161,38 +186,72 @@ impl App {
             .position(|p| *p == self.problem.plant)
             .unwrap_or(0);
         let plant = self.plants[(i + 1) % self.plants.len()].clone();
-        // The new plant's own scale: its default sigma and first x0 (as the
-        // command line defaults).
+        // The new plant's own scale: its default noise and first x0 (as the
+        // command line defaults); between plants of the thesis' form the
+        // cost and horizon stay, another plant brings its own.
         self.x0 = plant.x0_grid()[0];
         let p = self.problem.clone();
-        let sigma = plant.default_sigma();
-        self.set_problem(plant.clone(), sigma, p.horizon, p.cost);
+        let noise = plant.default_noise();
+        let (horizon, cost) = if plant.is_scalar_affine() && p.is_thesis_form() {
+            (p.horizon, p.cost)
+        } else {
+            (plant.defaults().horizon.unwrap_or(5), plant.default_cost())
+        };
+        self.set_problem(plant.clone(), noise, horizon, cost);
         self.say(format!(
             "plant {plant}: sigma {}, x0 {}",
-            self.problem.sigma, self.x0
+            self.problem.noise.label(),
+            self.x0
         ));
     }
 
     fn step_sigma(&mut self, up: bool) {
-        let s = self.problem.sigma;
+        let p = self.problem.clone();
+        if !p.plant.is_scalar_affine() {
+            // A plant in several dimensions: its own noise levels, in order.
+            let levels = p.plant.noise_sweep();
+            let i = levels.iter().position(|l| *l == p.noise);
+            let next = match (i, up) {
+                (Some(i), true) => levels.get(i + 1),
+                (Some(i), false) => i.checked_sub(1).and_then(|j| levels.get(j)),
+                (None, _) => levels.first(),
+            };
+            match next {
+                Some(&level) => {
+                    self.set_problem(p.plant.clone(), level, p.horizon, p.cost);
+                    self.say(format!("sigma {}", level.label()));
+                }
+                None => self.say(format!(
+                    "sigma stays {} (the plant's levels end here)",
+                    p.noise.label()
+                )),
+            }
+            return;
+        }
+        let s = p.sigma();
         let next = if up {
             SIGMAS.iter().copied().find(|&v| v > s * (1.0 + 1e-9))
         } else {
             SIGMAS.iter().rev().copied().find(|&v| v < s * (1.0 - 1e-9))
         };
-        match next {
-            Some(v) => {
-                let p = self.problem.clone();
+        match next.map(Noise::scalar) {
+            Some(Ok(v)) => {
                 self.set_problem(p.plant.clone(), v, p.horizon, p.cost);
-                self.say(format!("sigma {v}"));
+                self.say(format!("sigma {}", v.sigma()));
             }
-            None => self.say(format!("sigma stays {s} (end of the list)")),
+            _ => self.say(format!("sigma stays {s} (end of the list)")),
         }
     }
 
     /// The x0 step of the plant's grid (0.2 for sine, 2 for shifted-sine).
     fn x0_step(&self) -> f64 {
-        let g = self.problem.plant.x0_grid();
+        let g: Vec<f64> = self
+            .problem
+            .plant
+            .x0_grid()
+            .iter()
+            .map(|x| x.first())
+            .collect();
         // A plant may list one initial state, or several unevenly: then a
         // tenth of its scale.
         match g.as_slice() {
@@ -204,50 +263,99 @@ impl App {
     /// `x0` and `c` stay within twice the plant's largest |x0| (at least 2).
     fn state_limit(&self) -> f64 {
         let g = self.problem.plant.x0_grid();
-        let scale = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let scale = g.iter().fold(0.0f64, |m, x| m.max(x.first().abs()));
         2.0 * if scale > 0.0 { scale } else { 1.0 }
     }
 
     fn step_x0(&mut self, dir: f64) {
+        if !self.problem.plant.is_scalar_affine() {
+            // A plant in several dimensions: the points of its x0 grid, in order.
+            let grid = self.problem.plant.x0_grid();
+            let i = grid.iter().position(|g| *g == self.x0);
+            let next = match (i, dir > 0.0) {
+                (Some(i), true) => grid.get(i + 1),
+                (Some(i), false) => i.checked_sub(1).and_then(|j| grid.get(j)),
+                (None, _) => grid.first(),
+            };
+            if let Some(&x0) = next {
+                self.x0 = x0;
+                self.restart();
+            }
+            self.say(format!("x0 {}", self.x0));
+            return;
+        }
         let step = self.x0_step();
         let lim = self.state_limit();
-        let x0 = round_tidy(self.x0 + dir * step).clamp(-lim, lim);
-        if x0 != self.x0 {
-            self.x0 = x0;
+        let x0 = round_tidy(self.x0.first() + dir * step).clamp(-lim, lim);
+        if x0 != self.x0.first() {
+            self.x0 = State::scalar(x0);
             self.restart();
         }
         self.say(format!("x0 {}", self.x0));
     }
 
-    fn scale_a(&mut self, factor: f64) {
-        let a = (self.problem.cost.a * factor).clamp(1.0 / 64.0, 64.0);
-        let p = self.problem.clone();
-        if a != p.cost.a {
-            self.set_problem(p.plant.clone(), p.sigma, p.horizon, Cost { a, ..p.cost });
+    /// Whether a and c apply (the thesis' cost form); else says why not.
+    fn thesis_cost(&mut self) -> bool {
+        if self.problem.is_thesis_form() {
+            return true;
         }
-        self.say(format!("a {}", self.problem.cost.a));
+        self.say(format!(
+            "a and c are the thesis' cost; plant {} has its own (Q, R, P, x_ref, u_ref)",
+            self.problem.plant
+        ));
+        false
+    }
+
+    fn scale_a(&mut self, factor: f64) {
+        if !self.thesis_cost() {
+            return;
+        }
+        let a = (self.problem.cost.a() * factor).clamp(1.0 / 64.0, 64.0);
+        let p = self.problem.clone();
+        if a != p.cost.a() {
+            self.set_problem(
+                p.plant.clone(),
+                p.noise,
+                p.horizon,
+                Cost::scalar(a, p.cost.c()),
+            );
+        }
+        self.say(format!("a {}", self.problem.cost.a()));
     }
 
     fn step_c(&mut self, dir: f64) {
+        if !self.thesis_cost() {
+            return;
+        }
         let step = self.x0_step() / 2.0;
         let lim = self.state_limit();
         let p = self.problem.clone();
-        let c = round_tidy(p.cost.c + dir * step).clamp(-lim, lim);
-        if c != p.cost.c {
-            self.set_problem(p.plant.clone(), p.sigma, p.horizon, Cost { c, ..p.cost });
+        let c = round_tidy(p.cost.c() + dir * step).clamp(-lim, lim);
+        if c != p.cost.c() {
+            self.set_problem(
+                p.plant.clone(),
+                p.noise,
+                p.horizon,
+                Cost::scalar(p.cost.a(), c),
+            );
         }
-        self.say(format!("c {}", self.problem.cost.c));
+        self.say(format!("c {}", self.problem.cost.c()));
     }
 
     fn step_horizon(&mut self, up: bool) {
         let p = self.problem.clone();
+        let max = if p.plant.is_scalar_affine() {
+            MAX_HORIZON
+        } else {
+            MAX_HORIZON_ND
+        };
         let n = if up {
-            (p.horizon + 1).min(MAX_HORIZON)
+            (p.horizon + 1).min(max)
         } else {
             p.horizon.saturating_sub(1).max(1)
         };
         if n != p.horizon {
-            self.set_problem(p.plant.clone(), p.sigma, n, p.cost);
+            self.set_problem(p.plant.clone(), p.noise, n, p.cost);
         }
         self.say(format!("horizon N {}", self.problem.horizon));
     }

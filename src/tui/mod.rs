@@ -23,6 +23,7 @@ pub mod sim;
 pub mod theme;
 pub mod ui;
 
+use crate::vector::State;
 use std::collections::VecDeque;
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -51,7 +52,7 @@ pub struct TuiOptions {
     /// The problem of the first episode.
     pub problem: Problem,
     /// Initial state of every episode.
-    pub x0: f64,
+    pub x0: State,
     /// Seed of the common random numbers.
     pub seed: u64,
     /// Controllers shown at start.

@@ -7,6 +7,7 @@
 //! [`Report`]s over crossbeam channels. The UI only reads reports, so a slow
 //! controller call or a static-table build never blocks drawing.
 
+use crate::vector::{Control, State};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -28,7 +29,7 @@ pub const WORKER_THREAD: &str = "mpclab-sim";
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {
     pub problem: Problem,
-    pub x0: f64,
+    pub x0: State,
     pub seed: u64,
     /// Closed-loop steps per episode (T).
     pub steps: usize,
@@ -43,7 +44,7 @@ pub struct SimConfig {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Command {
     /// Start over with this configuration (rebuilds every controller).
-    Reset(SimConfig),
+    Reset(Box<SimConfig>),
     /// Run (true) or stop running (false) one controller. Switched on
     /// mid-episode it catches up on the current episode's noise.
     Enable(ControllerKind, bool),
@@ -62,13 +63,13 @@ pub struct StepResult {
     /// Step index k within the episode.
     pub k: usize,
     /// Measured state `x_k`.
-    pub x: f64,
+    pub x: State,
     /// Applied control `u_k`.
-    pub u: f64,
+    pub u: Control,
     /// `g(x_k, u_k)`.
     pub stage_cost: f64,
     /// `x_{k+1} = f(x_k, u_k) + w_k`.
-    pub x_next: f64,
+    pub x_next: State,
     /// Wall time of the `decide` call, seconds.
     pub seconds: f64,
     /// The controller's own value estimate at `x_k`.
@@ -115,7 +116,7 @@ struct Slot {
     failed: bool,
     ctrl: Option<Box<dyn Controller>>,
     /// Current state and cost so far in the episode.
-    x: f64,
+    x: State,
     cost: f64,
 }
 
@@ -145,7 +146,7 @@ impl Simulation {
             })
             .collect();
         let mut sim = Simulation {
-            noise: vec![0.0; config.steps],
+            noise: vec![0.0; config.steps * config.problem.states()],
             config,
             slots,
             episode: 0,
@@ -170,7 +171,7 @@ impl Simulation {
         noise::fill(
             self.config.seed,
             &p.plant,
-            p.sigma,
+            &p.noise,
             0,
             self.episode,
             &mut self.noise,
@@ -229,12 +230,13 @@ impl Simulation {
             return None;
         }
         let problem = &self.config.problem;
-        let w = self.noise[k];
+        let n = problem.states();
+        let w = &self.noise[k * n..(k + 1) * n];
         let slot = &mut self.slots[i];
         let x = slot.x;
         let ctrl = slot.ctrl.as_mut()?;
         let stepped = catch_unwind(AssertUnwindSafe(|| {
-            sim::step(ctrl.as_mut(), problem, k, x, w)
+            sim::step(ctrl.as_mut(), problem, k, &x, w)
         }));
         let s = match stepped {
             Ok(Ok(s)) => s,
@@ -305,7 +307,7 @@ impl Simulation {
                 .slots
                 .iter()
                 .filter(|s| s.enabled && s.ctrl.is_some())
-                .map(|s| (s.kind, s.cost + terminal.terminal(s.x)))
+                .map(|s| (s.kind, s.cost + terminal.terminal(&s.x)))
                 .collect();
             out.push(Report::EpisodeDone {
                 generation: self.config.generation,
@@ -515,7 +517,7 @@ fn apply_commands(
         match cmd {
             Command::Reset(cfg) if Some(i) == last_reset => {
                 sink.on_problem(&cfg.problem);
-                *sim = Simulation::new(cfg);
+                *sim = Simulation::new(*cfg);
                 steps = 0;
                 pace.next = Instant::now();
             }

@@ -29,6 +29,7 @@ use super::{backtrack, init_fallbacks, max_abs, next_shift, relax_shift};
 use super::{ControllerOptions, NewtonStats, MAX_NEWTON, MAX_SHIFTS, TOL};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::{Problem, MAX_HORIZON};
+use crate::vector::Control;
 
 /// The unscented weights of the centre and the two outer points.
 const W: [f64; 3] = [2.0 / 3.0, 1.0 / 6.0, 1.0 / 6.0];
@@ -151,18 +152,18 @@ fn moment_step(problem: &Problem, m: f64, v: f64, k: usize, path: &mut Path) -> 
 fn forward(problem: &Problem, x0: f64, u: &[f64], path: &mut Path) -> f64 {
     let n = problem.horizon;
     let cost = &problem.cost;
-    let s2 = problem.sigma * problem.sigma;
+    let s2 = problem.sigma() * problem.sigma();
     path.m[0] = x0;
     path.v[0] = 0.0;
     let mut j = 0.0;
     for k in 0..n {
         let (m, v) = (path.m[k], path.v[k]);
-        j += cost.stage(m, u[k]) + 0.5 * v;
+        j += cost.stage1(m, u[k]) + 0.5 * v;
         let (mean, var) = moment_step(problem, m, v, k, path);
         path.m[k + 1] = mean + u[k];
         path.v[k + 1] = var + s2;
     }
-    j + cost.terminal(path.m[n]) + 0.5 * path.v[n]
+    j + cost.terminal1(path.m[n]) + 0.5 * path.v[n]
 }
 
 impl Moments {
@@ -213,8 +214,8 @@ impl Moments {
     /// Newton from init's solution; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
         let n = self.problem.horizon;
-        let a = self.problem.cost.a;
-        let c = self.problem.cost.c;
+        let a = self.problem.cost.a();
+        let c = self.problem.cost.c();
         let mut j = forward(&self.problem, x0, &self.u[..n], &mut self.path);
         let mut mu = 0.0;
         for _ in 0..=MAX_NEWTON {
@@ -293,7 +294,7 @@ impl Moments {
     /// positive, the shift that would lift it to `a`.
     fn riccati(&mut self, mu: f64) -> Result<(), f64> {
         let n = self.problem.horizon;
-        let a = self.problem.cost.a;
+        let a = self.problem.cost.a();
         let p = &self.path;
         // Value function 1/2 dz' P dz + s' dz of stage k + 1 (P symmetric: pmm, pmv, pvv).
         let mut pm = [1.0, 0.0, 0.0];
@@ -330,7 +331,7 @@ impl Moments {
                 l[0] * hm[2] + l[1] * hv[2],
             ];
             let qz = [
-                p.m[k] - self.problem.cost.c + am[0] * s[0] + av[0] * s[1],
+                p.m[k] - self.problem.cost.c() + am[0] * s[0] + av[0] * s[1],
                 0.5 + am[1] * s[0] + av[1] * s[1],
             ];
             self.kfb[k] = [-quz[0] / quu, -quz[1] / quu];
@@ -354,14 +355,15 @@ impl Controller for Moments {
         &self.problem
     }
 
-    fn decide(&mut self, x: f64) -> Decision {
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let x = x[0];
         self.stats.calls += 1;
         let n = self.problem.horizon;
         let init_u = self.init.solve(x);
         self.u[..n].copy_from_slice(init_u);
         match self.newton(x) {
             Some(j) if self.u[0].is_finite() => Decision {
-                u: self.u[0],
+                u: Control::scalar(self.u[0]),
                 value: Some(j),
             },
             _ => {
@@ -369,7 +371,7 @@ impl Controller for Moments {
                 self.u[..n].copy_from_slice(self.init.controls());
                 let j = forward(&self.problem, x, &self.u[..n], &mut self.path);
                 Decision {
-                    u: self.u[0],
+                    u: Control::scalar(self.u[0]),
                     value: j.is_finite().then_some(j),
                 }
             }

@@ -24,6 +24,7 @@
 // negated comparisons are deliberate: a NaN pivot or slope must fail them.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+use crate::vector::Control;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -85,7 +86,7 @@ impl Saa {
         let k = options.saa_samples.max(1);
         let w = standard_samples(k, n)
             .into_iter()
-            .map(|z| problem.sigma * z)
+            .map(|z| problem.sigma() * z)
             .collect();
         Saa {
             problem: problem.clone(),
@@ -147,7 +148,7 @@ impl Saa {
     /// Gradient and Hessian at the current controls (states in `x`, `f1`, `f2`).
     fn derivatives(&mut self) {
         let n = self.problem.horizon;
-        let a = self.problem.cost.a;
+        let a = self.problem.cost.a();
         let inv = 1.0 / self.samples as f64;
         for i in 0..n {
             self.grad[i] = a * self.u[i];
@@ -182,7 +183,7 @@ impl Saa {
     /// (`g`, `h`), both divided by K (`inv`).
     fn sample_terms(&self, j: usize, inv: f64, g: &mut [f64], h: &mut [f64]) {
         let n = self.problem.horizon;
-        let c = self.problem.cost.c;
+        let c = self.problem.cost.c();
         let x = &self.x[j * (n + 1)..(j + 1) * (n + 1)];
         let f1 = &self.f1[j * n..(j + 1) * n];
         let f2 = &self.f2[j * n..(j + 1) * n];
@@ -216,7 +217,7 @@ impl Saa {
     /// Newton from init's solution; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
         let n = self.problem.horizon;
-        let a = self.problem.cost.a;
+        let a = self.problem.cost.a();
         self.u_trial[..n].copy_from_slice(&self.u[..n]);
         let mut j = self.forward_trial(x0);
         self.swap_trial();
@@ -292,7 +293,7 @@ fn forward(
     let cost = &problem.cost;
     // Stage 0 is the same for every sample.
     let d0 = problem.plant.f0_derivs(x0);
-    let g0 = cost.stage(x0, u[0]);
+    let g0 = cost.stage1(x0, u[0]);
     let mut total = 0.0;
     let mut pair_first = 0.0;
     for j in 0..samples {
@@ -309,12 +310,12 @@ fn forward(
             let (f, d1, d2) = problem.plant.f0_derivs(xk);
             f1s[k] = d1;
             f2s[k] = d2;
-            jj += cost.stage(xk, u[k]);
+            jj += cost.stage1(xk, u[k]);
             xk = f + u[k] + ws[k];
         }
         xs[n] = xk;
         // An antithetic pair's costs are added as a pair (see `derivatives`).
-        let sample = jj + cost.terminal(xk);
+        let sample = jj + cost.terminal1(xk);
         if j % 2 == 0 && j + 1 < samples {
             pair_first = sample;
         } else if j % 2 == 1 {
@@ -335,14 +336,15 @@ impl Controller for Saa {
         &self.problem
     }
 
-    fn decide(&mut self, x: f64) -> Decision {
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let x = x[0];
         self.stats.calls += 1;
         let n = self.problem.horizon;
         let init_u = self.init.solve(x);
         self.u[..n].copy_from_slice(init_u);
         match self.newton(x) {
             Some(j) if self.u[0].is_finite() => Decision {
-                u: self.u[0],
+                u: Control::scalar(self.u[0]),
                 value: Some(j),
             },
             _ => {
@@ -351,7 +353,7 @@ impl Controller for Saa {
                 let j = self.forward_trial(x);
                 self.swap_trial();
                 Decision {
-                    u: self.u[0],
+                    u: Control::scalar(self.u[0]),
                     value: j.is_finite().then_some(j),
                 }
             }

@@ -31,6 +31,7 @@ use super::{ControllerOptions, NewtonStats, TreeBeyond, TreeWeights};
 use super::{MAX_NEWTON, MAX_SHIFTS, TOL};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::Problem;
+use crate::vector::Control;
 
 /// The tree's structure: nodes in stage order, children contiguous.
 #[derive(Clone, Debug)]
@@ -64,7 +65,7 @@ impl Shape {
         }
         stage_start.push(total);
         let controls = stage_start[n];
-        let (probs, w) = branch_rule(problem.sigma, options.tree_weights);
+        let (probs, w) = branch_rule(problem.sigma(), options.tree_weights);
         let mut child_first = vec![0; controls];
         let mut child_count = vec![0; controls];
         let mut w_in = vec![0.0; total];
@@ -251,7 +252,7 @@ impl Tree {
 
     /// Newton from init's solution; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
-        let a = self.problem.cost.a;
+        let a = self.problem.cost.a();
         let shape = &self.shape;
         let mut j = forward(&self.problem, shape, x0, &self.u, &mut self.path);
         let mut mu = 0.0;
@@ -355,8 +356,8 @@ impl Riccati {
         u: &[f64],
         mu: f64,
     ) -> Result<(), f64> {
-        let a = problem.cost.a;
-        let c = problem.cost.c;
+        let a = problem.cost.a();
+        let c = problem.cost.c();
         let leaves = shape.stage_start[problem.horizon];
         for n in leaves..shape.nodes() {
             self.vp[n] = shape.p[n];
@@ -409,7 +410,7 @@ fn costates(
     lam: &mut [f64],
     grad: &mut [f64],
 ) {
-    let (a, c) = (problem.cost.a, problem.cost.c);
+    let (a, c) = (problem.cost.a(), problem.cost.c());
     let leaves = shape.stage_start[problem.horizon];
     for n in leaves..shape.nodes() {
         lam[n] = shape.p[n] * (path.x[n] - c);
@@ -431,14 +432,14 @@ fn forward(problem: &Problem, shape: &Shape, x0: f64, u: &[f64], path: &mut Path
         let (f, f1, f2) = problem.plant.f0_derivs(x);
         path.f1[n] = f1;
         path.f2[n] = f2;
-        path.cost[n] = shape.p[n] * cost.stage(x, u[n]);
+        path.cost[n] = shape.p[n] * cost.stage1(x, u[n]);
         let next = f + u[n];
         for ch in shape.children(n) {
             path.x[ch] = next + shape.w_in[ch];
         }
     }
     for n in shape.controls..shape.nodes() {
-        path.cost[n] = shape.p[n] * cost.terminal(path.x[n]);
+        path.cost[n] = shape.p[n] * cost.terminal1(path.x[n]);
     }
     shape.mirrored_sum(problem.horizon + 1, |n| path.cost[n])
 }
@@ -452,7 +453,8 @@ impl Controller for Tree {
         &self.problem
     }
 
-    fn decide(&mut self, x: f64) -> Decision {
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let x = x[0];
         self.stats.calls += 1;
         let init_u = self.init.solve(x);
         if self.robust_horizon == 0 {
@@ -462,7 +464,7 @@ impl Controller for Tree {
             self.u.copy_from_slice(init_u);
             let j = forward(&self.problem, &self.shape, x, &self.u, &mut self.trial);
             return Decision {
-                u: u0,
+                u: Control::scalar(u0),
                 value: Some(j),
             };
         }
@@ -473,7 +475,7 @@ impl Controller for Tree {
         }
         match self.newton(x) {
             Some(j) if self.u[0].is_finite() => Decision {
-                u: self.u[0],
+                u: Control::scalar(self.u[0]),
                 value: Some(j),
             },
             _ => {
@@ -486,7 +488,7 @@ impl Controller for Tree {
                 }
                 let j = forward(&self.problem, &self.shape, x, &self.u, &mut self.trial);
                 Decision {
-                    u: self.u[0],
+                    u: Control::scalar(self.u[0]),
                     value: j.is_finite().then_some(j),
                 }
             }
@@ -538,7 +540,7 @@ mod tests {
             let nc = t.shape.controls;
             // Near the solution (where the Hessian is positive definite and the
             // step is Newton's), perturbed per node.
-            t.decide(x0);
+            t.decide(&[x0]);
             assert_eq!(t.stats().fallbacks, 0);
             let u: Vec<f64> = (0..nc)
                 .map(|n| t.u[n] + 0.01 * ((n * 7919) % 13) as f64 / 13.0)
@@ -573,7 +575,7 @@ mod tests {
             let um: Vec<f64> = u.iter().zip(&d).map(|(a, b)| a - eps * b).collect();
             let gp = gradient(&mut t, x0, &up);
             let gm = gradient(&mut t, x0, &um);
-            let a = problem.cost.a;
+            let a = problem.cost.a();
             for i in 0..nc {
                 let hd = (gp[i] - gm[i]) / (2.0 * eps) + mu * t.shape.p[i] * a * d[i];
                 assert!(

@@ -21,8 +21,14 @@ pub fn successor_range(plant: &Plant, sigma: f64, c: f64, tail_sds: f64) -> (f64
     let m = 1.0 + 2.0 * sigma;
     let reach = tail_sds * sigma;
     let sweep = plant.x0_grid();
-    let xlo = sweep.iter().copied().fold(f64::INFINITY, f64::min);
-    let xhi = sweep.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let xlo = sweep
+        .iter()
+        .map(|x| x.first())
+        .fold(f64::INFINITY, f64::min);
+    let xhi = sweep
+        .iter()
+        .map(|x| x.first())
+        .fold(f64::NEG_INFINITY, f64::max);
     let mut s = (c - m, c + m);
     let start = (s.1 - s.0).max(xhi - xlo);
     for _ in 0..500 {
@@ -61,12 +67,12 @@ impl StateGrid {
     pub fn for_problem(problem: &Problem, config: &super::OptConfig) -> Result<(Self, (f64, f64))> {
         let (s_lo, s_hi) = successor_range(
             &problem.plant,
-            problem.sigma,
-            problem.cost.c,
+            problem.sigma(),
+            problem.cost.c(),
             config.tail_sds,
         );
         let grid =
-            StateGrid::with_points(s_lo, s_hi, config.points, problem.sigma, config.tail_sds)?;
+            StateGrid::with_points(s_lo, s_hi, config.points, problem.sigma(), config.tail_sds)?;
         Ok((grid, (s_lo, s_hi)))
     }
 

@@ -158,6 +158,7 @@ pub use grid::{successor_range, StateGrid, MAX_GROWTH};
 pub use stage::{dp_stage, Stage, SuccessorCost};
 pub use table::{OptAccuracy, OptTable};
 
+use crate::vector::Control;
 use std::sync::Arc;
 
 use super::cache::TableCache;
@@ -283,14 +284,15 @@ impl Controller for Opt {
         &self.problem
     }
 
-    fn decide(&mut self, x: f64) -> Decision {
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let x = x[0];
         let (u, value, s) = self.table.decide_with_successor(x);
         let (lo, hi) = self.table.successors[0].range();
         if s == lo || s == hi {
             self.clamped_calls += 1;
         }
         Decision {
-            u,
+            u: Control::scalar(u),
             value: Some(value),
         }
     }

@@ -274,7 +274,7 @@ pub fn dp_stage(
     let mut q = vec![0.0; grid.n - 2 * grid.radius];
     expectation.apply(&spline, &mut q);
     let (s_lo, s_hi) = grid.successor_range();
-    let successor = SuccessorCost::new(cost.a, s_lo, grid.h, q)?;
+    let successor = SuccessorCost::new(cost.a(), s_lo, grid.h, q)?;
     let (b_lo, b_hi) = successor.range();
     let mut values = Vec::with_capacity(grid.n);
     let mut argmin = Vec::with_capacity(grid.n);
@@ -291,7 +291,7 @@ pub fn dp_stage(
         if s == b_lo || s == b_hi {
             clamped += 1;
         }
-        values.push(cost.terminal(x) + v);
+        values.push(cost.terminal1(x) + v);
         argmin.push(s);
         hints.push(m.s);
     }

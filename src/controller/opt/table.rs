@@ -34,7 +34,7 @@ impl OptTable {
     /// Invalid configuration or a numerical failure (non-finite values).
     pub fn build(problem: &Problem, config: &OptConfig) -> Result<OptTable> {
         let t0 = Instant::now();
-        let (plant, sigma, cost) = (&problem.plant, problem.sigma, problem.cost);
+        let (plant, sigma, cost) = (&problem.plant, problem.sigma(), problem.cost);
         let (base, (s_lo, s_hi)) = StateGrid::for_problem(problem, config)?;
         let h = base.h;
         let grid = if config.widen > 0.0 {
@@ -46,7 +46,7 @@ impl OptTable {
         let expectation = Expectation::new(&grid, sigma);
         let horizon = problem.horizon;
         let mut values = vec![Vec::new(); horizon + 1];
-        values[horizon] = grid.points().iter().map(|&x| cost.terminal(x)).collect();
+        values[horizon] = grid.points().iter().map(|&x| cost.terminal1(x)).collect();
         let mut successors = Vec::with_capacity(horizon);
         let mut argmins = Vec::with_capacity(horizon);
         let mut clamped = vec![0; horizon];
@@ -129,7 +129,7 @@ impl OptTable {
     pub fn decide_stage(&self, k: usize, x: f64) -> (f64, f64) {
         let e = self.problem.plant.f0(x);
         let (s, v) = self.successors[k].minimise(e);
-        (s - e, self.problem.cost.terminal(x) + v)
+        (s - e, self.problem.cost.terminal1(x) + v)
     }
 
     /// Stage 0 at the measured state `x`: `(u, J_0(x), s*)`, searched near the
@@ -149,7 +149,7 @@ impl OptTable {
         } else {
             q1.minimise(e)
         };
-        (s - e, self.problem.cost.terminal(x) + v, s)
+        (s - e, self.problem.cost.terminal1(x) + v, s)
     }
 
     /// Stage 0 at the measured state `x`: `(u, J_0(x))`.

@@ -158,6 +158,15 @@ fn fold(node: &Node) -> Result<Ir, ExprError> {
         Kind::Pi => Ir::cst(PI),
         Kind::E => Ir::cst(E),
         Kind::X => Ir::leaf(1.0, -0.0),
+        // The one-variable language has no other names (the parser gives
+        // `Var` only within a scope, compiled by `program`).
+        Kind::Var(_, name) => {
+            return Err(ExprError::new(
+                format!("unknown name '{name}'"),
+                node.start,
+                node.end - node.start,
+            ))
+        }
         Kind::Neg(a) => neg(fold(a)?),
         Kind::Call(f, a) => {
             let op = func_op(*f);

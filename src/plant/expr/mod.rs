@@ -54,6 +54,7 @@ mod check;
 mod compile;
 mod parse;
 mod print;
+pub mod program;
 mod tape;
 #[cfg(test)]
 mod tests;
@@ -62,6 +63,11 @@ use std::fmt;
 
 pub use check::DomainIssue;
 pub(crate) use parse::suggest;
+
+/// Whether `name` is a function of the expression language (`sin`, `log`, ...).
+pub(crate) fn is_function_name(name: &str) -> bool {
+    parse::is_function(name)
+}
 use tape::{run, Jet, Op};
 
 /// A parsed and compiled expression `f0(x)`.

@@ -43,6 +43,11 @@ const FUNCTIONS: &[(&str, Func)] = &[
     ("abs", Func::Abs),
 ];
 
+/// Whether `name` is a callable name of the language.
+pub(super) fn is_function(name: &str) -> bool {
+    Func::lookup(name).is_some()
+}
+
 /// Names that are values rather than functions.
 const VALUE_NAMES: &[&str] = &["x", "pi", "e"];
 
@@ -66,7 +71,7 @@ impl Func {
         }
     }
 
-    fn lookup(name: &str) -> Option<Func> {
+    pub(super) fn lookup(name: &str) -> Option<Func> {
         FUNCTIONS.iter().find(|(n, _)| *n == name).map(|&(_, f)| f)
     }
 }
@@ -86,6 +91,8 @@ pub(super) enum Kind {
     Pi,
     E,
     X,
+    /// Variable `i` of a [`Scope`] (states, then controls, then parameters).
+    Var(usize, Box<str>),
     Neg(Box<Node>),
     Bin(BinOp, Box<Node>, Box<Node>),
     Call(Func, Box<Node>),
@@ -127,21 +134,35 @@ impl Token {
     }
 }
 
+/// The names an expression in several variables may use, in the order of
+/// [`Kind::Var`]'s index: a plant's states, controls and parameters.
+pub(super) struct Scope<'n> {
+    pub(super) names: &'n [&'n str],
+}
+
 /// Parses `src` into a tree; byte offsets refer to `src` itself (not trimmed).
 pub(super) fn parse(src: &str) -> Result<Node, ExprError> {
+    parse_in(src, None)
+}
+
+/// [`parse`] in `scope`'s names instead of the one variable `x` (`None`:
+/// the one-variable language of `f0(x)`).
+pub(super) fn parse_in(src: &str, scope: Option<&Scope<'_>>) -> Result<Node, ExprError> {
     let toks = lex(src)?;
     if toks.len() == 1 {
-        return Err(ExprError::new(
-            "empty expression: write f0(x), e.g. 0.9*x + 0.1*sin(x)",
-            0,
-            0,
-        ));
+        let msg = if scope.is_some() {
+            "empty expression"
+        } else {
+            "empty expression: write f0(x), e.g. 0.9*x + 0.1*sin(x)"
+        };
+        return Err(ExprError::new(msg, 0, 0));
     }
     let mut p = Parser {
         src,
         toks,
         pos: 0,
         nesting: 0,
+        scope,
     };
     let node = p.sum()?;
     let t = p.peek();
@@ -271,6 +292,7 @@ struct Parser<'a> {
     toks: Vec<Token>,
     pos: usize,
     nesting: usize,
+    scope: Option<&'a Scope<'a>>,
 }
 
 impl Parser<'_> {
@@ -425,16 +447,20 @@ impl Parser<'_> {
 
     fn name(&mut self, t: Token) -> Result<Node, ExprError> {
         let name = self.text(t);
-        let value = match name {
-            "x" => Some(Kind::X),
-            "pi" => Some(Kind::Pi),
-            "e" => Some(Kind::E),
+        let declared = self
+            .scope
+            .and_then(|s| s.names.iter().position(|n| *n == name));
+        let value = match (declared, name) {
+            (Some(i), _) => Some(Kind::Var(i, name.into())),
+            (None, "x") if self.scope.is_none() => Some(Kind::X),
+            (None, "pi") => Some(Kind::Pi),
+            (None, "e") => Some(Kind::E),
             _ => None,
         };
         if let Some(kind) = value {
             let next = self.peek();
             if next.tok == Tok::LParen {
-                let what = if name == "x" {
+                let what = if matches!(kind, Kind::X | Kind::Var(..)) {
                     "the variable".to_string()
                 } else {
                     "a constant".to_string()
@@ -448,7 +474,7 @@ impl Parser<'_> {
             return Ok(Self::node(kind, t.start, t.end, 0));
         }
         let Some(func) = Func::lookup(name) else {
-            return Err(unknown_name(name, t));
+            return Err(unknown_name(name, t, self.scope));
         };
         let open = self.peek();
         if open.tok != Tok::LParen {
@@ -567,12 +593,16 @@ impl Parser<'_> {
     }
 }
 
-fn unknown_name(name: &str, t: Token) -> ExprError {
-    let mut known: Vec<&str> = VALUE_NAMES.to_vec();
+fn unknown_name(name: &str, t: Token, scope: Option<&Scope<'_>>) -> ExprError {
+    let values: Vec<&str> = match scope {
+        Some(s) => s.names.iter().copied().chain(["pi", "e"]).collect(),
+        None => VALUE_NAMES.to_vec(),
+    };
+    let mut known = values.clone();
     known.extend(FUNCTIONS.iter().map(|(n, _)| *n));
     let mut message = format!("unknown name '{name}'");
     let stem = name.trim_end_matches(|c: char| c.is_ascii_digit());
-    if stem.len() < name.len() && VALUE_NAMES.contains(&stem) {
+    if stem.len() < name.len() && values.contains(&stem) {
         let digits = &name[stem.len()..];
         message.push_str(&format!(
             "; implicit multiplication is not supported: write {stem}*{digits} (or {stem}^{digits} for a power);"

@@ -42,6 +42,7 @@ impl Node {
             Kind::Pi => out.push_str("pi"),
             Kind::E => out.push('e'),
             Kind::X => out.push('x'),
+            Kind::Var(_, name) => out.push_str(name),
             Kind::Neg(a) => {
                 out.push('-');
                 a.write_wrapped(out, a.prec() <= 3);

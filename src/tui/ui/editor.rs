@@ -32,7 +32,7 @@ fn editor_message(app: &App, ed: &F0Editor, width: usize) -> Vec<Line<'static>> 
             Span::styled(
                 format!(
                     " · Enter runs it as plant custom: σ={}, the x0 grid of {}",
-                    fmt_param(app.problem.sigma),
+                    fmt_param(app.problem.sigma()),
                     app.problem.plant.name()
                 ),
                 THEME.dim,

@@ -180,16 +180,18 @@ fn trajectory_row(app: &App, i: usize, scales: [Option<(f64, f64)>; 3], sw: usiz
         let (lo, hi) = rg.unwrap_or((0.0, 1.0));
         Cell::from(Span::styled(sparkline(v, lo, hi, sw), color))
     };
-    let (x, u) = r.last_decision().unwrap_or((f64::NAN, f64::NAN));
+    let (x, u) = r
+        .last_decision()
+        .map_or((f64::NAN, f64::NAN), |(x, u)| (x.first(), u.first()));
     let num = |v: f64, s: usize| Line::from(fmt_num(v, s)).alignment(Alignment::Right);
     let cost = if r.u.is_empty() { f64::NAN } else { r.cost };
     let [xr, ur, gr] = scales;
     Row::new(vec![
         key,
         name,
-        sp(&r.x, xr),
+        sp(&r.state_series(0), xr),
         Cell::from(num(x, 3)),
-        sp(&r.u, ur),
+        sp(&r.control_series(0), ur),
         Cell::from(num(u, 3)),
         sp(&r.g, gr),
         Cell::from(num(cost, 4)),
@@ -202,8 +204,8 @@ fn render_trajectories(app: &App, area: Rect, buf: &mut Buffer) {
         .iter()
         .filter(|r| r.status() == Status::Ready)
         .collect();
-    let xr = range(running.iter().flat_map(|r| r.x.iter()));
-    let ur = range(running.iter().flat_map(|r| r.u.iter()));
+    let xr = range(running.iter().flat_map(|r| r.x.iter().map(|x| &x[0])));
+    let ur = range(running.iter().flat_map(|r| r.u.iter().map(|u| &u[0])));
     let gr = range(running.iter().flat_map(|r| r.g.iter())).map(|(_, hi)| (0.0, hi));
     let spark =
         (area.width.saturating_sub(TRAJECTORY_FIXED) / 3).clamp(3, app.steps.min(200) as u16 + 1);
@@ -374,8 +376,8 @@ fn render_series_chart(app: &App, area: Rect, buf: &mut Buffer, series: Series) 
         .filter(|(_, r)| r.status() == Status::Ready)
         .map(|(i, r)| {
             let v = match series {
-                Series::State => &r.x,
-                Series::Control => &r.u,
+                Series::State => r.state_series(0),
+                Series::Control => r.control_series(0),
             };
             let pts = v
                 .iter()

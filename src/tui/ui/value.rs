@@ -48,7 +48,9 @@ impl Widget for ValueView<'_> {
             .fg(THEME.controller(i))
             .add_modifier(Modifier::BOLD);
         let stages = row.stages.as_deref().unwrap_or(&[]);
-        let (x, u) = row.last_decision().unwrap_or((f64::NAN, f64::NAN));
+        let (x, u) = row
+            .last_decision()
+            .map_or((f64::NAN, f64::NAN), |(x, u)| (x.first(), u.first()));
         let step = row.u.len().saturating_sub(1);
         let others = app
             .rows
