@@ -6,23 +6,31 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use crate::problem::{Plant, Problem};
 
-/// A problem as a hash key (floats by their bits).
+/// A problem as a hash key (floats by their bits): the plant, the noise's
+/// covariance, every entry of the cost, the horizon.
 #[derive(Clone, PartialEq, Eq, Hash)]
 struct ProblemKey {
     plant: Plant,
-    sigma: u64,
-    a: u64,
-    c: u64,
+    noise: Vec<u64>,
+    cost: Vec<u64>,
     horizon: usize,
 }
 
 impl From<&Problem> for ProblemKey {
     fn from(p: &Problem) -> Self {
+        let c = &p.cost;
         ProblemKey {
             plant: p.plant.clone(),
-            sigma: p.sigma().to_bits(),
-            a: p.cost.a().to_bits(),
-            c: p.cost.c().to_bits(),
+            noise: p.noise.std().iter().chain(p.noise.cov()).map(|v| v.to_bits()).collect(),
+            cost: c
+                .q()
+                .iter()
+                .chain(c.r())
+                .chain(c.p())
+                .chain(c.x_ref())
+                .chain(c.u_ref())
+                .map(|v| v.to_bits())
+                .collect(),
             horizon: p.horizon,
         }
     }
