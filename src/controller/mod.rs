@@ -11,6 +11,7 @@ mod dp202;
 pub mod grid;
 pub mod init;
 pub mod modern;
+pub mod newton;
 pub mod opt;
 mod spline;
 pub mod static_dp;

@@ -25,8 +25,10 @@
 // negated comparisons are deliberate: a NaN pivot or slope must fail them.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
-use super::{backtrack, init_fallbacks, max_abs, next_shift, relax_shift};
-use super::{ControllerOptions, NewtonStats, MAX_NEWTON, MAX_SHIFTS, TOL};
+use super::{init_fallbacks, ControllerOptions};
+use crate::controller::newton::{
+    levenberg, max_abs, minimise, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
+};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::{Problem, MAX_HORIZON};
 use crate::vector::Control;
@@ -74,6 +76,8 @@ pub struct Moments {
     kfb: [[f64; 2]; MAX_HORIZON],
     stats: NewtonStats,
     residual: f64,
+    /// The measured state of the solve in hand.
+    x0: f64,
 }
 
 /// One step of the moment map from (m, v), v > 0 or the first step (v = 0):
@@ -184,6 +188,7 @@ impl Moments {
             kfb: [[0.0; 2]; MAX_HORIZON],
             stats: NewtonStats::default(),
             residual: f64::NAN,
+            x0: f64::NAN,
         }
     }
 
@@ -213,80 +218,11 @@ impl Moments {
 
     /// Newton from init's solution; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
-        let n = self.problem.horizon;
-        let a = self.problem.cost.a();
-        let c = self.problem.cost.c();
-        let mut j = forward(&self.problem, x0, &self.u[..n], &mut self.path);
-        let mut mu = 0.0;
-        for _ in 0..=MAX_NEWTON {
-            let p = &self.path;
-            self.lam[n] = [p.m[n] - c, 0.5];
-            for k in (1..n).rev() {
-                let l = self.lam[k + 1];
-                self.lam[k] = [
-                    p.m[k] - c + p.dmean[k][0] * l[0] + p.dvar[k][0] * l[1],
-                    0.5 + p.dmean[k][1] * l[0] + p.dvar[k][1] * l[1],
-                ];
-            }
-            for k in 0..n {
-                self.grad[k] = a * self.u[k] + self.lam[k + 1][0];
-            }
-            self.residual = max_abs(&self.grad[..n]);
-            if self.residual < TOL {
-                // A minimum only if the unshifted pivots are positive.
-                let minimum = self.riccati(0.0).is_ok();
-                return self.stats.stationary(minimum, j);
-            }
-            if !self.residual.is_finite() {
-                return None;
-            }
-            self.stats.iterations += 1;
-            mu = relax_shift(mu);
-            let mut ok = false;
-            for _ in 0..MAX_SHIFTS {
-                match self.riccati(mu) {
-                    Ok(()) => {
-                        ok = true;
-                        break;
-                    }
-                    Err(needed) => mu = next_shift(mu, needed),
-                }
-            }
-            if mu > 0.0 {
-                self.stats.shifted += 1;
-            }
-            let mut slope = 0.0;
-            if ok {
-                let p = &self.path;
-                let mut dz = [0.0; 2];
-                for k in 0..n {
-                    let du = self.kff[k] + self.kfb[k][0] * dz[0] + self.kfb[k][1] * dz[1];
-                    self.du[k] = du;
-                    slope += self.grad[k] * du;
-                    let (am, av) = (p.dmean[k], p.dvar[k]);
-                    dz = [
-                        am[0] * dz[0] + am[1] * dz[1] + du,
-                        av[0] * dz[0] + av[1] * dz[1],
-                    ];
-                }
-            }
-            if !ok || !(slope < 0.0) {
-                slope = 0.0;
-                for k in 0..n {
-                    self.du[k] = -self.grad[k] / a;
-                    slope += self.grad[k] * self.du[k];
-                }
-            }
-            j = backtrack(j, slope, |t| {
-                for k in 0..n {
-                    self.u_trial[k] = self.u[k] + t * self.du[k];
-                }
-                forward(&self.problem, x0, &self.u_trial[..n], &mut self.trial)
-            })?;
-            std::mem::swap(&mut self.u, &mut self.u_trial);
-            std::mem::swap(&mut self.path, &mut self.trial);
-        }
-        None
+        self.x0 = x0;
+        let mut stats = self.stats;
+        let j = minimise(self, &mut stats, LineSearch::Halving, MAX_NEWTON);
+        self.stats = stats;
+        j
     }
 
     /// The backward Riccati recursion of the Newton subproblem with the
@@ -343,6 +279,83 @@ impl Moments {
             s = [qz[0] - quz[0] * qu / quu, qz[1] - quz[1] * qu / quu];
         }
         Ok(())
+    }
+}
+
+impl Surrogate for Moments {
+    fn start(&mut self) -> f64 {
+        let n = self.problem.horizon;
+        forward(&self.problem, self.x0, &self.u[..n], &mut self.path)
+    }
+
+    fn gradient(&mut self) -> f64 {
+        let n = self.problem.horizon;
+        let a = self.problem.cost.a();
+        let c = self.problem.cost.c();
+        let p = &self.path;
+        self.lam[n] = [p.m[n] - c, 0.5];
+        for k in (1..n).rev() {
+            let l = self.lam[k + 1];
+            self.lam[k] = [
+                p.m[k] - c + p.dmean[k][0] * l[0] + p.dvar[k][0] * l[1],
+                0.5 + p.dmean[k][1] * l[0] + p.dvar[k][1] * l[1],
+            ];
+        }
+        for k in 0..n {
+            self.grad[k] = a * self.u[k] + self.lam[k + 1][0];
+        }
+        self.residual = max_abs(&self.grad[..n]);
+        self.residual
+    }
+
+    fn is_minimum(&mut self) -> bool {
+        // A minimum only if the unshifted pivots are positive.
+        self.riccati(0.0).is_ok()
+    }
+
+    fn direction(&mut self, mu: &mut f64, stats: &mut NewtonStats) -> Option<f64> {
+        if !levenberg(mu, stats, |mu| self.riccati(mu)) {
+            return None;
+        }
+        let n = self.problem.horizon;
+        let p = &self.path;
+        let mut slope = 0.0;
+        let mut dz = [0.0; 2];
+        for k in 0..n {
+            let du = self.kff[k] + self.kfb[k][0] * dz[0] + self.kfb[k][1] * dz[1];
+            self.du[k] = du;
+            slope += self.grad[k] * du;
+            let (am, av) = (p.dmean[k], p.dvar[k]);
+            dz = [
+                am[0] * dz[0] + am[1] * dz[1] + du,
+                av[0] * dz[0] + av[1] * dz[1],
+            ];
+        }
+        Some(slope)
+    }
+
+    fn steepest(&mut self) -> f64 {
+        let n = self.problem.horizon;
+        let a = self.problem.cost.a();
+        let mut slope = 0.0;
+        for k in 0..n {
+            self.du[k] = -self.grad[k] / a;
+            slope += self.grad[k] * self.du[k];
+        }
+        slope
+    }
+
+    fn trial(&mut self, t: f64) -> f64 {
+        let n = self.problem.horizon;
+        for k in 0..n {
+            self.u_trial[k] = self.u[k] + t * self.du[k];
+        }
+        forward(&self.problem, self.x0, &self.u_trial[..n], &mut self.trial)
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(&mut self.u, &mut self.u_trial);
+        std::mem::swap(&mut self.path, &mut self.trial);
     }
 }
 

@@ -29,9 +29,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::{backtrack_interpolating, cholesky, cholesky_solve, init_fallbacks, max_abs};
-use super::{ControllerOptions, NewtonStats, MAX_NEWTON, TOL};
+use super::{init_fallbacks, ControllerOptions};
+use crate::controller::newton::{
+    max_abs, minimise, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
+};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
+use crate::math::dense::{cholesky_solve, modified_cholesky};
 use crate::problem::{Problem, MAX_HORIZON};
 
 /// The seed of `saa`'s own noise stream: a constant of the controller.
@@ -60,6 +63,8 @@ pub struct Saa {
     chol: [f64; MAX_HORIZON * MAX_HORIZON],
     stats: NewtonStats,
     residual: f64,
+    /// The measured state of the solve in hand.
+    x0: f64,
 }
 
 /// Standard-normal sequences for `samples` x `n`: antithetic pairs, and for
@@ -107,6 +112,7 @@ impl Saa {
             chol: [0.0; MAX_HORIZON * MAX_HORIZON],
             stats: NewtonStats::default(),
             residual: f64::NAN,
+            x0: f64::NAN,
         }
     }
 
@@ -216,55 +222,11 @@ impl Saa {
 
     /// Newton from init's solution; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
-        let n = self.problem.horizon;
-        let a = self.problem.cost.a();
-        self.u_trial[..n].copy_from_slice(&self.u[..n]);
-        let mut j = self.forward_trial(x0);
-        self.swap_trial();
-        for _ in 0..=MAX_NEWTON {
-            self.derivatives();
-            self.residual = max_abs(&self.grad[..n]);
-            if self.residual < TOL {
-                // A minimum only if the Hessian factors without a modified pivot.
-                let minimum =
-                    cholesky(&self.hess[..n * n], a, n, &mut self.chol[..n * n]) == Some(0);
-                return self.stats.stationary(minimum, j);
-            }
-            if !self.residual.is_finite() {
-                return None;
-            }
-            self.stats.iterations += 1;
-            let ok = match cholesky(&self.hess[..n * n], a, n, &mut self.chol[..n * n]) {
-                Some(modified) => {
-                    if modified > 0 {
-                        self.stats.shifted += 1;
-                    }
-                    true
-                }
-                None => false,
-            };
-            for i in 0..n {
-                self.du[i] = -self.grad[i];
-            }
-            if ok {
-                cholesky_solve(&self.chol[..n * n], n, &mut self.du[..n]);
-            }
-            let mut slope: f64 = (0..n).map(|i| self.grad[i] * self.du[i]).sum();
-            if !ok || !(slope < 0.0) {
-                for i in 0..n {
-                    self.du[i] = -self.grad[i] / a;
-                }
-                slope = (0..n).map(|i| self.grad[i] * self.du[i]).sum();
-            }
-            j = backtrack_interpolating(j, slope, |t| {
-                for i in 0..n {
-                    self.u_trial[i] = self.u[i] + t * self.du[i];
-                }
-                self.forward_trial(x0)
-            })?;
-            self.swap_trial();
-        }
-        None
+        self.x0 = x0;
+        let mut stats = self.stats;
+        let j = minimise(self, &mut stats, LineSearch::Interpolating, MAX_NEWTON);
+        self.stats = stats;
+        j
     }
 
     /// Makes the trial controls and states the current ones.
@@ -273,6 +235,67 @@ impl Saa {
         std::mem::swap(&mut self.x, &mut self.x_trial);
         std::mem::swap(&mut self.f1, &mut self.f1_trial);
         std::mem::swap(&mut self.f2, &mut self.f2_trial);
+    }
+}
+
+impl Surrogate for Saa {
+    fn start(&mut self) -> f64 {
+        let n = self.problem.horizon;
+        self.u_trial[..n].copy_from_slice(&self.u[..n]);
+        let j = self.forward_trial(self.x0);
+        self.swap_trial();
+        j
+    }
+
+    fn gradient(&mut self) -> f64 {
+        self.derivatives();
+        self.residual = max_abs(&self.grad[..self.problem.horizon]);
+        self.residual
+    }
+
+    fn is_minimum(&mut self) -> bool {
+        // A minimum only if the Hessian factors without a modified pivot.
+        let n = self.problem.horizon;
+        let a = self.problem.cost.a();
+        modified_cholesky(&self.hess[..n * n], a, n, &mut self.chol[..n * n]) == Some(0)
+    }
+
+    fn direction(&mut self, _mu: &mut f64, stats: &mut NewtonStats) -> Option<f64> {
+        let n = self.problem.horizon;
+        let a = self.problem.cost.a();
+        match modified_cholesky(&self.hess[..n * n], a, n, &mut self.chol[..n * n]) {
+            Some(modified) => {
+                if modified > 0 {
+                    stats.shifted += 1;
+                }
+            }
+            None => return None,
+        }
+        for i in 0..n {
+            self.du[i] = -self.grad[i];
+        }
+        cholesky_solve(&self.chol[..n * n], n, &mut self.du[..n]);
+        Some((0..n).map(|i| self.grad[i] * self.du[i]).sum())
+    }
+
+    fn steepest(&mut self) -> f64 {
+        let n = self.problem.horizon;
+        let a = self.problem.cost.a();
+        for i in 0..n {
+            self.du[i] = -self.grad[i] / a;
+        }
+        (0..n).map(|i| self.grad[i] * self.du[i]).sum()
+    }
+
+    fn trial(&mut self, t: f64) -> f64 {
+        for i in 0..self.problem.horizon {
+            self.u_trial[i] = self.u[i] + t * self.du[i];
+        }
+        self.forward_trial(self.x0)
+    }
+
+    fn accept(&mut self) {
+        self.swap_trial();
     }
 }
 

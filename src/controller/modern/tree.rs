@@ -26,9 +26,9 @@
 // negated comparisons are deliberate: a NaN pivot or slope must fail them.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
-use super::{backtrack, init_fallbacks, max_abs, next_shift, relax_shift};
-use super::{ControllerOptions, NewtonStats, TreeBeyond, TreeWeights};
-use super::{MAX_NEWTON, MAX_SHIFTS, TOL};
+use super::{init_fallbacks, ControllerOptions, TreeBeyond, TreeWeights};
+use crate::controller::newton::MAX_NEWTON;
+use crate::controller::newton::{levenberg, max_abs, minimise, LineSearch, NewtonStats, Surrogate};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::Problem;
 use crate::vector::Control;
@@ -194,6 +194,8 @@ pub struct Tree {
     ric: Riccati,
     stats: NewtonStats,
     residual: f64,
+    /// The measured state of the solve in hand.
+    x0: f64,
 }
 
 impl Tree {
@@ -224,6 +226,7 @@ impl Tree {
             shape,
             stats: NewtonStats::default(),
             residual: f64::NAN,
+            x0: f64::NAN,
         }
     }
 
@@ -252,82 +255,93 @@ impl Tree {
 
     /// Newton from init's solution; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
+        self.x0 = x0;
+        let mut stats = self.stats;
+        let j = minimise(self, &mut stats, LineSearch::Halving, MAX_NEWTON);
+        self.stats = stats;
+        j
+    }
+}
+
+impl Surrogate for Tree {
+    fn start(&mut self) -> f64 {
+        forward(&self.problem, &self.shape, self.x0, &self.u, &mut self.path)
+    }
+
+    fn gradient(&mut self) -> f64 {
+        costates(
+            &self.problem,
+            &self.shape,
+            &self.path,
+            &self.u,
+            &mut self.lam,
+            &mut self.grad,
+        );
+        self.residual = max_abs(&self.grad);
+        self.residual
+    }
+
+    fn is_minimum(&mut self) -> bool {
+        // A minimum only if the unshifted pivots are positive.
+        self.ric
+            .solve(
+                &self.problem,
+                &self.shape,
+                &self.path,
+                &self.lam,
+                &self.u,
+                0.0,
+            )
+            .is_ok()
+    }
+
+    fn direction(&mut self, mu: &mut f64, stats: &mut NewtonStats) -> Option<f64> {
+        // The Newton direction, shifted until the pivots are positive.
+        let (problem, shape, path, lam, u) =
+            (&self.problem, &self.shape, &self.path, &self.lam, &self.u);
+        let ric = &mut self.ric;
+        if !levenberg(mu, stats, |mu| ric.solve(problem, shape, path, lam, u, mu)) {
+            return None;
+        }
+        self.dx[0] = 0.0;
+        for n in 0..shape.controls {
+            let du = self.ric.kff[n] + self.ric.kfb[n] * self.dx[n];
+            self.du[n] = du;
+            let dxc = self.path.f1[n] * self.dx[n] + du;
+            for ch in shape.children(n) {
+                self.dx[ch] = dxc;
+            }
+        }
+        Some(shape.mirrored_sum(self.problem.horizon, |n| self.grad[n] * self.du[n]))
+    }
+
+    fn steepest(&mut self) -> f64 {
+        // Steepest descent, scaled by the control Hessian's diagonal (the
+        // metric of the shift).
         let a = self.problem.cost.a();
         let shape = &self.shape;
-        let mut j = forward(&self.problem, shape, x0, &self.u, &mut self.path);
-        let mut mu = 0.0;
-        for _ in 0..=MAX_NEWTON {
-            costates(
-                &self.problem,
-                shape,
-                &self.path,
-                &self.u,
-                &mut self.lam,
-                &mut self.grad,
-            );
-            self.residual = max_abs(&self.grad);
-            if self.residual < TOL {
-                // A minimum only if the unshifted pivots are positive.
-                let minimum = self
-                    .ric
-                    .solve(&self.problem, shape, &self.path, &self.lam, &self.u, 0.0)
-                    .is_ok();
-                return self.stats.stationary(minimum, j);
-            }
-            if !self.residual.is_finite() {
-                return None;
-            }
-            self.stats.iterations += 1;
-            // The Newton direction, shifted until the pivots are positive.
-            mu = relax_shift(mu);
-            let mut ok = false;
-            for _ in 0..MAX_SHIFTS {
-                match self
-                    .ric
-                    .solve(&self.problem, shape, &self.path, &self.lam, &self.u, mu)
-                {
-                    Ok(()) => {
-                        ok = true;
-                        break;
-                    }
-                    Err(needed) => mu = next_shift(mu, needed),
-                }
-            }
-            if mu > 0.0 {
-                self.stats.shifted += 1;
-            }
-            let n_stages = self.problem.horizon;
-            let mut slope = 0.0;
-            if ok {
-                self.dx[0] = 0.0;
-                for n in 0..shape.controls {
-                    let du = self.ric.kff[n] + self.ric.kfb[n] * self.dx[n];
-                    self.du[n] = du;
-                    let dxc = self.path.f1[n] * self.dx[n] + du;
-                    for ch in shape.children(n) {
-                        self.dx[ch] = dxc;
-                    }
-                }
-                slope = shape.mirrored_sum(n_stages, |n| self.grad[n] * self.du[n]);
-            }
-            if !ok || !(slope < 0.0) {
-                // Steepest descent, scaled by the control Hessian.
-                for n in 0..shape.controls {
-                    self.du[n] = -self.grad[n] / (shape.p[n] * a);
-                    // (the control Hessian's diagonal: the metric of the shift)
-                }
-                slope = shape.mirrored_sum(n_stages, |n| self.grad[n] * self.du[n]);
-            }
-            j = backtrack(j, slope, |t| {
-                for n in 0..shape.controls {
-                    self.u_trial[n] = self.u[n] + t * self.du[n];
-                }
-                forward(&self.problem, shape, x0, &self.u_trial, &mut self.trial)
-            })?;
-            std::mem::swap(&mut self.u, &mut self.u_trial);
-            std::mem::swap(&mut self.path, &mut self.trial);
+        for n in 0..shape.controls {
+            self.du[n] = -self.grad[n] / (shape.p[n] * a);
         }
-        None
+        shape.mirrored_sum(self.problem.horizon, |n| self.grad[n] * self.du[n])
+    }
+
+    fn trial(&mut self, t: f64) -> f64 {
+        for n in 0..self.shape.controls {
+            self.u_trial[n] = self.u[n] + t * self.du[n];
+        }
+        forward(
+            &self.problem,
+            &self.shape,
+            self.x0,
+            &self.u_trial,
+            &mut self.trial,
+        )
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(&mut self.u, &mut self.u_trial);
+        std::mem::swap(&mut self.path, &mut self.trial);
     }
 }
 
