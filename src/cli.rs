@@ -45,9 +45,9 @@ pub struct TuiArgs {
     /// (the default fits an 80x24 terminal; the others are a key away).
     #[arg(long, default_value = DASHBOARD_CONTROLLERS)]
     pub controllers: String,
-    /// Closed-loop steps per episode.
-    #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
-    pub steps: usize,
+    /// Closed-loop steps per episode [default: the plant's, else 10].
+    #[arg(long)]
+    pub steps: Option<usize>,
     /// Stream to the Rerun viewer: spawn | connect[=URL] | save=PATH.
     #[arg(long, value_name = "TARGET")]
     pub rerun: Option<String>,
@@ -76,10 +76,11 @@ impl TuiArgs {
             mpclab::controller::check_supported(&problem, &controllers)?;
             controllers
         };
-        if self.steps == 0 || self.steps > 10_000 {
+        let steps = steps_of(self.steps, &problem.plant);
+        if steps == 0 || steps > 10_000 {
             return Err(Error::invalid(
                 "steps",
-                format!("{} (must be between 1 and 10000)", self.steps),
+                format!("{steps} (must be between 1 and 10000)"),
             ));
         }
         let controller_options = self.methods.options()?;
@@ -89,7 +90,7 @@ impl TuiArgs {
             x0,
             seed: self.seed,
             controllers,
-            steps: self.steps,
+            steps,
         })
     }
 }
@@ -196,9 +197,9 @@ pub struct SweepArgs {
     /// Initial states of every cell, comma-separated [default: each plant's own].
     #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
     pub x0: Option<String>,
-    /// Closed-loop steps per run (T).
-    #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
-    pub steps: usize,
+    /// Closed-loop steps per run (T) [default: the plant's, else 10].
+    #[arg(long)]
+    pub steps: Option<usize>,
     /// Seed of the common random numbers.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -533,6 +534,11 @@ pub struct MethodArgs {
     /// each branch keeps its last value).
     #[arg(long, value_name = "BEYOND", default_value = "zero")]
     pub tree_beyond: String,
+    /// tree on a plant of several states: how a node branches, `product`
+    /// (the three noise values per axis, 3^n children) or `sigma` (the 2n+1
+    /// sigma points of the unscented transform).
+    #[arg(long, value_name = "RULE", default_value = "product")]
+    pub tree_rule: String,
     /// saa: noise sequences (1..=4096).
     #[arg(long, value_name = "K", default_value_t = 32)]
     pub saa_samples: usize,
@@ -545,6 +551,7 @@ impl MethodArgs {
             tree_robust_horizon: self.tree_robust_horizon,
             tree_weights: self.tree_weights.parse()?,
             tree_beyond: self.tree_beyond.parse()?,
+            tree_rule: self.tree_rule.parse()?,
             saa_samples: self.saa_samples,
             init_continuation: self.init_continuation.parse()?,
         };
@@ -586,9 +593,9 @@ pub struct BenchArgs {
     /// Monte-Carlo runs per initial state (M >= 2).
     #[arg(long, default_value_t = 2000)]
     pub runs: usize,
-    /// Closed-loop steps per run (T).
-    #[arg(long, default_value_t = mpclab::sim::DEFAULT_STEPS)]
-    pub steps: usize,
+    /// Closed-loop steps per run (T) [default: the plant's, else 10].
+    #[arg(long)]
+    pub steps: Option<usize>,
     /// Seed of the common random numbers.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -632,12 +639,13 @@ impl BenchArgs {
             Some(list) => parse_states("x0", list, problem.states())?,
             None => problem.plant.x0_grid(),
         };
+        let steps = steps_of(self.steps, &problem.plant);
         McConfig::new(
             problem,
             x0,
             McOptions {
                 runs: self.runs,
-                steps: self.steps,
+                steps,
                 seed: self.seed,
                 controllers: parse_controllers(&self.controllers)?,
                 threads: self.threads,
@@ -662,6 +670,12 @@ impl ReproduceArgs {
             threads: self.threads,
         }
     }
+}
+
+/// `--steps`, else the plant's episode length, else the thesis' 10.
+fn steps_of(flag: Option<usize>, plant: &Plant) -> usize {
+    flag.or(plant.defaults().steps)
+        .unwrap_or(mpclab::sim::DEFAULT_STEPS)
 }
 
 /// Parses a comma-separated list of finite numbers (not empty).

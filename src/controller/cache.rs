@@ -21,7 +21,13 @@ impl From<&Problem> for ProblemKey {
         let c = &p.cost;
         ProblemKey {
             plant: p.plant.clone(),
-            noise: p.noise.std().iter().chain(p.noise.cov()).map(|v| v.to_bits()).collect(),
+            noise: p
+                .noise
+                .std()
+                .iter()
+                .chain(p.noise.cov())
+                .map(|v| v.to_bits())
+                .collect(),
             cost: c
                 .q()
                 .iter()

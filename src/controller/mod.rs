@@ -11,6 +11,7 @@ mod dp202;
 pub mod grid;
 pub mod init;
 pub mod modern;
+pub mod nd;
 pub mod newton;
 pub mod opt;
 mod spline;
@@ -321,7 +322,12 @@ impl ControllerKind {
             x+ = f0(x) + u, the cost 1/2((x - c)^2 + a u^2)";
         match self {
             Spline | SplineUt | SplineUtScaled | Dp11 | Dp202 | Static => Err(THESIS_FORM.into()),
-            Init | Tree | Saa | Moments => Err("not yet in several dimensions".into()),
+            Init | Tree | Saa => Ok(()),
+            Moments if problem.states() <= nd::moments::MAX_STATES => Ok(()),
+            Moments => Err(format!(
+                "its moment map's exact Hessian is taken in n + n(n+1)/2 + m variables, for up to {} states",
+                nd::moments::MAX_STATES
+            )),
             Opt => Err("not yet in several dimensions".into()),
         }
     }
@@ -349,6 +355,9 @@ impl ControllerKind {
     /// its solution follow the homotopy path with `options.init_continuation`;
     /// the other options are today's methods' own.
     pub fn build_with(self, problem: &Problem, options: &ControllerOptions) -> Box<dyn Controller> {
+        if !problem.is_thesis_form() {
+            return self.build_nd(problem, options);
+        }
         let scheme = options.init_continuation;
         let spline = |rule| -> Box<dyn Controller> {
             Box::new(OnGrid::with_continuation(
@@ -375,6 +384,27 @@ impl ControllerKind {
             ControllerKind::Saa => Box::new(Saa::new(problem, options)),
             ControllerKind::Moments => Box::new(Moments::new(problem, options)),
             ControllerKind::Opt => Box::new(opt::Opt::new(problem)),
+        }
+    }
+}
+
+impl ControllerKind {
+    /// The n-dimensional kernel of init, tree, saa or moments for any
+    /// problem, also one of the thesis' form (where
+    /// [`ControllerKind::build_with`] takes the scalar kernel): the tests
+    /// hold the two against each other. Panics for another controller or an
+    /// unsupported problem ([`ControllerKind::supports`]).
+    pub fn build_nd(self, problem: &Problem, options: &ControllerOptions) -> Box<dyn Controller> {
+        match self {
+            ControllerKind::Init => Box::new(nd::InitNd::new(problem)),
+            ControllerKind::Tree => Box::new(nd::TreeNd::new(problem, options)),
+            ControllerKind::Saa => Box::new(nd::SaaNd::new(problem, options)),
+            ControllerKind::Moments => Box::new(nd::MomentsNd::new(problem, options)),
+            other => panic!(
+                "{other} has no kernel for plant '{}' ({})",
+                problem.plant.name(),
+                dims_label(problem)
+            ),
         }
     }
 }

@@ -93,6 +93,10 @@ struct Spec {
     source_line: String,
     canonical: String,
     map: Map,
+    /// `f` as a [`Model`] for every plant (the scalar form's `f0(x) + u`
+    /// compiled in the variables x and u), for computations on other number
+    /// types ([`Plant::eval`]).
+    generic: Model,
     parameters: Vec<(String, f64)>,
     levels: Vec<Noise>,
     /// The standard deviation of each level (scalar form; empty otherwise).
@@ -407,14 +411,21 @@ impl Plant {
             ));
         }
         let identity = stable_hash(&[key.as_bytes()]);
-        let (sources, map) = match def.map {
-            file::DefMap::Affine(e) => (
-                vec![e.source().to_string()],
-                Map::Affine(native.unwrap_or(Drift::Expr(e))),
-            ),
+        let (sources, map, generic) = match def.map {
+            file::DefMap::Affine(e) => {
+                let text = format!("({}) + u", e.canonical());
+                let tape = expr::program::Tape::parse(&text, &["x", "u"], 2, &[])
+                    .unwrap_or_else(|err| panic!("the canonical form of an f0 re-parses: {err}"));
+                (
+                    vec![e.source().to_string()],
+                    Map::Affine(native.unwrap_or(Drift::Expr(e))),
+                    Model::new(vec![tape], 1, Dynamics::Map),
+                )
+            }
             file::DefMap::General(m) => (
                 m.tapes().iter().map(|t| t.source().to_string()).collect(),
-                Map::General(m),
+                Map::General(m.clone()),
+                m,
             ),
         };
         let sigmas = if def.states.len() == 1 {
@@ -431,6 +442,7 @@ impl Plant {
             sources,
             canonical,
             map,
+            generic,
             parameters: def.parameters,
             levels: def.levels,
             sigmas,
@@ -625,6 +637,14 @@ impl Plant {
             Map::Affine(_) => out[0] = self.f(x[0], u[0]),
             Map::General(m) => m.f(x, u, out),
         }
+    }
+
+    /// `x+ = f(x, u)` on any number type (for the derivatives of a map built
+    /// on the plant, e.g. the moments' unscented transform). For the scalar
+    /// form this is `f0`'s expression in the language of several variables,
+    /// equal to [`Plant::step`] up to rounding.
+    pub fn eval<T: crate::math::ad::Num>(&self, x: &[T], u: &[T], out: &mut [T]) {
+        self.0.generic.eval(x, u, out);
     }
 
     /// `f(x, u)` and its Jacobian in `v = (x, u)`: `jac[i * d + j] = d f_i /

@@ -63,7 +63,8 @@ pub struct SweepSpec {
     pub runs: usize,
     /// Initial states of every cell; `None`: each plant's own.
     pub x0: Option<Vec<State>>,
-    pub steps: usize,
+    /// Closed-loop steps per run; `None`: each plant's own, else 10.
+    pub steps: Option<usize>,
     pub seed: u64,
     /// Worker threads per cell (not part of a cell: results do not depend on it).
     pub threads: Option<usize>,
@@ -219,7 +220,10 @@ impl Sweep {
                                 x0.clone(),
                                 McOptions {
                                     runs: spec.runs,
-                                    steps: spec.steps,
+                                    steps: spec
+                                        .steps
+                                        .or(d.steps)
+                                        .unwrap_or(crate::sim::DEFAULT_STEPS),
                                     seed: spec.seed,
                                     controllers: spec.controllers.clone(),
                                     threads: spec.threads,

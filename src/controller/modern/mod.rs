@@ -31,7 +31,7 @@ use crate::error::{Error, Result};
 
 pub use super::newton::{NewtonStats, MAX_NEWTON, TOL};
 pub use moments::Moments;
-pub use saa::Saa;
+pub use saa::{standard_samples, Saa};
 pub use tree::Tree;
 
 /// The largest robust horizon of `tree` (3^R scenarios per stage).
@@ -48,6 +48,49 @@ pub enum TreeWeights {
     /// do-mpc's: every scenario 1/n (1/3 per branching).
     Equal,
 }
+
+/// How a `tree` node branches in n dimensions (one state: both are the
+/// three-point rule).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TreeRule {
+    /// The product of the three-point rule per noise axis: 3^n children.
+    #[default]
+    Product,
+    /// The 2n+1 sigma points of the unscented transform (Appendix D).
+    Sigma,
+}
+
+impl TreeRule {
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            TreeRule::Product => "product",
+            TreeRule::Sigma => "sigma",
+        }
+    }
+
+    fn is_default(&self) -> bool {
+        *self == TreeRule::default()
+    }
+}
+
+impl std::str::FromStr for TreeRule {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "product" => Ok(TreeRule::Product),
+            "sigma" => Ok(TreeRule::Sigma),
+            _ => Err(Error::invalid(
+                "tree-rule",
+                format!("'{s}' (expected product or sigma)"),
+            )),
+        }
+    }
+}
+
+/// The most nodes a `tree` may have (its workspace grows with them).
+pub const MAX_TREE_NODES: usize = 200_000;
 
 /// What the noise is on a `tree` branch from the robust horizon on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
@@ -115,6 +158,9 @@ pub struct ControllerOptions {
     pub tree_robust_horizon: usize,
     pub tree_weights: TreeWeights,
     pub tree_beyond: TreeBeyond,
+    /// `tree` in n dimensions: how a node branches.
+    #[serde(skip_serializing_if = "TreeRule::is_default")]
+    pub tree_rule: TreeRule,
     /// `saa`: noise sequences (1..=[`MAX_SAMPLES`]).
     pub saa_samples: usize,
     /// How `init` follows its homotopy path, for init and every controller
@@ -128,6 +174,7 @@ impl Default for ControllerOptions {
             tree_robust_horizon: 1,
             tree_weights: TreeWeights::Probability,
             tree_beyond: TreeBeyond::Zero,
+            tree_rule: TreeRule::Product,
             saa_samples: 32,
             init_continuation: Continuation::Adaptive,
         }
@@ -155,6 +202,29 @@ impl ControllerOptions {
         Ok(())
     }
 
+    /// [`ControllerOptions::validate`], and what the options make of
+    /// `problem`: a `tree` of at most [`MAX_TREE_NODES`] nodes.
+    pub fn validate_for(&self, problem: &crate::problem::Problem) -> Result<()> {
+        self.validate()?;
+        let nodes = super::nd::scenario::node_count(problem, self);
+        if !problem.is_thesis_form() && nodes > MAX_TREE_NODES {
+            return Err(Error::invalid(
+                "tree-robust-horizon",
+                format!(
+                    "{} on {} states makes a tree of {nodes} nodes ({} children per branching, \
+                     horizon {}); at most {MAX_TREE_NODES}: a smaller robust horizon or \
+                     --tree-rule sigma ({} children)",
+                    self.tree_robust_horizon,
+                    problem.states(),
+                    super::nd::scenario::branch_count(problem.states(), self.tree_rule),
+                    problem.horizon,
+                    super::nd::scenario::branch_count(problem.states(), TreeRule::Sigma)
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// The options that differ from the defaults, as `(flag, value)` pairs
     /// (what a report records so that it says what was run).
     pub fn non_default(&self) -> Vec<(&'static str, String)> {
@@ -168,6 +238,9 @@ impl ControllerOptions {
         }
         if self.tree_beyond != d.tree_beyond {
             out.push(("tree-beyond", self.tree_beyond.name().to_string()));
+        }
+        if self.tree_rule != d.tree_rule {
+            out.push(("tree-rule", self.tree_rule.name().to_string()));
         }
         if self.saa_samples != d.saa_samples {
             out.push(("saa-samples", self.saa_samples.to_string()));

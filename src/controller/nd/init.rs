@@ -1,0 +1,270 @@
+//! `init` in n dimensions: the minimum principle along the noise-free path,
+//! solved by continuation from a linear-quadratic problem
+//! (docs/ALGORITHMS.md#init-in-n-dimensions).
+//!
+//! The stationarity conditions of the noise-free N-step cost with vector
+//! costates `lambda_N = gN_x`, `lambda_k = g_x + A_k' lambda_{k+1}` are
+//! `g_u + B_k' lambda_{k+1} = 0` (the thesis' (3.11), (3.12), (3.36) with
+//! matrices). The homotopy (3.50) blends the plant with its linearisation at
+//! the target, `f_gamma = gamma f + (1 - gamma) l`, `l(x, u) = f(x_r, u_r) +
+//! A (x - x_r) + B (u - u_r)`: at gamma = 0 the problem is linear-quadratic
+//! and one Newton step solves it exactly; for the thesis' scalar plants the
+//! companion is `x + u` instead ([`crate::controller::init`]), which is why
+//! those keep their own kernel. gamma then rises to 1 in adaptive steps: each
+//! step's solution is corrected by Newton through the stage structure (the
+//! chain of [`super::tree`], a block Riccati recursion), a step whose
+//! corrector does not reach a strict local minimum within [`CORRECTOR_IT`]
+//! iterations is halved, one that converges in two iterations or fewer is
+//! doubled. Where the step falls below [`MIN_STEP`] the path has folded: the
+//! solve falls back to Newton at gamma = 1 from the LQ solution (counted as a
+//! global fallback), and if that fails too, to the LQ solution itself
+//! (counted).
+//!
+//! The value estimate is (4.6) with matrices: the noise-free cost plus
+//! `1/2 sum_k tr(Sigma V_k)`, `V_k` the value function's Hessian of the
+//! Riccati recursion at the solution (Theorem 3.3).
+
+// Negated comparisons are deliberate: a NaN residual must fail them.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use super::stages::Homotopy;
+use super::tree::{Shape, TreeNewton};
+use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
+use crate::controller::{Controller, Decision, Fallbacks};
+use crate::problem::Problem;
+use crate::vector::Control;
+
+/// Newton iterations the corrector of one continuation step may use.
+pub const CORRECTOR_IT: usize = 8;
+/// The first continuation step.
+pub const FIRST_STEP: f64 = 0.25;
+/// The smallest continuation step before the path counts as folded.
+pub const MIN_STEP: f64 = 1.0 / 1024.0;
+/// The solution at gamma = 1 is polished by at most this many Newton steps,
+/// each kept only if it lowers the residual, towards this residual.
+const POLISH_IT: usize = 2;
+const POLISH_TOL: f64 = 1e-13;
+
+/// Work counters of `init` in n dimensions, cumulative.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct InitNdStats {
+    pub calls: u64,
+    /// Newton's work over all continuation steps.
+    pub newton: NewtonStats,
+    /// Continuation steps whose corrector failed and that were halved.
+    pub rejected_steps: u64,
+    /// Calls whose continuation folded and that solved at gamma = 1 from
+    /// the LQ solution instead.
+    pub global_fallbacks: u64,
+    /// Of those, calls where that failed too and the LQ solution was used.
+    pub lq_fallbacks: u64,
+}
+
+/// `init` for a plant in n dimensions.
+#[derive(Clone, Debug)]
+pub struct InitNd {
+    problem: Problem,
+    chain: TreeNewton<Homotopy>,
+    /// `u_ref` at every stage: the LQ problem's start.
+    u_ref: Vec<f64>,
+    /// The LQ solution and the solution of the last call.
+    lq: Vec<f64>,
+    plan: Vec<f64>,
+    saved: Vec<f64>,
+    value: Option<f64>,
+    stats: InitNdStats,
+}
+
+impl InitNd {
+    /// `init` for `problem`; every buffer allocated here.
+    pub fn new(problem: &Problem) -> InitNd {
+        let (n, horizon) = (problem.states(), problem.horizon);
+        let stages = Homotopy::new(problem);
+        let chain = TreeNewton::new(stages, Shape::chain(horizon, n));
+        let u_ref: Vec<f64> = (0..horizon)
+            .flat_map(|_| problem.cost.u_ref().iter().copied())
+            .collect();
+        InitNd {
+            problem: problem.clone(),
+            chain,
+            lq: u_ref.clone(),
+            plan: u_ref.clone(),
+            saved: u_ref.clone(),
+            u_ref,
+            value: None,
+            stats: InitNdStats::default(),
+        }
+    }
+
+    /// Work counters since construction.
+    pub fn stats(&self) -> InitNdStats {
+        self.stats
+    }
+
+    /// The LQ solution of the last call (gamma = 0), `N m` numbers.
+    pub fn lq_plan(&self) -> &[f64] {
+        &self.lq
+    }
+
+    /// The value estimate of the last call.
+    pub fn value(&self) -> Option<f64> {
+        self.value
+    }
+
+    /// The last solution `U`, `N m` numbers stage by stage.
+    pub fn controls(&self) -> &[f64] {
+        &self.plan
+    }
+
+    /// Newton at homotopy parameter `gamma` from the chain's current
+    /// controls, at most `max_iter` iterations; the objective at a strict
+    /// local minimum, with the iterations it took.
+    fn correct(&mut self, gamma: f64, max_iter: usize) -> Option<(f64, u64)> {
+        self.chain.stages.gamma = gamma;
+        let before = self.stats.newton.iterations;
+        let j = minimise(
+            &mut self.chain,
+            &mut self.stats.newton,
+            LineSearch::Halving,
+            max_iter,
+        )?;
+        Some((j, self.stats.newton.iterations - before))
+    }
+
+    /// The control sequence from the measured state `x0` (at gamma = 1).
+    pub fn solve(&mut self, x0: &[f64]) -> &[f64] {
+        self.stats.calls += 1;
+        self.chain.z0.copy_from_slice(x0);
+        // gamma = 0: linear-quadratic, so Newton from any start converges at once.
+        self.chain.set_open_loop(&self.u_ref);
+        let lq_ok = self.chain.stages.is_finite() && self.correct(0.0, MAX_NEWTON).is_some();
+        if lq_ok {
+            self.lq.copy_from_slice(&self.chain.u);
+        } else {
+            self.lq.copy_from_slice(&self.u_ref);
+        }
+        let done = lq_ok && self.continuation();
+        if !done {
+            self.stats.global_fallbacks += 1;
+            self.chain.u.copy_from_slice(&self.lq);
+            if self.correct(1.0, MAX_NEWTON).is_none() {
+                self.stats.lq_fallbacks += 1;
+                self.chain.u.copy_from_slice(&self.lq);
+            }
+        }
+        self.chain.stages.gamma = 1.0;
+        self.polish();
+        self.plan.copy_from_slice(&self.chain.u);
+        self.value = self.value_estimate();
+        &self.plan
+    }
+
+    /// gamma from 0 to 1 in adaptive steps; false where the path folds.
+    fn continuation(&mut self) -> bool {
+        let (mut gamma, mut step) = (0.0_f64, FIRST_STEP);
+        while gamma < 1.0 {
+            let next = (gamma + step).min(1.0);
+            self.saved.copy_from_slice(&self.chain.u);
+            match self.correct(next, CORRECTOR_IT) {
+                Some((_, it)) => {
+                    gamma = next;
+                    if it <= 2 {
+                        step = (2.0 * step).min(1.0);
+                    }
+                }
+                None => {
+                    self.stats.rejected_steps += 1;
+                    self.chain.u.copy_from_slice(&self.saved);
+                    step *= 0.5;
+                    if step < MIN_STEP {
+                        return false;
+                    }
+                }
+            }
+        }
+        true
+    }
+
+    /// Full Newton steps at gamma = 1 from the current solution, each kept
+    /// only if it lowers the largest entry of the gradient: the root the
+    /// solution approximates, to rounding (the corrector stops at 1e-8).
+    fn polish(&mut self) {
+        use crate::controller::newton::Surrogate;
+        self.chain.start();
+        let mut g = self.chain.gradient();
+        for _ in 0..POLISH_IT {
+            if !(g > POLISH_TOL) || self.chain.riccati(0.0).is_err() {
+                break;
+            }
+            let mut mu = 0.0;
+            if self
+                .chain
+                .direction(&mut mu, &mut self.stats.newton)
+                .is_none()
+            {
+                break;
+            }
+            self.chain.trial(1.0);
+            self.chain.accept();
+            let after = self.chain.gradient();
+            if !(after < g) {
+                // Back to the point before the step (accept swaps).
+                self.chain.accept();
+                self.chain.gradient();
+                break;
+            }
+            g = after;
+        }
+    }
+
+    /// (4.6) with matrices at the current solution (gamma = 1).
+    fn value_estimate(&mut self) -> Option<f64> {
+        use crate::controller::newton::Surrogate;
+        let j = self.chain.start();
+        self.chain.gradient();
+        if self.chain.riccati(0.0).is_err() {
+            return j.is_finite().then_some(j);
+        }
+        let n = self.problem.states();
+        let cov = self.problem.noise.cov();
+        let mut total = j;
+        for k in 1..=self.problem.horizon {
+            let v = self.chain.value_hessian(k);
+            let tr: f64 = (0..n * n).map(|i| cov[i] * v[i]).sum();
+            total += 0.5 * tr;
+        }
+        total.is_finite().then_some(total)
+    }
+}
+
+impl Controller for InitNd {
+    fn name(&self) -> &'static str {
+        "init"
+    }
+
+    fn problem(&self) -> &Problem {
+        &self.problem
+    }
+
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let m = self.problem.controls();
+        self.solve(x);
+        Decision {
+            u: Control::from_slice(&self.plan[..m]),
+            value: self.value,
+        }
+    }
+
+    fn plan(&self) -> Option<&[f64]> {
+        Some(&self.plan)
+    }
+
+    fn fallbacks(&self) -> Fallbacks {
+        Fallbacks {
+            halved_steps: self.stats.rejected_steps,
+            global: self.stats.global_fallbacks,
+            dp_to_init: 0,
+            out_of_range: 0,
+        }
+    }
+}

@@ -1,0 +1,368 @@
+//! `moments` in n dimensions: open-loop stochastic MPC by moment propagation
+//! with the unscented transform of Appendix D, as in GRAMPC-S
+//! (docs/ALGORITHMS.md#moments).
+//!
+//! The mean `mu_k` and covariance `Sigma_k` of `x_k` under an open-loop
+//! control sequence: `mu_0 = x` (measured), `Sigma_0 = 0`; each step takes the
+//! 2n+1 sigma points `mu`, `mu +- sqrt(n + kappa) L e_i` (`L L' = Sigma`,
+//! weights `kappa / (n + kappa)` and `1 / (2(n + kappa))`, `kappa = 3 - n` so
+//! that one state gives the scalar `moments`' three points; for n >= 3, where
+//! that would make the centre's weight negative, `kappa = 0`) through f, and
+//! `mu_{k+1}` their weighted mean, `Sigma_{k+1}` their weighted covariance
+//! plus the noise's. The first step has no spread: `mu_1 = f(x, u_0)`,
+//! `Sigma_1 = Sigma_w`. The cost is the expected quadratic cost of a state
+//! with these moments, `g(mu, u) + 1/2 tr(Q Sigma)` and `gN(mu) + 1/2 tr(P
+//! Sigma)`.
+//!
+//! The moment map is a stage model ([`super::stages::Stages`]) on the state
+//! `z = (mu, Sigma's lower triangle)`, so Newton's method runs on the chain
+//! of [`super::tree`] with its block Riccati recursion. Its exact first and
+//! second derivatives come from running the map (the Cholesky factorisation,
+//! the sigma points, the plant, the covariance) on [`Jet`]s in the `nz + m`
+//! variables, which bounds the plants it takes: up to [`MAX_STATES`] states
+//! (`nz + m <= 18`).
+
+// Index loops over states and sigma points read like the transform.
+#![allow(clippy::needless_range_loop)]
+
+use super::init::InitNd;
+use super::stages::{cost_derivs, terminal_cost_derivs, Stages};
+use super::tree::{Shape, TreeNewton};
+use crate::controller::modern::ControllerOptions;
+use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
+use crate::controller::{Controller, Decision, Fallbacks};
+use crate::math::ad::{Jet, Num};
+use crate::problem::Problem;
+use crate::vector::Control;
+
+/// The most states `moments` takes in n dimensions (its moment map's Hessian
+/// is computed in `n + n(n+1)/2 + m` variables).
+pub const MAX_STATES: usize = 4;
+
+/// Entries of a covariance's lower triangle.
+pub fn tri(n: usize) -> usize {
+    n * (n + 1) / 2
+}
+
+/// The index of `(i, j)`, `j <= i`, in a lower triangle stored row by row.
+fn at(i: usize, j: usize) -> usize {
+    i * (i + 1) / 2 + j
+}
+
+/// The moment map of the unscented transform and the cost of the moments.
+#[derive(Clone, Debug)]
+pub struct MomentStages {
+    problem: Problem,
+    spread: f64,
+    w0: f64,
+    wi: f64,
+}
+
+impl MomentStages {
+    pub fn new(problem: &Problem) -> MomentStages {
+        let n = problem.states() as f64;
+        let kappa = (3.0 - n).max(0.0);
+        MomentStages {
+            problem: problem.clone(),
+            spread: (n + kappa).sqrt(),
+            w0: kappa / (n + kappa),
+            wi: 0.5 / (n + kappa),
+        }
+    }
+
+    /// `z = (mu, Sigma) -> (mu+, Sigma+)` on any number type.
+    fn map<T: Num>(&self, z: &[T], u: &[T], out: &mut [T]) {
+        let n = self.problem.states();
+        let zero = T::constant(0.0);
+        let cov_w = self.problem.noise.cov();
+        let spread = &z[n..n + tri(n)];
+        if spread.iter().all(|v| v.value() == 0.0) {
+            // The measured state: no spread, the points coincide.
+            self.problem.plant.eval(&z[..n], u, &mut out[..n]);
+            for i in 0..n {
+                for j in 0..=i {
+                    out[n + at(i, j)] = T::constant(cov_w[i * n + j]);
+                }
+            }
+            return;
+        }
+        // L L' = Sigma.
+        let mut l = [zero; MAX_STATES * MAX_STATES];
+        for i in 0..n {
+            for j in 0..=i {
+                let mut s = spread[at(i, j)];
+                for k in 0..j {
+                    s = s - l[i * n + k] * l[j * n + k];
+                }
+                if i == j {
+                    let v = s.value().sqrt();
+                    l[i * n + i] = s.chain(v, 0.5 / v, -0.25 / (v * s.value()));
+                } else {
+                    l[i * n + j] = s / l[j * n + j];
+                }
+            }
+        }
+        let points = 2 * n + 1;
+        let mut y = [zero; (2 * MAX_STATES + 1) * MAX_STATES];
+        let mut chi = [zero; MAX_STATES];
+        for p in 0..points {
+            chi[..n].copy_from_slice(&z[..n]);
+            if p > 0 {
+                let (col, sign) = ((p - 1) / 2, if p % 2 == 1 { 1.0 } else { -1.0 });
+                for i in col..n {
+                    chi[i] = chi[i] + l[i * n + col].scale(sign * self.spread);
+                }
+            }
+            self.problem
+                .plant
+                .eval(&chi[..n], u, &mut y[p * n..(p + 1) * n]);
+        }
+        let weight = |p: usize| if p == 0 { self.w0 } else { self.wi };
+        for i in 0..n {
+            let mut s = zero;
+            for p in 0..points {
+                s = s + y[p * n + i].scale(weight(p));
+            }
+            out[i] = s;
+        }
+        for i in 0..n {
+            for j in 0..=i {
+                let mut s = T::constant(cov_w[i * n + j]);
+                for p in 0..points {
+                    let (ei, ej) = (y[p * n + i] - out[i], y[p * n + j] - out[j]);
+                    s = s + (ei * ej).scale(weight(p));
+                }
+                out[n + at(i, j)] = s;
+            }
+        }
+    }
+
+    /// `1/2 tr(W Sigma)` of a symmetric weight `W`, with its gradient in the
+    /// lower triangle (the off-diagonal entries count twice).
+    fn trace_half(w: &[f64], n: usize, spread: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        let mut s = 0.0;
+        for i in 0..n {
+            for j in 0..=i {
+                let c = if i == j { 0.5 } else { 1.0 } * w[i * n + j];
+                s += c * spread[at(i, j)];
+            }
+        }
+        if let Some(g) = grad {
+            for i in 0..n {
+                for j in 0..=i {
+                    g[at(i, j)] = if i == j { 0.5 } else { 1.0 } * w[i * n + j];
+                }
+            }
+        }
+        s
+    }
+}
+
+/// Calls `$f::<D>(args)` for `D = $d` in 3..=18.
+macro_rules! with_d {
+    ($d:expr, $f:ident::<D>($($arg:expr),*)) => {
+        match $d {
+            3 => $f::<3>($($arg),*),
+            4 => $f::<4>($($arg),*),
+            5 => $f::<5>($($arg),*),
+            6 => $f::<6>($($arg),*),
+            7 => $f::<7>($($arg),*),
+            8 => $f::<8>($($arg),*),
+            9 => $f::<9>($($arg),*),
+            10 => $f::<10>($($arg),*),
+            11 => $f::<11>($($arg),*),
+            12 => $f::<12>($($arg),*),
+            13 => $f::<13>($($arg),*),
+            14 => $f::<14>($($arg),*),
+            15 => $f::<15>($($arg),*),
+            16 => $f::<16>($($arg),*),
+            17 => $f::<17>($($arg),*),
+            18 => $f::<18>($($arg),*),
+            d => unreachable!("{d} variables of the moment map: 3 to 18"),
+        }
+    };
+}
+
+fn derivs_d<const D: usize>(
+    st: &MomentStages,
+    z: &[f64],
+    u: &[f64],
+    f: &mut [f64],
+    jac: &mut [f64],
+    hess: &mut [f64],
+) {
+    let (nz, m) = (st.nz(), st.m());
+    let zero = Jet::<D>::constant(0.0);
+    let mut zj = [zero; 14];
+    let mut uj = [zero; 4];
+    for i in 0..nz {
+        zj[i] = Jet::var(z[i], i);
+    }
+    for j in 0..m {
+        uj[j] = Jet::var(u[j], nz + j);
+    }
+    let mut out = [zero; 14];
+    st.map(&zj[..nz], &uj[..m], &mut out[..nz]);
+    for i in 0..nz {
+        f[i] = out[i].v;
+        jac[i * D..(i + 1) * D].copy_from_slice(&out[i].g);
+        for j in 0..D {
+            hess[(i * D + j) * D..(i * D + j + 1) * D].copy_from_slice(&out[i].h[j]);
+        }
+    }
+}
+
+impl Stages for MomentStages {
+    fn nz(&self) -> usize {
+        let n = self.problem.states();
+        n + tri(n)
+    }
+    fn m(&self) -> usize {
+        self.problem.controls()
+    }
+    fn step(&self, z: &[f64], u: &[f64], out: &mut [f64]) {
+        self.map(z, u, out);
+    }
+    fn derivs(&self, z: &[f64], u: &[f64], f: &mut [f64], jac: &mut [f64], hess: &mut [f64]) {
+        with_d!(
+            self.nz() + self.m(),
+            derivs_d::<D>(self, z, u, f, jac, hess)
+        );
+    }
+    fn stage_value(&self, z: &[f64], u: &[f64]) -> f64 {
+        let n = self.problem.states();
+        let cost = &self.problem.cost;
+        cost.stage(&z[..n], u) + Self::trace_half(cost.q(), n, &z[n..], None)
+    }
+    fn stage_derivs(&self, z: &[f64], u: &[f64], grad: &mut [f64], hess: &mut [f64]) {
+        let (n, m) = (self.problem.states(), self.m());
+        let (nz, d) = (self.nz(), self.nz() + m);
+        let cost = &self.problem.cost;
+        let (mut g, mut h) = ([0.0; 8], [0.0; 64]);
+        cost_derivs(cost, &z[..n], u, &mut g, &mut h);
+        for v in grad[..d].iter_mut().chain(hess[..d * d].iter_mut()) {
+            *v = 0.0;
+        }
+        let dx = n + m;
+        let map = |a: usize| if a < n { a } else { nz + a - n };
+        for a in 0..dx {
+            grad[map(a)] = g[a];
+            for b in 0..dx {
+                hess[map(a) * d + map(b)] = h[a * dx + b];
+            }
+        }
+        Self::trace_half(cost.q(), n, &z[n..], Some(&mut grad[n..nz]));
+    }
+    fn terminal_value(&self, z: &[f64]) -> f64 {
+        let n = self.problem.states();
+        let cost = &self.problem.cost;
+        cost.terminal(&z[..n]) + Self::trace_half(cost.p(), n, &z[n..], None)
+    }
+    fn terminal_derivs(&self, z: &[f64], grad: &mut [f64], hess: &mut [f64]) {
+        let n = self.problem.states();
+        let nz = self.nz();
+        let cost = &self.problem.cost;
+        let (mut g, mut h) = ([0.0; 8], [0.0; 64]);
+        terminal_cost_derivs(cost, &z[..n], &mut g, &mut h);
+        for v in grad[..nz].iter_mut().chain(hess[..nz * nz].iter_mut()) {
+            *v = 0.0;
+        }
+        for a in 0..n {
+            grad[a] = g[a];
+            for b in 0..n {
+                hess[a * nz + b] = h[a * n + b];
+            }
+        }
+        Self::trace_half(cost.p(), n, &z[n..], Some(&mut grad[n..nz]));
+    }
+    fn control_curvature(&self, out: &mut [f64]) {
+        let (m, r) = (self.m(), self.problem.cost.r());
+        for i in 0..m {
+            out[i] = r[i * m + i];
+        }
+    }
+}
+
+/// `moments` for a plant in n dimensions (n <= [`MAX_STATES`]).
+#[derive(Clone, Debug)]
+pub struct MomentsNd {
+    problem: Problem,
+    init: InitNd,
+    newton: TreeNewton<MomentStages>,
+    stats: NewtonStats,
+}
+
+impl MomentsNd {
+    /// The controller; every buffer allocated here.
+    pub fn new(problem: &Problem, _options: &ControllerOptions) -> MomentsNd {
+        let stages = MomentStages::new(problem);
+        let nz = stages.nz();
+        MomentsNd {
+            problem: problem.clone(),
+            init: InitNd::new(problem),
+            newton: TreeNewton::new(stages, Shape::chain(problem.horizon, nz)),
+            stats: NewtonStats::default(),
+        }
+    }
+
+    /// Work and fallback counters since construction.
+    pub fn stats(&self) -> NewtonStats {
+        self.stats
+    }
+}
+
+impl Controller for MomentsNd {
+    fn name(&self) -> &'static str {
+        "moments"
+    }
+
+    fn problem(&self) -> &Problem {
+        &self.problem
+    }
+
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        use crate::controller::newton::Surrogate;
+        let (n, m) = (self.problem.states(), self.problem.controls());
+        self.stats.calls += 1;
+        self.init.solve(x);
+        self.newton.z0[..n].copy_from_slice(x);
+        for v in self.newton.z0[n..].iter_mut() {
+            *v = 0.0;
+        }
+        self.newton.set_open_loop(self.init.controls());
+        match minimise(
+            &mut self.newton,
+            &mut self.stats,
+            LineSearch::Halving,
+            MAX_NEWTON,
+        ) {
+            Some(j) if self.newton.u[..m].iter().all(|u| u.is_finite()) => Decision {
+                u: Control::from_slice(&self.newton.u[..m]),
+                value: Some(j),
+            },
+            _ => {
+                self.stats.fallbacks += 1;
+                self.newton.set_open_loop(self.init.controls());
+                let j = self.newton.start();
+                Decision {
+                    u: Control::from_slice(&self.newton.u[..m]),
+                    value: j.is_finite().then_some(j),
+                }
+            }
+        }
+    }
+
+    fn plan(&self) -> Option<&[f64]> {
+        Some(self.init.controls())
+    }
+
+    fn solution(&self) -> Option<&[f64]> {
+        Some(&self.newton.u)
+    }
+
+    fn fallbacks(&self) -> Fallbacks {
+        let mut f = self.init.fallbacks();
+        f.dp_to_init = self.stats.fallbacks;
+        f
+    }
+}

@@ -1,0 +1,386 @@
+//! `saa` in n dimensions: sample-average (scenario) MPC (docs/ALGORITHMS.md#saa).
+//!
+//! K noise sequences are drawn once, when the controller is built, from the
+//! scalar `saa`'s own stream ([`crate::controller::modern::standard_samples`]:
+//! antithetic pairs, a zero sequence for odd K), n standard normal numbers
+//! per stage, scaled by Sigma's factor (`w = L z`). One open-loop control
+//! sequence U (N m numbers) minimises the sample mean of the N-step cost.
+//!
+//! Newton's method with the exact Hessian of the reduced objective: per
+//! sample, the costates `lambda_N = gN_x`, `lambda_k = g_x + A_k' lambda_{k+1}`
+//! give the gradient `g_u + B_k' lambda_{k+1}`, and with the sensitivities
+//! `S_k = dx_k/dU` (`S_{k+1} = A_k S_k + B_k E_k`, E_k picking u_k) the
+//! Hessian is `sum_k T_k' M_k T_k + S_N' gN'' S_N`, `T_k = [S_k; E_k]`, `M_k =
+//! g'' + sum_i lambda_{k+1,i} f_i''` (the second-order adjoint). A dense
+//! modified Cholesky solve as in the scalar `saa`, whose line search it
+//! shares.
+
+// Index loops over samples, stages and entries read like the recursions.
+#![allow(clippy::needless_range_loop)]
+
+use super::init::InitNd;
+use super::stages::{cost_derivs, terminal_cost_derivs};
+use crate::controller::modern::{standard_samples, ControllerOptions};
+use crate::controller::newton::{
+    max_abs, minimise, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
+};
+use crate::controller::{Controller, Decision, Fallbacks};
+use crate::math::dense::{cholesky_solve, modified_cholesky};
+use crate::problem::Problem;
+use crate::vector::Control;
+
+/// `saa` for a plant in n dimensions.
+#[derive(Clone, Debug)]
+pub struct SaaNd {
+    problem: Problem,
+    init: InitNd,
+    samples: usize,
+    /// The noise, `w[(s * N + k) * n + i]`.
+    w: Vec<f64>,
+    x0: Vec<f64>,
+    /// States `x[(s * (N + 1) + k) * n + i]`, current and trial.
+    x: Vec<f64>,
+    xt: Vec<f64>,
+    u: Vec<f64>,
+    ut: Vec<f64>,
+    du: Vec<f64>,
+    grad: Vec<f64>,
+    hess: Vec<f64>,
+    chol: Vec<f64>,
+    work: Work,
+    stats: NewtonStats,
+}
+
+/// Per-sample temporaries of the derivatives.
+#[derive(Clone, Debug)]
+struct Work {
+    jac: Vec<f64>,
+    fh: Vec<f64>,
+    cg: Vec<f64>,
+    ch: Vec<f64>,
+    lam: Vec<f64>,
+    f: Vec<f64>,
+    tg: Vec<f64>,
+    th: Vec<f64>,
+    /// `T_k` (d x p) and `M_k T_k` (d x p), `S` (n x p).
+    t: Vec<f64>,
+    mt: Vec<f64>,
+    s: Vec<f64>,
+    m: Vec<f64>,
+}
+
+impl SaaNd {
+    /// The controller with `options.saa_samples` noise sequences; every buffer
+    /// allocated here.
+    pub fn new(problem: &Problem, options: &ControllerOptions) -> SaaNd {
+        let (n, m, horizon) = (problem.states(), problem.controls(), problem.horizon);
+        let d = n + m;
+        let p = horizon * m;
+        let k = options.saa_samples.max(1);
+        let z = standard_samples(k, horizon * n);
+        let mut w = vec![0.0; k * horizon * n];
+        for (zs, ws) in z.chunks_exact(n).zip(w.chunks_exact_mut(n)) {
+            problem.noise.scale(zs, ws);
+        }
+        SaaNd {
+            problem: problem.clone(),
+            init: InitNd::new(problem),
+            samples: k,
+            w,
+            x0: vec![0.0; n],
+            x: vec![0.0; k * (horizon + 1) * n],
+            xt: vec![0.0; k * (horizon + 1) * n],
+            u: vec![0.0; p],
+            ut: vec![0.0; p],
+            du: vec![0.0; p],
+            grad: vec![0.0; p],
+            hess: vec![0.0; p * p],
+            chol: vec![0.0; p * p],
+            work: Work {
+                jac: vec![0.0; horizon * n * d],
+                fh: vec![0.0; horizon * n * d * d],
+                cg: vec![0.0; horizon * d],
+                ch: vec![0.0; horizon * d * d],
+                lam: vec![0.0; (horizon + 1) * n],
+                f: vec![0.0; n],
+                tg: vec![0.0; n],
+                th: vec![0.0; n * n],
+                t: vec![0.0; d * p],
+                mt: vec![0.0; d * p],
+                s: vec![0.0; n * p],
+                m: vec![0.0; d * d],
+            },
+            stats: NewtonStats::default(),
+        }
+    }
+
+    /// Work and fallback counters since construction.
+    pub fn stats(&self) -> NewtonStats {
+        self.stats
+    }
+
+    /// The sample-mean cost of controls `u`, every sample's states into `x`.
+    fn forward(&self, u: &[f64], x: &mut [f64]) -> f64 {
+        let (n, m, horizon) = (
+            self.problem.states(),
+            self.problem.controls(),
+            self.problem.horizon,
+        );
+        let cost = &self.problem.cost;
+        let mut total = 0.0;
+        let mut f = [0.0; crate::vector::MAX_STATES];
+        for s in 0..self.samples {
+            let base = s * (horizon + 1) * n;
+            x[base..base + n].copy_from_slice(&self.x0);
+            let mut j = 0.0;
+            for k in 0..horizon {
+                let xk = &x[base + k * n..base + (k + 1) * n];
+                let uk = &u[k * m..(k + 1) * m];
+                j += cost.stage(xk, uk);
+                self.problem.plant.step(xk, uk, &mut f[..n]);
+                let wk = &self.w[(s * horizon + k) * n..(s * horizon + k + 1) * n];
+                for i in 0..n {
+                    x[base + (k + 1) * n + i] = f[i] + wk[i];
+                }
+            }
+            j += cost.terminal(&x[base + horizon * n..base + (horizon + 1) * n]);
+            total += j;
+        }
+        total / self.samples as f64
+    }
+
+    /// The gradient and Hessian of the sample mean at the current point.
+    fn derivatives(&mut self) {
+        let (n, m, horizon) = (
+            self.problem.states(),
+            self.problem.controls(),
+            self.problem.horizon,
+        );
+        let d = n + m;
+        let p = horizon * m;
+        let scale = 1.0 / self.samples as f64;
+        for v in self.grad.iter_mut().chain(self.hess.iter_mut()) {
+            *v = 0.0;
+        }
+        let wk = &mut self.work;
+        for s in 0..self.samples {
+            let base = s * (horizon + 1) * n;
+            for k in 0..horizon {
+                let xk = &self.x[base + k * n..base + (k + 1) * n];
+                let uk = &self.u[k * m..(k + 1) * m];
+                self.problem.plant.derivs(
+                    xk,
+                    uk,
+                    &mut wk.f,
+                    &mut wk.jac[k * n * d..(k + 1) * n * d],
+                    &mut wk.fh[k * n * d * d..(k + 1) * n * d * d],
+                );
+                cost_derivs(
+                    &self.problem.cost,
+                    xk,
+                    uk,
+                    &mut wk.cg[k * d..(k + 1) * d],
+                    &mut wk.ch[k * d * d..(k + 1) * d * d],
+                );
+            }
+            let xn = &self.x[base + horizon * n..base + (horizon + 1) * n];
+            terminal_cost_derivs(&self.problem.cost, xn, &mut wk.tg, &mut wk.th);
+            wk.lam[horizon * n..(horizon + 1) * n].copy_from_slice(&wk.tg);
+            for k in (0..horizon).rev() {
+                let jac = &wk.jac[k * n * d..(k + 1) * n * d];
+                for a in 0..d {
+                    let mut v = wk.cg[k * d + a];
+                    for i in 0..n {
+                        v += jac[i * d + a] * wk.lam[(k + 1) * n + i];
+                    }
+                    if a < n {
+                        wk.lam[k * n + a] = v;
+                    } else {
+                        self.grad[k * m + a - n] += scale * v;
+                    }
+                }
+            }
+            // Sensitivities forward, the Hessian's terms stage by stage.
+            for v in wk.s.iter_mut() {
+                *v = 0.0;
+            }
+            for k in 0..horizon {
+                // T = [S; E_k]
+                for v in wk.t.iter_mut() {
+                    *v = 0.0;
+                }
+                wk.t[..n * p].copy_from_slice(&wk.s);
+                for j in 0..m {
+                    wk.t[(n + j) * p + k * m + j] = 1.0;
+                }
+                let hess = &wk.fh[k * n * d * d..(k + 1) * n * d * d];
+                for a in 0..d * d {
+                    let mut v = wk.ch[k * d * d + a];
+                    for i in 0..n {
+                        v += wk.lam[(k + 1) * n + i] * hess[i * d * d + a];
+                    }
+                    wk.m[a] = v;
+                }
+                let cols = (k + 1) * m;
+                for a in 0..d {
+                    for c in 0..cols {
+                        let mut v = 0.0;
+                        for b in 0..d {
+                            v += wk.m[a * d + b] * wk.t[b * p + c];
+                        }
+                        wk.mt[a * p + c] = v;
+                    }
+                }
+                for r in 0..cols {
+                    for c in 0..cols {
+                        let mut v = 0.0;
+                        for a in 0..d {
+                            v += wk.t[a * p + r] * wk.mt[a * p + c];
+                        }
+                        self.hess[r * p + c] += scale * v;
+                    }
+                }
+                let jac = &wk.jac[k * n * d..(k + 1) * n * d];
+                for i in 0..n {
+                    for c in 0..cols {
+                        let mut v = 0.0;
+                        for b in 0..d {
+                            v += jac[i * d + b] * wk.t[b * p + c];
+                        }
+                        wk.s[i * p + c] = v;
+                    }
+                }
+            }
+            for r in 0..p {
+                for c in 0..p {
+                    let mut v = 0.0;
+                    for i in 0..n {
+                        for j in 0..n {
+                            v += wk.s[i * p + r] * wk.th[i * n + j] * wk.s[j * p + c];
+                        }
+                    }
+                    self.hess[r * p + c] += scale * v;
+                }
+            }
+        }
+        for r in 0..p {
+            for c in 0..r {
+                let v = 0.5 * (self.hess[r * p + c] + self.hess[c * p + r]);
+                self.hess[r * p + c] = v;
+                self.hess[c * p + r] = v;
+            }
+        }
+    }
+
+    /// The smallest of R's diagonal: the floor of a modified pivot.
+    fn floor(&self) -> f64 {
+        let (m, r) = (self.problem.controls(), self.problem.cost.r());
+        (0..m).map(|i| r[i * m + i]).fold(f64::INFINITY, f64::min)
+    }
+}
+
+impl Surrogate for SaaNd {
+    fn start(&mut self) -> f64 {
+        let mut x = std::mem::take(&mut self.x);
+        let j = self.forward(&self.u, &mut x);
+        self.x = x;
+        j
+    }
+
+    fn gradient(&mut self) -> f64 {
+        self.derivatives();
+        max_abs(&self.grad)
+    }
+
+    fn is_minimum(&mut self) -> bool {
+        let p = self.u.len();
+        modified_cholesky(&self.hess, self.floor(), p, &mut self.chol) == Some(0)
+    }
+
+    fn direction(&mut self, _mu: &mut f64, stats: &mut NewtonStats) -> Option<f64> {
+        let p = self.u.len();
+        match modified_cholesky(&self.hess, self.floor(), p, &mut self.chol)? {
+            0 => {}
+            _ => stats.shifted += 1,
+        }
+        for i in 0..p {
+            self.du[i] = -self.grad[i];
+        }
+        cholesky_solve(&self.chol, p, &mut self.du);
+        Some((0..p).map(|i| self.grad[i] * self.du[i]).sum())
+    }
+
+    fn steepest(&mut self) -> f64 {
+        let (m, r) = (self.problem.controls(), self.problem.cost.r());
+        for i in 0..self.u.len() {
+            let j = i % m;
+            self.du[i] = -self.grad[i] / r[j * m + j];
+        }
+        (0..self.u.len()).map(|i| self.grad[i] * self.du[i]).sum()
+    }
+
+    fn trial(&mut self, t: f64) -> f64 {
+        for i in 0..self.u.len() {
+            self.ut[i] = self.u[i] + t * self.du[i];
+        }
+        let mut xt = std::mem::take(&mut self.xt);
+        let j = self.forward(&self.ut, &mut xt);
+        self.xt = xt;
+        j
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(&mut self.u, &mut self.ut);
+        std::mem::swap(&mut self.x, &mut self.xt);
+    }
+}
+
+impl Controller for SaaNd {
+    fn name(&self) -> &'static str {
+        "saa"
+    }
+
+    fn problem(&self) -> &Problem {
+        &self.problem
+    }
+
+    fn decide(&mut self, x: &[f64]) -> Decision {
+        let m = self.problem.controls();
+        self.stats.calls += 1;
+        self.init.solve(x);
+        self.x0.copy_from_slice(x);
+        self.u.copy_from_slice(self.init.controls());
+        let mut stats = self.stats;
+        let result = minimise(self, &mut stats, LineSearch::Interpolating, MAX_NEWTON);
+        self.stats = stats;
+        match result {
+            Some(j) if self.u[..m].iter().all(|u| u.is_finite()) => Decision {
+                u: Control::from_slice(&self.u[..m]),
+                value: Some(j),
+            },
+            _ => {
+                self.stats.fallbacks += 1;
+                self.u.copy_from_slice(self.init.controls());
+                let j = self.start();
+                Decision {
+                    u: Control::from_slice(&self.u[..m]),
+                    value: j.is_finite().then_some(j),
+                }
+            }
+        }
+    }
+
+    fn plan(&self) -> Option<&[f64]> {
+        Some(self.init.controls())
+    }
+
+    fn solution(&self) -> Option<&[f64]> {
+        Some(&self.u)
+    }
+
+    fn fallbacks(&self) -> Fallbacks {
+        let mut f = self.init.fallbacks();
+        f.dp_to_init = self.stats.fallbacks;
+        f
+    }
+}
