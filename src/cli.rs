@@ -84,6 +84,7 @@ impl TuiArgs {
             ));
         }
         let controller_options = self.methods.options()?;
+        controller_options.validate_for(&problem)?;
         Ok(mpclab::tui::TuiOptions {
             controller_options,
             problem,
@@ -539,9 +540,20 @@ pub struct MethodArgs {
     /// sigma points of the unscented transform).
     #[arg(long, value_name = "RULE", default_value = "product")]
     pub tree_rule: String,
+    /// moments on a plant of several states: its sigma points, `sigma` (the
+    /// 2n+1 points of the unscented transform) or `product` (the 3^n points
+    /// of the three-point rule per axis).
+    #[arg(long, value_name = "RULE", default_value = "sigma")]
+    pub moments_rule: String,
     /// saa: noise sequences (1..=4096).
     #[arg(long, value_name = "K", default_value_t = 32)]
     pub saa_samples: usize,
+    /// tree, saa, moments: where Newton starts, a comma-separated set of
+    /// `init` (init's plan), `lq` (the LQ plan), `ref` (u_ref everywhere),
+    /// `scenarios` (tree: each scenario's own noise-free plan); the lowest
+    /// objective reached is kept.
+    #[arg(long, value_name = "LIST", default_value = "init")]
+    pub starts: String,
 }
 
 impl MethodArgs {
@@ -552,7 +564,9 @@ impl MethodArgs {
             tree_weights: self.tree_weights.parse()?,
             tree_beyond: self.tree_beyond.parse()?,
             tree_rule: self.tree_rule.parse()?,
+            moments_rule: self.moments_rule.parse()?,
             saa_samples: self.saa_samples,
+            starts: self.starts.parse()?,
             init_continuation: self.init_continuation.parse()?,
         };
         options.validate()?;

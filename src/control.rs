@@ -104,6 +104,7 @@ pub fn control(
     x: &[f64],
 ) -> Result<ControlReport> {
     check_controllers(problem, &[kind])?;
+    options.validate_for(problem)?;
     let n = problem.states();
     if x.len() != n {
         return Err(Error::invalid(

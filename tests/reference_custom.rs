@@ -37,6 +37,9 @@ const FIXED: ControllerOptions = ControllerOptions {
     tree_robust_horizon: 1,
     tree_weights: mpclab::controller::TreeWeights::Probability,
     tree_beyond: mpclab::controller::TreeBeyond::Zero,
+    tree_rule: mpclab::controller::modern::PointRule::Product,
+    moments_rule: mpclab::controller::modern::PointRule::Sigma,
+    starts: mpclab::controller::starts::Starts::INIT,
     saa_samples: 32,
 };
 

@@ -288,14 +288,22 @@ impl Init {
         }
     }
 
-    fn continuation(&mut self, x0: f64) -> bool {
-        // gamma = 0: the LQ solution, exact (F = 0 up to rounding).
-        let n = self.problem.horizon;
+    /// The continuation's start from `x0`: the solution of the LQ problem at
+    /// gamma = 0 (`x+ = x + u`), N controls into `out`.
+    pub fn lq_plan(&self, x0: f64, out: &mut [f64]) {
         let mut z = x0 - self.problem.cost.c();
-        for (u, l) in self.u[..n].iter_mut().zip(&self.lq_gains) {
+        for (u, l) in out[..self.problem.horizon].iter_mut().zip(&self.lq_gains) {
             *u = -l * z;
             z += *u;
         }
+    }
+
+    fn continuation(&mut self, x0: f64) -> bool {
+        // gamma = 0: the LQ solution, exact (F = 0 up to rounding).
+        let n = self.problem.horizon;
+        let mut lq = [0.0; MAX_HORIZON];
+        self.lq_plan(x0, &mut lq);
+        self.u[..n].copy_from_slice(&lq[..n]);
         if self.scheme == Continuation::Adaptive {
             let lq = self.u;
             if with_horizon!(n, adaptive(self, x0)).is_some() {

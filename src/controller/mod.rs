@@ -15,6 +15,7 @@ pub mod nd;
 pub mod newton;
 pub mod opt;
 mod spline;
+pub mod starts;
 pub mod static_dp;
 
 use serde::Serialize;

@@ -94,7 +94,7 @@ impl McConfig {
             controller_options,
         } = options;
         crate::controller::check_controllers(&problem, &controllers)?;
-        controller_options.validate()?;
+        controller_options.validate_for(&problem)?;
         if runs < 2 {
             return Err(Error::invalid(
                 "runs",
@@ -181,7 +181,7 @@ impl McConfig {
         if self.threads == 0 {
             return Err(Error::invalid("threads", "0 (must be at least 1)"));
         }
-        self.controller_options.validate()
+        self.controller_options.validate_for(&self.problem)
     }
 
     /// How many runs controller `kind` does.

@@ -26,6 +26,7 @@ mod tree;
 
 use serde::Serialize;
 
+use super::starts::Starts;
 use super::{Continuation, Fallbacks, Init};
 use crate::error::{Error, Result};
 
@@ -49,40 +50,45 @@ pub enum TreeWeights {
     Equal,
 }
 
-/// How a `tree` node branches in n dimensions (one state: both are the
-/// three-point rule).
+/// The points a method takes for the noise (`tree`: a node's children) or
+/// the state (`moments`: its sigma points) in n dimensions (one state: both
+/// are the three-point rule).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum TreeRule {
-    /// The product of the three-point rule per noise axis: 3^n children.
+pub enum PointRule {
+    /// The product of the three-point rule per axis: 3^n points.
     #[default]
     Product,
     /// The 2n+1 sigma points of the unscented transform (Appendix D).
     Sigma,
 }
 
-impl TreeRule {
+impl PointRule {
     /// The command-line name.
     pub fn name(self) -> &'static str {
         match self {
-            TreeRule::Product => "product",
-            TreeRule::Sigma => "sigma",
+            PointRule::Product => "product",
+            PointRule::Sigma => "sigma",
         }
     }
 
     fn is_default(&self) -> bool {
-        *self == TreeRule::default()
+        *self == PointRule::default()
+    }
+
+    fn is_sigma(&self) -> bool {
+        *self == PointRule::Sigma
     }
 }
 
-impl std::str::FromStr for TreeRule {
+impl std::str::FromStr for PointRule {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         match s {
-            "product" => Ok(TreeRule::Product),
-            "sigma" => Ok(TreeRule::Sigma),
+            "product" => Ok(PointRule::Product),
+            "sigma" => Ok(PointRule::Sigma),
             _ => Err(Error::invalid(
-                "tree-rule",
+                "rule",
                 format!("'{s}' (expected product or sigma)"),
             )),
         }
@@ -159,13 +165,23 @@ pub struct ControllerOptions {
     pub tree_weights: TreeWeights,
     pub tree_beyond: TreeBeyond,
     /// `tree` in n dimensions: how a node branches.
-    #[serde(skip_serializing_if = "TreeRule::is_default")]
-    pub tree_rule: TreeRule,
+    #[serde(skip_serializing_if = "PointRule::is_default")]
+    pub tree_rule: PointRule,
+    /// `moments` in n dimensions: its sigma points.
+    #[serde(skip_serializing_if = "PointRule::is_sigma")]
+    pub moments_rule: PointRule,
     /// `saa`: noise sequences (1..=[`MAX_SAMPLES`]).
     pub saa_samples: usize,
     /// How `init` follows its homotopy path, for init and every controller
     /// started from its solution.
     pub init_continuation: Continuation,
+    /// Where tree, saa and moments start their Newton iteration.
+    #[serde(skip_serializing_if = "is_default_starts")]
+    pub starts: Starts,
+}
+
+fn is_default_starts(s: &Starts) -> bool {
+    *s == Starts::default()
 }
 
 impl Default for ControllerOptions {
@@ -174,9 +190,11 @@ impl Default for ControllerOptions {
             tree_robust_horizon: 1,
             tree_weights: TreeWeights::Probability,
             tree_beyond: TreeBeyond::Zero,
-            tree_rule: TreeRule::Product,
+            tree_rule: PointRule::Product,
+            moments_rule: PointRule::Sigma,
             saa_samples: 32,
             init_continuation: Continuation::Adaptive,
+            starts: Starts::default(),
         }
     }
 }
@@ -206,6 +224,19 @@ impl ControllerOptions {
     /// `problem`: a `tree` of at most [`MAX_TREE_NODES`] nodes.
     pub fn validate_for(&self, problem: &crate::problem::Problem) -> Result<()> {
         self.validate()?;
+        if !problem.is_thesis_form()
+            && self.moments_rule == PointRule::Product
+            && problem.states() > super::nd::moments::MAX_PRODUCT_STATES
+        {
+            return Err(Error::invalid(
+                "moments-rule",
+                format!(
+                    "product on {} states: its 3^n points are taken for up to {} states; use sigma",
+                    problem.states(),
+                    super::nd::moments::MAX_PRODUCT_STATES
+                ),
+            ));
+        }
         let nodes = super::nd::scenario::node_count(problem, self);
         if !problem.is_thesis_form() && nodes > MAX_TREE_NODES {
             return Err(Error::invalid(
@@ -218,7 +249,7 @@ impl ControllerOptions {
                     problem.states(),
                     super::nd::scenario::branch_count(problem.states(), self.tree_rule),
                     problem.horizon,
-                    super::nd::scenario::branch_count(problem.states(), TreeRule::Sigma)
+                    super::nd::scenario::branch_count(problem.states(), PointRule::Sigma)
                 ),
             ));
         }
@@ -242,8 +273,14 @@ impl ControllerOptions {
         if self.tree_rule != d.tree_rule {
             out.push(("tree-rule", self.tree_rule.name().to_string()));
         }
+        if self.moments_rule != d.moments_rule {
+            out.push(("moments-rule", self.moments_rule.name().to_string()));
+        }
         if self.saa_samples != d.saa_samples {
             out.push(("saa-samples", self.saa_samples.to_string()));
+        }
+        if self.starts != d.starts {
+            out.push(("starts", self.starts.label()));
         }
         if self.init_continuation != d.init_continuation {
             out.push((

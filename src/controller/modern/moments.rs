@@ -29,6 +29,7 @@ use super::{init_fallbacks, ControllerOptions};
 use crate::controller::newton::{
     levenberg, max_abs, minimise, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
 };
+use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::{Problem, MAX_HORIZON};
 use crate::vector::Control;
@@ -78,6 +79,8 @@ pub struct Moments {
     residual: f64,
     /// The measured state of the solve in hand.
     x0: f64,
+    starts: Vec<Start>,
+    best_u: [f64; MAX_HORIZON],
 }
 
 /// One step of the moment map from (m, v), v > 0 or the first step (v = 0):
@@ -189,6 +192,8 @@ impl Moments {
             stats: NewtonStats::default(),
             residual: f64::NAN,
             x0: f64::NAN,
+            starts: options.starts.list(),
+            best_u: [0.0; MAX_HORIZON],
         }
     }
 
@@ -372,14 +377,34 @@ impl Controller for Moments {
         let x = x[0];
         self.stats.calls += 1;
         let n = self.problem.horizon;
-        let init_u = self.init.solve(x);
-        self.u[..n].copy_from_slice(init_u);
-        match self.newton(x) {
-            Some(j) if self.u[0].is_finite() => Decision {
+        self.init.solve(x);
+        // Newton from every start; the lowest objective at a strict minimum.
+        let mut best: Option<(f64, f64)> = None;
+        for i in 0..self.starts.len() {
+            let mut plan = [0.0; MAX_HORIZON];
+            match self.starts[i] {
+                Start::Init | Start::Scenarios => plan[..n].copy_from_slice(self.init.controls()),
+                Start::Lq => self.init.lq_plan(x, &mut plan),
+                Start::Reference => {}
+            }
+            self.u[..n].copy_from_slice(&plan[..n]);
+            if let Some(j) = self.newton(x) {
+                if self.u[0].is_finite() && best.is_none_or(|(b, _)| j < b) {
+                    best = Some((j, self.residual));
+                    self.best_u = self.u;
+                }
+            }
+        }
+        if let Some((_, r)) = best {
+            self.u = self.best_u;
+            self.residual = r;
+        }
+        match best.map(|(j, _)| j) {
+            Some(j) => Decision {
                 u: Control::scalar(self.u[0]),
                 value: Some(j),
             },
-            _ => {
+            None => {
                 self.stats.fallbacks += 1;
                 self.u[..n].copy_from_slice(self.init.controls());
                 let j = forward(&self.problem, x, &self.u[..n], &mut self.path);

@@ -33,6 +33,7 @@ use super::{init_fallbacks, ControllerOptions};
 use crate::controller::newton::{
     max_abs, minimise, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
 };
+use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::math::dense::{cholesky_solve, modified_cholesky};
 use crate::problem::{Problem, MAX_HORIZON};
@@ -65,6 +66,8 @@ pub struct Saa {
     residual: f64,
     /// The measured state of the solve in hand.
     x0: f64,
+    starts: Vec<Start>,
+    best_u: [f64; MAX_HORIZON],
 }
 
 /// Standard-normal sequences for `samples` x `n`: antithetic pairs, and for
@@ -113,6 +116,8 @@ impl Saa {
             stats: NewtonStats::default(),
             residual: f64::NAN,
             x0: f64::NAN,
+            starts: options.starts.list(),
+            best_u: [0.0; MAX_HORIZON],
         }
     }
 
@@ -363,14 +368,34 @@ impl Controller for Saa {
         let x = x[0];
         self.stats.calls += 1;
         let n = self.problem.horizon;
-        let init_u = self.init.solve(x);
-        self.u[..n].copy_from_slice(init_u);
-        match self.newton(x) {
-            Some(j) if self.u[0].is_finite() => Decision {
+        self.init.solve(x);
+        // Newton from every start; the lowest objective at a strict minimum.
+        let mut best: Option<(f64, f64)> = None;
+        for i in 0..self.starts.len() {
+            let mut plan = [0.0; MAX_HORIZON];
+            match self.starts[i] {
+                Start::Init | Start::Scenarios => plan[..n].copy_from_slice(self.init.controls()),
+                Start::Lq => self.init.lq_plan(x, &mut plan),
+                Start::Reference => {}
+            }
+            self.u[..n].copy_from_slice(&plan[..n]);
+            if let Some(j) = self.newton(x) {
+                if self.u[0].is_finite() && best.is_none_or(|(b, _)| j < b) {
+                    best = Some((j, self.residual));
+                    self.best_u = self.u;
+                }
+            }
+        }
+        if let Some((_, r)) = best {
+            self.u = self.best_u;
+            self.residual = r;
+        }
+        match best.map(|(j, _)| j) {
+            Some(j) => Decision {
                 u: Control::scalar(self.u[0]),
                 value: Some(j),
             },
-            _ => {
+            None => {
                 self.stats.fallbacks += 1;
                 self.u_trial[..n].copy_from_slice(self.init.controls());
                 let j = self.forward_trial(x);

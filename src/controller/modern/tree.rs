@@ -27,10 +27,13 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 use super::{init_fallbacks, ControllerOptions, TreeBeyond, TreeWeights};
+use crate::controller::nd::tree::Shape as NdShape;
 use crate::controller::newton::MAX_NEWTON;
 use crate::controller::newton::{levenberg, max_abs, minimise, LineSearch, NewtonStats, Surrogate};
+use crate::controller::starts::{ScenarioPlans, Start};
 use crate::controller::{Controller, Decision, Fallbacks, Init};
 use crate::problem::Problem;
+use crate::problem::MAX_HORIZON;
 use crate::vector::Control;
 
 /// The tree's structure: nodes in stage order, children contiguous.
@@ -196,6 +199,11 @@ pub struct Tree {
     residual: f64,
     /// The measured state of the solve in hand.
     x0: f64,
+    starts: Vec<Start>,
+    best_u: Vec<f64>,
+    /// The tree as the n-dimensional code has it, and its scenarios' plans
+    /// (with `--starts scenarios`).
+    scenario: Option<(NdShape, ScenarioPlans)>,
 }
 
 impl Tree {
@@ -205,6 +213,18 @@ impl Tree {
         let shape = Shape::new(problem, options);
         let nodes = shape.nodes();
         let controls = shape.controls;
+        let scenario = options.starts.contains(Start::Scenarios).then(|| {
+            let nd = NdShape {
+                controls: shape.controls,
+                stage_start: shape.stage_start.clone(),
+                child_first: shape.child_first.clone(),
+                child_count: shape.child_count.clone(),
+                w_in: shape.w_in.clone(),
+                p: shape.p.clone(),
+            };
+            let plans = ScenarioPlans::new(problem, &nd);
+            (nd, plans)
+        });
         Tree {
             problem: problem.clone(),
             init: Init::with_continuation(problem, options.init_continuation),
@@ -227,6 +247,9 @@ impl Tree {
             stats: NewtonStats::default(),
             residual: f64::NAN,
             x0: f64::NAN,
+            starts: options.starts.list(),
+            best_u: vec![0.0; controls],
+            scenario,
         }
     }
 
@@ -253,7 +276,32 @@ impl Tree {
         forward(&self.problem, &self.shape, x0, &self.u, &mut path)
     }
 
-    /// Newton from init's solution; `None` if it does not converge.
+    /// Sets the node controls to `start` from the measured state `x0`
+    /// (after init's solve).
+    fn load_start(&mut self, start: Start, x0: f64) {
+        let n = self.problem.horizon;
+        let mut plan = [0.0; MAX_HORIZON];
+        match start {
+            Start::Init => plan[..n].copy_from_slice(self.init.controls()),
+            Start::Lq => self.init.lq_plan(x0, &mut plan),
+            Start::Reference => {}
+            Start::Scenarios => {
+                let init_u = self.init.controls();
+                if let Some((shape, plans)) = self.scenario.as_mut() {
+                    plans.node_start(shape, &[x0], init_u, &mut self.u);
+                    return;
+                }
+                plan[..n].copy_from_slice(init_u);
+            }
+        }
+        for k in 0..n {
+            for node in self.shape.stage_start[k]..self.shape.stage_start[k + 1] {
+                self.u[node] = plan[k];
+            }
+        }
+    }
+
+    /// Newton from the current node controls; `None` if it does not converge.
     fn newton(&mut self, x0: f64) -> Option<f64> {
         self.x0 = x0;
         let mut stats = self.stats;
@@ -482,17 +530,27 @@ impl Controller for Tree {
                 value: Some(j),
             };
         }
-        for k in 0..self.problem.horizon {
-            for n in self.shape.stage_start[k]..self.shape.stage_start[k + 1] {
-                self.u[n] = init_u[k];
+        // Newton from every start; the lowest objective at a strict minimum.
+        let mut best: Option<(f64, f64)> = None;
+        for i in 0..self.starts.len() {
+            self.load_start(self.starts[i], x);
+            if let Some(j) = self.newton(x) {
+                if self.u[0].is_finite() && best.is_none_or(|(b, _)| j < b) {
+                    best = Some((j, self.residual));
+                    self.best_u.copy_from_slice(&self.u);
+                }
             }
         }
-        match self.newton(x) {
-            Some(j) if self.u[0].is_finite() => Decision {
+        if let Some((_, r)) = best {
+            self.u.copy_from_slice(&self.best_u);
+            self.residual = r;
+        }
+        match best.map(|(j, _)| j) {
+            Some(j) => Decision {
                 u: Control::scalar(self.u[0]),
                 value: Some(j),
             },
-            _ => {
+            None => {
                 self.stats.fallbacks += 1;
                 let init_u = self.init.controls();
                 for k in 0..self.problem.horizon {

@@ -14,6 +14,13 @@
 //! with these moments, `g(mu, u) + 1/2 tr(Q Sigma)` and `gN(mu) + 1/2 tr(P
 //! Sigma)`.
 //!
+//! With `--moments-rule product` the points are instead the 3^n of the
+//! three-point rule per axis, which, unlike the 2n+1 points, keep the
+//! covariance of independent axes zero: for `f` acting on each axis alone the
+//! 2n+1 points give the cross-covariance `-a b` (a, b each axis' deviation of
+//! its centre point's image from its mean), so the axes of `sine-pair` do not
+//! stay independent under them.
+//!
 //! The moment map is a stage model ([`super::stages::Stages`]) on the state
 //! `z = (mu, Sigma's lower triangle)`, so Newton's method runs on the chain
 //! of [`super::tree`] with its block Riccati recursion. Its exact first and
@@ -28,8 +35,9 @@
 use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs, Stages};
 use super::tree::{Shape, TreeNewton};
-use crate::controller::modern::ControllerOptions;
+use crate::controller::modern::{ControllerOptions, PointRule};
 use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
+use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::math::ad::{Jet, Num};
 use crate::problem::Problem;
@@ -49,24 +57,67 @@ fn at(i: usize, j: usize) -> usize {
     i * (i + 1) / 2 + j
 }
 
+/// The most sigma points: the product rule's 3^3 (it takes up to 3 states;
+/// the points' jets live on the stack).
+pub const MAX_POINTS: usize = 27;
+/// The most states of the product rule.
+pub const MAX_PRODUCT_STATES: usize = 3;
+
 /// The moment map of the unscented transform and the cost of the moments.
 #[derive(Clone, Debug)]
 pub struct MomentStages {
     problem: Problem,
-    spread: f64,
-    w0: f64,
-    wi: f64,
+    /// The sigma points as offsets `xi` in the columns of L (n per point)
+    /// and their weights.
+    offsets: Vec<f64>,
+    weights: Vec<f64>,
 }
 
 impl MomentStages {
-    pub fn new(problem: &Problem) -> MomentStages {
-        let n = problem.states() as f64;
-        let kappa = (3.0 - n).max(0.0);
+    /// The moment map with `rule`'s points: the 2n+1 of the unscented
+    /// transform (`mu`, `mu +- sqrt(n + kappa) L e_i`, the module docs'
+    /// kappa), or the 3^n of the three-point rule per axis (`mu + L xi`,
+    /// `xi_i in {-sqrt(3), 0, sqrt(3)}`, weights the products of 1/6, 2/3,
+    /// 1/6), which keeps independent axes independent.
+    pub fn new(problem: &Problem, rule: PointRule) -> MomentStages {
+        let n = problem.states();
+        let (mut offsets, mut weights) = (Vec::new(), Vec::new());
+        match rule {
+            PointRule::Sigma => {
+                let nf = n as f64;
+                let kappa = (3.0 - nf).max(0.0);
+                let spread = (nf + kappa).sqrt();
+                offsets.extend(std::iter::repeat_n(0.0, n));
+                weights.push(kappa / (nf + kappa));
+                for i in 0..n {
+                    for sign in [1.0, -1.0] {
+                        let mut xi = vec![0.0; n];
+                        xi[i] = sign * spread;
+                        offsets.extend(xi);
+                        weights.push(0.5 / (nf + kappa));
+                    }
+                }
+            }
+            PointRule::Product => {
+                let h = 3f64.sqrt();
+                for b in 0..3usize.pow(n as u32) {
+                    let (mut rest, mut w) = (b, 1.0);
+                    let mut xi = vec![0.0; n];
+                    for i in (0..n).rev() {
+                        let digit = rest % 3;
+                        rest /= 3;
+                        xi[i] = [-h, 0.0, h][digit];
+                        w *= [1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0][digit];
+                    }
+                    offsets.extend(xi);
+                    weights.push(w);
+                }
+            }
+        }
         MomentStages {
             problem: problem.clone(),
-            spread: (n + kappa).sqrt(),
-            w0: kappa / (n + kappa),
-            wi: 0.5 / (n + kappa),
+            offsets,
+            weights,
         }
     }
 
@@ -102,22 +153,24 @@ impl MomentStages {
                 }
             }
         }
-        let points = 2 * n + 1;
-        let mut y = [zero; (2 * MAX_STATES + 1) * MAX_STATES];
+        let points = self.weights.len();
+        let mut y = [zero; MAX_POINTS * MAX_STATES];
         let mut chi = [zero; MAX_STATES];
         for p in 0..points {
             chi[..n].copy_from_slice(&z[..n]);
-            if p > 0 {
-                let (col, sign) = ((p - 1) / 2, if p % 2 == 1 { 1.0 } else { -1.0 });
-                for i in col..n {
-                    chi[i] = chi[i] + l[i * n + col].scale(sign * self.spread);
+            let xi = &self.offsets[p * n..(p + 1) * n];
+            for col in 0..n {
+                if xi[col] != 0.0 {
+                    for i in col..n {
+                        chi[i] = chi[i] + l[i * n + col].scale(xi[col]);
+                    }
                 }
             }
             self.problem
                 .plant
                 .eval(&chi[..n], u, &mut y[p * n..(p + 1) * n]);
         }
-        let weight = |p: usize| if p == 0 { self.w0 } else { self.wi };
+        let weight = |p: usize| self.weights[p];
         for i in 0..n {
             let mut s = zero;
             for p in 0..points {
@@ -290,18 +343,25 @@ pub struct MomentsNd {
     init: InitNd,
     newton: TreeNewton<MomentStages>,
     stats: NewtonStats,
+    starts: Vec<Start>,
+    start: Vec<f64>,
+    best_u: Vec<f64>,
 }
 
 impl MomentsNd {
     /// The controller; every buffer allocated here.
-    pub fn new(problem: &Problem, _options: &ControllerOptions) -> MomentsNd {
-        let stages = MomentStages::new(problem);
+    pub fn new(problem: &Problem, options: &ControllerOptions) -> MomentsNd {
+        let stages = MomentStages::new(problem, options.moments_rule);
         let nz = stages.nz();
+        let p = problem.horizon * problem.controls();
         MomentsNd {
             problem: problem.clone(),
             init: InitNd::new(problem),
             newton: TreeNewton::new(stages, Shape::chain(problem.horizon, nz)),
             stats: NewtonStats::default(),
+            starts: options.starts.list(),
+            start: vec![0.0; p],
+            best_u: vec![0.0; p],
         }
     }
 
@@ -329,18 +389,42 @@ impl Controller for MomentsNd {
         for v in self.newton.z0[n..].iter_mut() {
             *v = 0.0;
         }
-        self.newton.set_open_loop(self.init.controls());
-        match minimise(
-            &mut self.newton,
-            &mut self.stats,
-            LineSearch::Halving,
-            MAX_NEWTON,
-        ) {
-            Some(j) if self.newton.u[..m].iter().all(|u| u.is_finite()) => Decision {
+        // Newton from every start; the lowest objective at a strict minimum.
+        let mut best: Option<f64> = None;
+        for i in 0..self.starts.len() {
+            match self.starts[i] {
+                Start::Init | Start::Scenarios => self.start.copy_from_slice(self.init.controls()),
+                Start::Lq => self.start.copy_from_slice(self.init.lq_plan()),
+                Start::Reference => {
+                    for k in 0..self.problem.horizon {
+                        self.start[k * m..(k + 1) * m].copy_from_slice(self.problem.cost.u_ref());
+                    }
+                }
+            }
+            self.newton.set_open_loop(&self.start);
+            let j = minimise(
+                &mut self.newton,
+                &mut self.stats,
+                LineSearch::Halving,
+                MAX_NEWTON,
+            );
+            if let Some(j) = j {
+                let finite = self.newton.u[..m].iter().all(|u| u.is_finite());
+                if finite && best.is_none_or(|b| j < b) {
+                    best = Some(j);
+                    self.best_u.copy_from_slice(&self.newton.u);
+                }
+            }
+        }
+        if best.is_some() {
+            self.newton.u.copy_from_slice(&self.best_u);
+        }
+        match best {
+            Some(j) => Decision {
                 u: Control::from_slice(&self.newton.u[..m]),
                 value: Some(j),
             },
-            _ => {
+            None => {
                 self.stats.fallbacks += 1;
                 self.newton.set_open_loop(self.init.controls());
                 let j = self.newton.start();

@@ -24,6 +24,7 @@ use crate::controller::modern::{standard_samples, ControllerOptions};
 use crate::controller::newton::{
     max_abs, minimise, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
 };
+use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::math::dense::{cholesky_solve, modified_cholesky};
 use crate::problem::Problem;
@@ -49,6 +50,8 @@ pub struct SaaNd {
     chol: Vec<f64>,
     work: Work,
     stats: NewtonStats,
+    starts: Vec<Start>,
+    best_u: Vec<f64>,
 }
 
 /// Per-sample temporaries of the derivatives.
@@ -111,6 +114,8 @@ impl SaaNd {
                 m: vec![0.0; d * d],
             },
             stats: NewtonStats::default(),
+            starts: options.starts.list(),
+            best_u: vec![0.0; p],
         }
     }
 
@@ -349,16 +354,38 @@ impl Controller for SaaNd {
         self.stats.calls += 1;
         self.init.solve(x);
         self.x0.copy_from_slice(x);
-        self.u.copy_from_slice(self.init.controls());
-        let mut stats = self.stats;
-        let result = minimise(self, &mut stats, LineSearch::Interpolating, MAX_NEWTON);
-        self.stats = stats;
-        match result {
-            Some(j) if self.u[..m].iter().all(|u| u.is_finite()) => Decision {
+        // Newton from every start; the lowest objective at a strict minimum.
+        let mut best: Option<f64> = None;
+        for i in 0..self.starts.len() {
+            let horizon = self.problem.horizon;
+            match self.starts[i] {
+                Start::Init | Start::Scenarios => self.u.copy_from_slice(self.init.controls()),
+                Start::Lq => self.u.copy_from_slice(self.init.lq_plan()),
+                Start::Reference => {
+                    for k in 0..horizon {
+                        self.u[k * m..(k + 1) * m].copy_from_slice(self.problem.cost.u_ref());
+                    }
+                }
+            }
+            let mut stats = self.stats;
+            let j = minimise(self, &mut stats, LineSearch::Interpolating, MAX_NEWTON);
+            self.stats = stats;
+            if let Some(j) = j {
+                if self.u[..m].iter().all(|u| u.is_finite()) && best.is_none_or(|b| j < b) {
+                    best = Some(j);
+                    self.best_u.copy_from_slice(&self.u);
+                }
+            }
+        }
+        if best.is_some() {
+            self.u.copy_from_slice(&self.best_u);
+        }
+        match best {
+            Some(j) => Decision {
                 u: Control::from_slice(&self.u[..m]),
                 value: Some(j),
             },
-            _ => {
+            None => {
                 self.stats.fallbacks += 1;
                 self.u.copy_from_slice(self.init.controls());
                 let j = self.start();

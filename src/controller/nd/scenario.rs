@@ -16,8 +16,9 @@
 use super::init::InitNd;
 use super::stages::PlantStages;
 use super::tree::{Shape, TreeNewton};
-use crate::controller::modern::{ControllerOptions, TreeBeyond, TreeRule, TreeWeights};
+use crate::controller::modern::{ControllerOptions, PointRule, TreeBeyond, TreeWeights};
 use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
+use crate::controller::starts::{ScenarioPlans, Start};
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::problem::{Noise, Problem};
 use crate::vector::Control;
@@ -25,13 +26,13 @@ use crate::vector::Control;
 /// The children of one branching: noise vector and conditional probability,
 /// in a fixed order (the product rule: the first axis slowest, each axis
 /// `-sqrt(3), 0, +sqrt(3)`; sigma points: the centre, then `+`, `-` per axis).
-pub fn branch_rule(noise: &Noise, rule: TreeRule, weights: TreeWeights) -> Vec<(Vec<f64>, f64)> {
+pub fn branch_rule(noise: &Noise, rule: PointRule, weights: TreeWeights) -> Vec<(Vec<f64>, f64)> {
     let n = noise.dims();
     let h = 3f64.sqrt();
     let mut out = Vec::new();
     let mut w = vec![0.0; n];
     match rule {
-        TreeRule::Product => {
+        PointRule::Product => {
             let count = 3usize.pow(n as u32);
             let probs = match weights {
                 TreeWeights::Probability => [1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0],
@@ -51,7 +52,7 @@ pub fn branch_rule(noise: &Noise, rule: TreeRule, weights: TreeWeights) -> Vec<(
                 out.push((w.clone(), p));
             }
         }
-        TreeRule::Sigma => {
+        PointRule::Sigma => {
             let (spread, centre, side) = if n <= 3 {
                 (h, (3.0 - n as f64) / 3.0, 1.0 / 6.0)
             } else {
@@ -99,11 +100,11 @@ pub fn node_count(problem: &Problem, options: &ControllerOptions) -> usize {
 }
 
 /// Children per branching of `rule` in n dimensions.
-pub fn branch_count(n: usize, rule: TreeRule) -> usize {
+pub fn branch_count(n: usize, rule: PointRule) -> usize {
     match rule {
-        TreeRule::Product => 3usize.saturating_pow(n as u32),
-        TreeRule::Sigma if n <= 2 => 2 * n + 1,
-        TreeRule::Sigma => 2 * n,
+        PointRule::Product => 3usize.saturating_pow(n as u32),
+        PointRule::Sigma if n <= 2 => 2 * n + 1,
+        PointRule::Sigma => 2 * n,
     }
 }
 
@@ -128,12 +129,21 @@ pub struct TreeNd {
     robust: usize,
     stats: NewtonStats,
     residual: f64,
+    starts: Vec<Start>,
+    start: Vec<f64>,
+    best_u: Vec<f64>,
+    scenario: Option<ScenarioPlans>,
 }
 
 impl TreeNd {
     /// The controller with the tree of `options`; every buffer allocated here.
     pub fn new(problem: &Problem, options: &ControllerOptions) -> TreeNd {
         let shape = tree_shape(problem, options);
+        let scenario = options
+            .starts
+            .contains(Start::Scenarios)
+            .then(|| ScenarioPlans::new(problem, &shape));
+        let controls = shape.controls * problem.controls();
         TreeNd {
             problem: problem.clone(),
             init: InitNd::new(problem),
@@ -146,7 +156,37 @@ impl TreeNd {
             robust: options.tree_robust_horizon,
             stats: NewtonStats::default(),
             residual: f64::NAN,
+            starts: options.starts.list(),
+            start: vec![0.0; problem.horizon * problem.controls()],
+            best_u: vec![0.0; controls],
+            scenario,
         }
+    }
+
+    /// Sets the node controls to `start` from the measured state `x`.
+    fn load_start(&mut self, start: Start, x: &[f64]) {
+        let m = self.problem.controls();
+        match start {
+            Start::Init => self.start.copy_from_slice(self.init.controls()),
+            Start::Lq => self.start.copy_from_slice(self.init.lq_plan()),
+            Start::Reference => {
+                for k in 0..self.problem.horizon {
+                    self.start[k * m..(k + 1) * m].copy_from_slice(self.problem.cost.u_ref());
+                }
+            }
+            Start::Scenarios => {
+                if let Some(plans) = self.scenario.as_mut() {
+                    let mut u = std::mem::take(&mut self.newton.u);
+                    plans.node_start(&self.newton.shape, x, self.init.controls(), &mut u);
+                    self.newton.u = u;
+                    return;
+                }
+                self.start.copy_from_slice(self.init.controls());
+            }
+        }
+        let start = std::mem::take(&mut self.start);
+        self.newton.set_open_loop(&start);
+        self.start = start;
     }
 
     /// Work and fallback counters since construction.
@@ -180,28 +220,42 @@ impl Controller for TreeNd {
         self.stats.calls += 1;
         self.init.solve(x);
         self.newton.z0.copy_from_slice(x);
-        self.newton.set_open_loop(self.init.controls());
         let result = if self.robust == 0 {
             // The tree is the noise-free path: init's problem, init's solution.
             self.residual = 0.0;
+            self.newton.set_open_loop(self.init.controls());
             Some(self.newton.objective())
         } else {
-            minimise(
-                &mut self.newton,
-                &mut self.stats,
-                LineSearch::Halving,
-                MAX_NEWTON,
-            )
-        };
-        match result {
-            Some(j) if self.newton.u[..m].iter().all(|u| u.is_finite()) => {
-                self.residual = crate::controller::newton::max_abs(&self.newton.grad);
-                Decision {
-                    u: Control::from_slice(&self.newton.u[..m]),
-                    value: Some(j),
+            // Newton from every start; the lowest objective at a strict minimum.
+            let mut best: Option<f64> = None;
+            for i in 0..self.starts.len() {
+                self.load_start(self.starts[i], x);
+                let j = minimise(
+                    &mut self.newton,
+                    &mut self.stats,
+                    LineSearch::Halving,
+                    MAX_NEWTON,
+                );
+                if let Some(j) = j {
+                    let finite = self.newton.u[..m].iter().all(|u| u.is_finite());
+                    if finite && best.is_none_or(|b| j < b) {
+                        best = Some(j);
+                        self.residual = crate::controller::newton::max_abs(&self.newton.grad);
+                        self.best_u.copy_from_slice(&self.newton.u);
+                    }
                 }
             }
-            _ => {
+            if best.is_some() {
+                self.newton.u.copy_from_slice(&self.best_u);
+            }
+            best
+        };
+        match result {
+            Some(j) => Decision {
+                u: Control::from_slice(&self.newton.u[..m]),
+                value: Some(j),
+            },
+            None => {
                 self.stats.fallbacks += 1;
                 self.newton.set_open_loop(self.init.controls());
                 let j = self.newton.start();
