@@ -20,7 +20,10 @@ reproducible across machines however the reference is written:
   AVX-512), so only its structure and its non-numeric fields are compared; the
   Rust tests do not compare such entries either (tests/reference_custom.rs);
 * `stationarity_residual`: the residual of an iterate that met the Newton
-  tolerance 1e-8; both must be below it.
+  tolerance 1e-8; both must be below it;
+* `multistart_path_sensitive` (vector_ref.py's init): which of several local
+  minima each random start of sine-chain ends in changes with the last bit of
+  numpy's sin and exp; it is not compared (the stable summary beside it is).
 """
 
 #: Newton's tolerance on the stationarity residual.
@@ -66,6 +69,9 @@ def walk(a, b, path, tol, out, stats):
                     out.append(f"{path}.{k}: stored {a[k]!r}, fresh {b[k]!r}")
             return
         for k in a:
+            if k == "multistart_path_sensitive":
+                stats["path_sensitive"] += 1
+                continue
             if k == "stationarity_residual":
                 for v, which in ((a[k], "stored"), (b[k], "fresh")):
                     if not (isinstance(v, (int, float)) and v < NEWTON_TOL):
@@ -116,7 +122,8 @@ def main():
         if len(out) > 40:
             print(f"  ... and {len(out) - 40} more")
         print("If the reference changed on purpose, regenerate the stored files with\n"
-              "  target/ci-venv/bin/python tests/reference/mpc_ref.py generate")
+              "  target/ci-venv/bin/python tests/reference/mpc_ref.py generate\n"
+              "  target/ci-venv/bin/python tests/reference/vector_ref.py generate")
         sys.exit(1)
 
 

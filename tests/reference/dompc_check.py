@@ -21,7 +21,7 @@ it), at the thesis' x0 grids of sine/0.2 and shifted-sine/3, R = 1 and 2:
    mpclab's, and its time per `make_step` (median over the grid).
 
 Writes a JSON summary (--out) and prints a table; exits non-zero if 1 or 2
-fails anywhere. Needs do-mpc and casadi (tests/reference/requirements-dompc.txt)."""
+fails anywhere. Needs do-mpc and casadi (tests/reference/requirements.txt)."""
 
 import argparse
 import json
@@ -164,7 +164,8 @@ class DoMpcTree:
             mpc.set_initial_guess()
         else:
             self.set_guess(x0, node_u)
-        start = mpc.opt_x_num
+        # A copy: make_step writes IPOPT's result into opt_x_num in place.
+        start = mpc._opt_x(mpc.opt_x_num.cat)
         t = time.perf_counter()
         u = mpc.make_step(np.array([[x0]]))
         dt = time.perf_counter() - t
