@@ -96,6 +96,21 @@ impl TuiArgs {
     }
 }
 
+/// `list` for `problem`: `all` is every controller that runs on it
+/// ([`ControllerKind::supports`]), a list is taken as given (and checked
+/// later, with a message for any that does not run there).
+pub fn controllers_for(list: &str, problem: &Problem) -> Result<Vec<ControllerKind>, Error> {
+    let kinds = parse_controllers(list)?;
+    Ok(if list.trim() == "all" {
+        kinds
+            .into_iter()
+            .filter(|k| k.supports(problem).is_ok())
+            .collect()
+    } else {
+        kinds
+    })
+}
+
 /// Parses `all` or a comma-separated list of controller names (no duplicates,
 /// not empty), in the order given.
 pub fn parse_controllers(list: &str) -> Result<Vec<ControllerKind>, Error> {
@@ -271,6 +286,7 @@ impl SweepArgs {
             c: list("c", &self.c)?,
             horizons: self.horizon.as_deref().map(parse_horizons).transpose()?,
             controllers: parse_controllers(&self.controllers)?,
+            all_controllers: self.controllers.trim() == "all",
             runs: self.runs,
             x0,
             steps: self.steps,
@@ -654,6 +670,7 @@ impl BenchArgs {
             None => problem.plant.x0_grid(),
         };
         let steps = steps_of(self.steps, &problem.plant);
+        let controllers = controllers_for(&self.controllers, &problem)?;
         McConfig::new(
             problem,
             x0,
@@ -661,7 +678,7 @@ impl BenchArgs {
                 runs: self.runs,
                 steps,
                 seed: self.seed,
-                controllers: parse_controllers(&self.controllers)?,
+                controllers,
                 threads: self.threads,
                 dp202_runs: self.dp202_runs,
                 modern_runs: self.modern_runs,

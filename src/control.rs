@@ -8,7 +8,7 @@ use serde::{Serialize, Serializer};
 use crate::controller::{check_controllers, ControllerKind, ControllerOptions};
 use crate::error::{Error, Result};
 use crate::problem::{Cost, Noise, Plant, Problem};
-use crate::vector::{Control, State};
+use crate::vector::{Point, State, MAX_CONTROLS, MAX_STATES};
 
 /// A sequence of controls, `width` numbers each: a flat list for a problem
 /// of one state and one control (the thesis' schema), a list of lists
@@ -71,10 +71,10 @@ pub struct ControlReport {
     pub cost: Option<Cost>,
     pub horizon: usize,
     pub controller: &'static str,
-    /// The measured state (a number for one state).
-    pub x: State,
-    /// The first control (a number for one state and one control).
-    pub u: Control,
+    /// The measured state (a number for the thesis' scalar problem, else a list).
+    pub x: Point<MAX_STATES>,
+    /// The first control (a number for the thesis' scalar problem, else a list).
+    pub u: Point<MAX_CONTROLS>,
     /// init's plan U: N controls.
     pub u_sequence: Option<Rows>,
     /// tree: one control per node in stage order; saa, moments: their
@@ -142,7 +142,7 @@ pub fn control(
     let scalar = problem.plant.is_scalar_affine();
     let thesis_cost = problem.cost.is_scalar_thesis();
     let m = problem.controls();
-    let flat = n == 1 && m == 1;
+    let flat = scalar;
     let rows = |v: &[f64]| Rows {
         data: v.to_vec(),
         width: m,
@@ -160,8 +160,11 @@ pub fn control(
         cost: (!thesis_cost).then_some(problem.cost),
         horizon: problem.horizon,
         controller: kind.name(),
-        x: State::from_slice(x),
-        u: d.u,
+        x: Point {
+            value: State::from_slice(x),
+            flat,
+        },
+        u: Point { value: d.u, flat },
         u_sequence: ctrl.plan().map(rows),
         solution: ctrl.solution().map(rows),
         value: d.value.filter(|v| v.is_finite()),
@@ -187,7 +190,7 @@ impl ControlReport {
                 self.plant,
                 self.sigma.label(),
                 self.horizon,
-                self.x
+                *self.x
             ),
             _ => format!(
                 "{} on {} (sigma {}, N {}) at x = {}\n",
@@ -195,7 +198,7 @@ impl ControlReport {
                 self.plant,
                 self.sigma.label(),
                 self.horizon,
-                self.x
+                *self.x
             ),
         };
         let fmt = |v: &[f64], p: usize| -> String {

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::problem::{Cost, Noise};
 use crate::sim::montecarlo::{McConfig, McResult};
 use crate::sim::stats::StepTime;
-use crate::vector::{Control, State};
+use crate::vector::Points;
 
 /// One controller's line of the report.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -24,9 +24,9 @@ pub struct ControllerReport {
     pub mean_cost: Vec<f64>,
     /// Its standard error per x0.
     pub stderr: Vec<f64>,
-    /// The first control from each x0 (a number per x0 for one control, a
-    /// list of m otherwise).
-    pub u0: Vec<Control>,
+    /// The first control from each x0 (a number per x0 for the thesis'
+    /// scalar problem, a list of m otherwise).
+    pub u0: Points<{ crate::vector::MAX_CONTROLS }>,
     /// Per-step controller wall time over all Monte-Carlo calls.
     pub step_time_s: Option<StepTime>,
     /// Median call time on identical states relative to init (Table 4.3).
@@ -76,8 +76,9 @@ pub struct Report {
     pub steps: usize,
     pub runs: usize,
     pub seed: u64,
-    /// The initial states (numbers for one state, lists of n otherwise).
-    pub x0: Vec<State>,
+    /// The initial states (numbers for the thesis' scalar problem, lists of
+    /// n otherwise).
+    pub x0: Points<{ crate::vector::MAX_STATES }>,
     pub controllers: Vec<ControllerReport>,
     /// Worker threads used.
     pub threads: usize,
@@ -143,7 +144,10 @@ impl Report {
                     name: c.kind.name(),
                     mean_cost: c.cost.iter().map(|w| w.mean()).collect(),
                     stderr: c.cost.iter().map(|w| w.stderr()).collect(),
-                    u0: c.u0.clone(),
+                    u0: Points {
+                        values: c.u0.clone(),
+                        flat: config.problem.plant.is_scalar_affine(),
+                    },
                     step_time_s: StepTime::of(&c.step_times),
                     relative_time,
                     thesis_relative_time: c.kind.thesis_relative_time(),
@@ -174,7 +178,10 @@ impl Report {
             steps: config.steps,
             runs: config.runs,
             seed: config.seed,
-            x0: config.x0.clone(),
+            x0: Points {
+                values: config.x0.clone(),
+                flat: problem.plant.is_scalar_affine(),
+            },
             controllers,
             threads: config.threads,
             elapsed_s: result.elapsed,

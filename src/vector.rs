@@ -134,6 +134,62 @@ impl<const CAP: usize> Serialize for Vector<CAP> {
     }
 }
 
+/// A list of states or controls as a report writes it: numbers when every
+/// point has one entry and the problem is the thesis' scalar one (`flat`),
+/// lists of numbers otherwise (also a one-control list of a plant in several
+/// states, so that a program reading a report of such a plant meets one shape).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Points<const CAP: usize> {
+    pub values: Vec<Vector<CAP>>,
+    pub flat: bool,
+}
+
+impl<const CAP: usize> Deref for Points<CAP> {
+    type Target = [Vector<CAP>];
+    fn deref(&self) -> &[Vector<CAP>] {
+        &self.values
+    }
+}
+
+impl<const CAP: usize> Serialize for Points<CAP> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeSeq;
+        let mut seq = s.serialize_seq(Some(self.values.len()))?;
+        for v in &self.values {
+            if self.flat {
+                seq.serialize_element(&v.first())?;
+            } else {
+                seq.serialize_element(&v[..])?;
+            }
+        }
+        seq.end()
+    }
+}
+
+/// One state or control as a report writes it (see [`Points`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Point<const CAP: usize> {
+    pub value: Vector<CAP>,
+    pub flat: bool,
+}
+
+impl<const CAP: usize> Deref for Point<CAP> {
+    type Target = Vector<CAP>;
+    fn deref(&self) -> &Vector<CAP> {
+        &self.value
+    }
+}
+
+impl<const CAP: usize> Serialize for Point<CAP> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if self.flat {
+            s.serialize_f64(self.value.first())
+        } else {
+            self.value[..].serialize(s)
+        }
+    }
+}
+
 /// One-entry states, one per number (the thesis' x0 lists).
 pub fn scalars(xs: &[f64]) -> Vec<State> {
     xs.iter().map(|&x| State::scalar(x)).collect()

@@ -60,6 +60,8 @@ pub struct SweepSpec {
     /// Horizons; `None`: the plant's default, else 5.
     pub horizons: Option<Vec<usize>>,
     pub controllers: Vec<ControllerKind>,
+    /// `--controllers all`: in each cell, the controllers that run on its plant.
+    pub all_controllers: bool,
     pub runs: usize,
     /// Initial states of every cell; `None`: each plant's own.
     pub x0: Option<Vec<State>>,
@@ -215,6 +217,15 @@ impl Sweep {
                             } else {
                                 Problem::with_noise(plant.clone(), *noise, n, plant.default_cost())?
                             };
+                            let controllers = if spec.all_controllers {
+                                spec.controllers
+                                    .iter()
+                                    .copied()
+                                    .filter(|k| k.supports(&problem).is_ok())
+                                    .collect()
+                            } else {
+                                spec.controllers.clone()
+                            };
                             let config = McConfig::new(
                                 problem,
                                 x0.clone(),
@@ -225,7 +236,7 @@ impl Sweep {
                                         .or(d.steps)
                                         .unwrap_or(crate::sim::DEFAULT_STEPS),
                                     seed: spec.seed,
-                                    controllers: spec.controllers.clone(),
+                                    controllers,
                                     threads: spec.threads,
                                     dp202_runs: None,
                                     modern_runs: None,
