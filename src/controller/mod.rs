@@ -12,6 +12,7 @@ pub mod grid;
 pub mod init;
 pub mod modern;
 pub mod opt;
+pub mod opt_nd;
 mod spline;
 pub mod static_dp;
 

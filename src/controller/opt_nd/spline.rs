@@ -1,0 +1,343 @@
+//! Uniform grid axes and the not-a-knot tensor-product cubic spline on
+//! them (thesis Appendix E.1: the spline along axis 0 of the splines along
+//! axis 1), extended beyond the grid axis by axis by its quadratic Taylor
+//! polynomial at the end (module docs of [`super`], "Grid").
+
+use crate::error::{Error, Result};
+use crate::math::spline::CubicSpline;
+
+/// A uniform grid axis: `len` points `lo + j h`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Axis {
+    pub lo: f64,
+    pub h: f64,
+    pub len: usize,
+}
+
+impl Axis {
+    /// `len >= 4` points from `lo` to `hi > lo`.
+    pub fn new(lo: f64, hi: f64, len: usize) -> Result<Axis> {
+        if !(lo.is_finite() && hi.is_finite() && hi > lo && len >= 4) {
+            return Err(Error::invalid(
+                "opt grid",
+                format!("axis [{lo}, {hi}] with {len} points (need a finite range, >= 4 points)"),
+            ));
+        }
+        Ok(Axis {
+            lo,
+            h: (hi - lo) / (len - 1) as f64,
+            len,
+        })
+    }
+
+    /// Point `j`.
+    #[inline]
+    pub fn x(&self, j: usize) -> f64 {
+        self.lo + j as f64 * self.h
+    }
+
+    /// The last point.
+    #[inline]
+    pub fn hi(&self) -> f64 {
+        self.x(self.len - 1)
+    }
+
+    /// All points.
+    pub fn points(&self) -> Vec<f64> {
+        (0..self.len).map(|j| self.x(j)).collect()
+    }
+
+    /// Whether `s` lies in `[lo, hi]`.
+    #[inline]
+    pub fn contains(&self, s: f64) -> bool {
+        s >= self.lo && s <= self.hi()
+    }
+
+    /// The piece used at `s` and the monomial vectors of the extended
+    /// spline there: a piece's value is `c . v`, its derivatives `c . d1`,
+    /// `c . d2` (beyond the ends the quadratic Taylor polynomial at the end,
+    /// which is linear in the piece's coefficients too).
+    #[inline]
+    pub fn basis(&self, s: f64) -> Basis {
+        let last = self.len - 2;
+        let pos = (s - self.lo) / self.h;
+        if pos < 0.0 {
+            let d = s - self.lo;
+            Basis {
+                cell: 0,
+                v: [1.0, d, d * d, 0.0],
+                d1: [0.0, 1.0, 2.0 * d, 0.0],
+                d2: [0.0, 0.0, 2.0, 0.0],
+                outside: true,
+            }
+        } else if pos > (self.len - 1) as f64 {
+            let h = self.h;
+            let d = s - self.hi();
+            Basis {
+                cell: last,
+                v: [1.0, h + d, h * h + 2.0 * h * d + d * d, h * h * h + 3.0 * h * h * d + 3.0 * h * d * d],
+                d1: [0.0, 1.0, 2.0 * (h + d), 3.0 * h * h + 6.0 * h * d],
+                d2: [0.0, 0.0, 2.0, 6.0 * h],
+                outside: true,
+            }
+        } else {
+            let cell = (pos.floor() as usize).min(last);
+            let t = s - self.x(cell);
+            Basis {
+                cell,
+                v: [1.0, t, t * t, t * t * t],
+                d1: [0.0, 1.0, 2.0 * t, 3.0 * t * t],
+                d2: [0.0, 0.0, 2.0, 6.0 * t],
+                outside: false,
+            }
+        }
+    }
+}
+
+/// See [`Axis::basis`].
+#[derive(Clone, Copy, Debug)]
+pub struct Basis {
+    pub cell: usize,
+    pub v: [f64; 4],
+    pub d1: [f64; 4],
+    pub d2: [f64; 4],
+    pub outside: bool,
+}
+
+/// Value, gradient and Hessian (row-major, `n x n` in a 2 x 2 array) of a
+/// tensor spline at a point, and whether the point lies outside the grid.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Eval {
+    pub value: f64,
+    pub grad: [f64; 2],
+    pub hess: [f64; 4],
+    pub outside: bool,
+}
+
+/// Reusable storage for fits (no allocation once sized).
+#[derive(Clone, Debug, Default)]
+pub struct FitScratch {
+    spline: CubicSpline,
+    xs: Vec<f64>,
+    line: Vec<f64>,
+    tmp: Vec<f64>,
+}
+
+impl FitScratch {
+    /// Fits the 1-D not-a-knot spline of `ys` on `axis`; its pieces in
+    /// [`FitScratch::coefs`].
+    pub fn fit_line(&mut self, axis: &Axis, ys: &[f64]) -> Result<()> {
+        if self.xs.len() != axis.len || self.xs.first() != Some(&axis.lo) {
+            self.xs = axis.points();
+        }
+        self.spline.fit(&self.xs, ys)
+    }
+
+    /// The pieces of the last [`FitScratch::fit_line`].
+    pub fn coefs(&self) -> &[[f64; 4]] {
+        self.spline.coefs()
+    }
+}
+
+/// The not-a-knot tensor-product cubic spline through values on a grid of
+/// one or two uniform axes, extended beyond the grid per axis by the
+/// quadratic Taylor polynomial at its end.
+#[derive(Clone, Debug)]
+pub struct TensorSpline {
+    axes: Vec<Axis>,
+    /// Per cell (row-major over the axes' cells) 4 (one axis) or 16
+    /// coefficients, `c[a * 4 + b]` of `t0^a t1^b`.
+    coefs: Vec<f64>,
+    /// The smallest of the fitted values.
+    min_value: f64,
+}
+
+impl TensorSpline {
+    /// Fits the spline through `values` (row-major, the last axis fastest).
+    ///
+    /// # Errors
+    /// Non-finite values (the spline fit's error).
+    pub fn fit(axes: &[Axis], values: &[f64], scratch: &mut FitScratch) -> Result<TensorSpline> {
+        let min_value = values.iter().copied().fold(f64::INFINITY, f64::min);
+        match axes.len() {
+            1 => {
+                scratch.fit_line(&axes[0], values)?;
+                let coefs = scratch.coefs().iter().flatten().copied().collect();
+                Ok(TensorSpline {
+                    axes: axes.to_vec(),
+                    coefs,
+                    min_value,
+                })
+            }
+            2 => {
+                let (p0, p1) = (axes[0].len, axes[1].len);
+                let (c0n, c1n) = (p0 - 1, p1 - 1);
+                // Along axis 1 for every i0: tmp[(i0 * c1n + c1) * 4 + b].
+                let mut tmp = std::mem::take(&mut scratch.tmp);
+                tmp.clear();
+                tmp.resize(p0 * c1n * 4, 0.0);
+                for i0 in 0..p0 {
+                    scratch.fit_line(&axes[1], &values[i0 * p1..(i0 + 1) * p1])?;
+                    for (c1, c) in scratch.coefs().iter().enumerate() {
+                        tmp[(i0 * c1n + c1) * 4..(i0 * c1n + c1) * 4 + 4].copy_from_slice(c);
+                    }
+                }
+                // Along axis 0 for every (c1, b).
+                let mut coefs = vec![0.0; c0n * c1n * 16];
+                let mut line = std::mem::take(&mut scratch.line);
+                line.clear();
+                line.resize(p0, 0.0);
+                for c1 in 0..c1n {
+                    for b in 0..4 {
+                        for i0 in 0..p0 {
+                            line[i0] = tmp[(i0 * c1n + c1) * 4 + b];
+                        }
+                        scratch.fit_line(&axes[0], &line)?;
+                        for (c0, c) in scratch.coefs().iter().enumerate() {
+                            let base = (c0 * c1n + c1) * 16;
+                            for a in 0..4 {
+                                coefs[base + a * 4 + b] = c[a];
+                            }
+                        }
+                    }
+                }
+                scratch.tmp = tmp;
+                scratch.line = line;
+                Ok(TensorSpline {
+                    axes: axes.to_vec(),
+                    coefs,
+                    min_value,
+                })
+            }
+            k => Err(Error::invalid("opt grid", format!("{k} axes (1 or 2)"))),
+        }
+    }
+
+    /// The axes.
+    pub fn axes(&self) -> &[Axis] {
+        &self.axes
+    }
+
+    /// The smallest fitted value.
+    pub fn min_value(&self) -> f64 {
+        self.min_value
+    }
+
+    /// Whether `y` lies on the grid (inside or on its border).
+    pub fn contains(&self, y: &[f64]) -> bool {
+        self.axes.iter().zip(y).all(|(a, &s)| a.contains(s))
+    }
+
+    /// The value at `y` (grid coordinates), and whether `y` is outside.
+    #[inline]
+    pub fn value(&self, y: &[f64]) -> (f64, bool) {
+        match self.axes.len() {
+            1 => {
+                let b = self.axes[0].basis(y[0]);
+                let c = &self.coefs[b.cell * 4..b.cell * 4 + 4];
+                (dot4(c, &b.v), b.outside)
+            }
+            _ => {
+                let b0 = self.axes[0].basis(y[0]);
+                let b1 = self.axes[1].basis(y[1]);
+                let c1n = self.axes[1].len - 1;
+                let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
+                let mut v = 0.0;
+                for a in 0..4 {
+                    v += b0.v[a] * dot4(&c[a * 4..a * 4 + 4], &b1.v);
+                }
+                (v, b0.outside || b1.outside)
+            }
+        }
+    }
+
+    /// Value, gradient and Hessian at `y`.
+    #[inline]
+    pub fn eval(&self, y: &[f64]) -> Eval {
+        match self.axes.len() {
+            1 => {
+                let b = self.axes[0].basis(y[0]);
+                let c = &self.coefs[b.cell * 4..b.cell * 4 + 4];
+                Eval {
+                    value: dot4(c, &b.v),
+                    grad: [dot4(c, &b.d1), 0.0],
+                    hess: [dot4(c, &b.d2), 0.0, 0.0, 0.0],
+                    outside: b.outside,
+                }
+            }
+            _ => {
+                let b0 = self.axes[0].basis(y[0]);
+                let b1 = self.axes[1].basis(y[1]);
+                let c1n = self.axes[1].len - 1;
+                let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
+                // w_b = sum_a c[a][b] v0_a, and with d1, d2 of axis 0.
+                let (mut w, mut w1, mut w2) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+                for a in 0..4 {
+                    for b in 0..4 {
+                        let cab = c[a * 4 + b];
+                        w[b] += cab * b0.v[a];
+                        w1[b] += cab * b0.d1[a];
+                        w2[b] += cab * b0.d2[a];
+                    }
+                }
+                let h01 = dot4(&w1, &b1.d1);
+                Eval {
+                    value: dot4(&w, &b1.v),
+                    grad: [dot4(&w1, &b1.v), dot4(&w, &b1.d1)],
+                    hess: [dot4(&w2, &b1.v), h01, h01, dot4(&w, &b1.d2)],
+                    outside: b0.outside || b1.outside,
+                }
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn dot4(a: &[f64], b: &[f64; 4]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reproduces_bicubic_polynomials_and_their_extension() {
+        let axes = [Axis::new(-1.0, 2.0, 9).unwrap(), Axis::new(0.5, 1.5, 7).unwrap()];
+        let f = |x: f64, y: f64| 1.0 + x - 2.0 * y + x * y * y + 0.5 * x * x * x * y * y;
+        let mut vals = Vec::new();
+        for x in axes[0].points() {
+            for y in axes[1].points() {
+                vals.push(f(x, y));
+            }
+        }
+        let s = TensorSpline::fit(&axes, &vals, &mut FitScratch::default()).unwrap();
+        for &(x, y) in &[(0.1, 0.7), (1.99, 1.49), (-1.0, 0.5), (0.33, 1.01)] {
+            let e = s.eval(&[x, y]);
+            assert!((e.value - f(x, y)).abs() < 1e-12, "{x} {y}");
+            let gx = 1.0 + y * y + 1.5 * x * x * y * y;
+            let gy = -2.0 + 2.0 * x * y + x * x * x * y;
+            assert!((e.grad[0] - gx).abs() < 1e-11 && (e.grad[1] - gy).abs() < 1e-11);
+            assert!((e.hess[1] - (2.0 * y + 3.0 * x * x * y)).abs() < 1e-10);
+            assert!(!e.outside);
+        }
+        // Outside: quadratic in the outward coordinate: exact for a quadratic.
+        let q = |x: f64, y: f64| 1.0 + x - 2.0 * y + 0.3 * x * x + x * y - y * y;
+        let mut vals = Vec::new();
+        for x in axes[0].points() {
+            for y in axes[1].points() {
+                vals.push(q(x, y));
+            }
+        }
+        let s = TensorSpline::fit(&axes, &vals, &mut FitScratch::default()).unwrap();
+        for &(x, y) in &[(-3.0, 0.7), (4.0, 3.0), (0.0, -2.0), (5.0, -1.0)] {
+            let e = s.eval(&[x, y]);
+            assert!(e.outside);
+            // (Rounding of the cubic coefficients, ~1e-12, grows with the distance.)
+            assert!((e.value - q(x, y)).abs() < 1e-9, "{x} {y}: {} vs {}", e.value, q(x, y));
+            assert!((e.grad[0] - (1.0 + 0.6 * x + y)).abs() < 1e-9);
+            assert!((e.grad[1] - (-2.0 + x - 2.0 * y)).abs() < 1e-9);
+            assert!((e.hess[0] - 0.6).abs() < 1e-9 && (e.hess[3] + 2.0).abs() < 1e-9);
+        }
+    }
+}
