@@ -230,7 +230,8 @@ fn against_reference(name: &str) -> Against {
     let x0s = doc["x0"].as_array().unwrap();
     let (u0, j0) = (floats(&doc["u0"]), floats(&doc["J0"]));
     let t_steps = doc["T"].as_u64().unwrap() as usize;
-    let (mut du, mut dj, mut run, mut mean, mut mean_rel) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let (mut du, mut dj, mut run, mut mean, mut mean_rel) =
+        (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for (i, x0) in x0s.iter().enumerate() {
         let x0 = floats(x0);
         let d = ctl.decide(&x0);
@@ -310,7 +311,10 @@ fn pendulum_matches_the_python_reference() {
 fn sine_chain_matches_the_python_reference() {
     let a = against_reference("sine-chain");
     assert_eq!(a.out_of_range, 0);
-    assert!(a.du < 1e-3 && a.dj < 1e-3 && a.mean < 1e-2 && a.run < 1e-1, "{a:?}");
+    assert!(
+        a.du < 1e-3 && a.dj < 1e-3 && a.mean < 1e-2 && a.run < 1e-1,
+        "{a:?}"
+    );
 }
 
 /// The refinement check's figures at the plant's initial states.
@@ -321,7 +325,10 @@ fn refinement_check_reports_its_figures() {
     eprintln!("reactor: {acc:?}");
     assert_eq!(acc.u_border_in_build, 0);
     assert_eq!(acc.out_of_range_at_states, 0);
-    assert!(acc.refinement_du < 1e-5 && acc.refinement_du > 0.0, "{acc:?}");
+    assert!(
+        acc.refinement_du < 1e-5 && acc.refinement_du > 0.0,
+        "{acc:?}"
+    );
 }
 
 /// decide allocates nothing after construction.

@@ -163,6 +163,10 @@ impl Lq {
 pub const RULE_RUNS: usize = 10;
 /// The seed of their noise.
 pub const RULE_SEED: u64 = 0x6f70_745f_6e64;
+/// Grid points per axis of the range rule's coarse opt.
+pub const RULE_POINTS: usize = 21;
+/// Rounds of the range rule at most (each doubles the provisional box's pad).
+pub const RULE_ROUNDS: usize = 5;
 
 /// What the range rule found: the hull of its closed loops and the grid's
 /// box, in grid coordinates.
@@ -176,23 +180,60 @@ pub struct RangeReport {
     /// deviations and `margin_frac` of its width on each side.
     pub lo: [f64; 2],
     pub hi: [f64; 2],
+    /// The provisional box of the coarse opt whose closed loops gave the hull.
+    pub coarse_lo: [f64; 2],
+    pub coarse_hi: [f64; 2],
     /// Closed-loop steps per run.
     pub steps: usize,
-    /// Runs (noise-free and noisy) simulated.
+    /// Runs (noise-free and noisy) per round.
     pub runs: usize,
-    /// Runs stopped because they left the sanity box (diverged).
-    pub diverged: usize,
+    /// Rounds taken (the provisional box grown until the closed loops stay
+    /// well inside it).
+    pub rounds: usize,
+    /// Decisions of the last round's closed loops that were out of range
+    /// (outside the provisional grid, successor outside, u on its edge).
+    pub flagged: usize,
 }
 
-/// The range rule (module docs): closed loops of the [`Lq`] controller on
-/// the plant itself from every initial state and from the target, one
-/// noise-free and [`RULE_RUNS`] noisy ones (seed [`RULE_SEED`]) over the
-/// plant's episode length (else 2 N steps); the bounding box of their
-/// states and successor means, widened.
-pub fn range_rule(problem: &Problem, frame: &Frame, lq: &Lq, config: &OptNdConfig) -> RangeReport {
+/// A bounding box in grid coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hull {
+    pub lo: [f64; 2],
+    pub hi: [f64; 2],
+}
+
+impl Hull {
+    pub fn empty() -> Hull {
+        Hull {
+            lo: [f64::INFINITY; 2],
+            hi: [f64::NEG_INFINITY; 2],
+        }
+    }
+
+    /// Adds the state `x` (state coordinates).
+    pub fn include(&mut self, frame: &Frame, x: &[f64]) {
+        let mut y = [0.0; 2];
+        frame.to_grid(x, &mut y);
+        for a in 0..frame.dims() {
+            self.lo[a] = self.lo[a].min(y[a]);
+            self.hi[a] = self.hi[a].max(y[a]);
+        }
+    }
+}
+
+/// Closed loops of `decide` from every initial state of the plant and from
+/// the target: one noise-free and [`RULE_RUNS`] noisy runs each (seed
+/// [`RULE_SEED`]) over the plant's episode length (else 2 N steps). Adds
+/// every state and successor mean to `hull`; returns (runs, steps,
+/// decisions flagged by `decide`). Runs whose state is not finite stop.
+pub fn closed_loops(
+    problem: &Problem,
+    frame: &Frame,
+    hull: &mut Hull,
+    mut decide: impl FnMut(&[f64], &mut [f64; 2]) -> bool,
+) -> (usize, usize, usize) {
     let (n, m) = (problem.states(), problem.controls());
     let plant = &problem.plant;
-    let cost = &problem.cost;
     let steps = plant.defaults().steps.unwrap_or(2 * problem.horizon).max(1);
     let mut starts: Vec<[f64; 2]> = plant
         .x0_grid()
@@ -204,46 +245,26 @@ pub fn range_rule(problem: &Problem, frame: &Frame, lq: &Lq, config: &OptNdConfi
         })
         .collect();
     let mut xr = [0.0; 2];
-    xr[..n].copy_from_slice(cost.x_ref());
+    xr[..n].copy_from_slice(problem.cost.x_ref());
     starts.push(xr);
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    let include = |x: &[f64], lo: &mut [f64; 2], hi: &mut [f64; 2]| {
-        let mut y = [0.0; 2];
-        frame.to_grid(x, &mut y);
-        for a in 0..n {
-            lo[a] = lo[a].min(y[a]);
-            hi[a] = hi[a].max(y[a]);
-        }
-    };
     for s in &starts {
-        include(s, &mut lo, &mut hi);
-    }
-    // Runs that leave this box are taken to diverge and stopped.
-    let (mut slo, mut shi) = ([0.0; 2], [0.0; 2]);
-    for a in 0..n {
-        let w = hi[a] - lo[a];
-        let pad = 5.0 * w + 50.0 * frame.std()[a];
-        slo[a] = lo[a] - pad;
-        shi[a] = hi[a] + pad;
+        hull.include(frame, &s[..n]);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(RULE_SEED);
-    let (mut runs, mut diverged) = (0, 0);
+    let (mut runs, mut flagged) = (0, 0);
     for s in &starts {
         for run in 0..=RULE_RUNS {
             runs += 1;
             let mut x = *s;
             for _ in 0..steps {
                 let mut u = [0.0; 2];
-                lq.control(&x[..n], cost.x_ref(), cost.u_ref(), &mut u);
+                flagged += usize::from(decide(&x[..n], &mut u));
                 let mut next = [0.0; 2];
                 plant.step(&x[..n], &u[..m], &mut next[..n]);
-                let mut y = [0.0; 2];
-                frame.to_grid(&next, &mut y);
-                if !(0..n).all(|a| y[a].is_finite() && y[a] >= slo[a] && y[a] <= shi[a]) {
-                    diverged += 1;
+                if !next[..n].iter().all(|v| v.is_finite()) {
                     break;
                 }
-                include(&next, &mut lo, &mut hi);
+                hull.include(frame, &next[..n]);
                 if run > 0 {
                     let mut z = [0.0; 2];
                     for zi in z.iter_mut().take(n) {
@@ -254,30 +275,24 @@ pub fn range_rule(problem: &Problem, frame: &Frame, lq: &Lq, config: &OptNdConfi
                     for i in 0..n {
                         next[i] += w[i];
                     }
-                    frame.to_grid(&next, &mut y);
-                    if !(0..n).all(|a| y[a].is_finite() && y[a] >= slo[a] && y[a] <= shi[a]) {
-                        diverged += 1;
-                        break;
-                    }
-                    include(&next, &mut lo, &mut hi);
+                    hull.include(frame, &next[..n]);
                 }
                 x = next;
             }
         }
     }
-    let (mut blo, mut bhi) = ([0.0; 2], [0.0; 2]);
-    for a in 0..n {
-        let pad = config.margin_sds * frame.std()[a] + config.margin_frac * (hi[a] - lo[a]);
-        blo[a] = lo[a] - pad;
-        bhi[a] = hi[a] + pad;
+    (runs, steps, flagged)
+}
+
+/// The final box: `hull` widened by `margin_sds` standard deviations and
+/// `margin_frac` of its width per axis.
+pub fn widen(hull: &Hull, frame: &Frame, config: &OptNdConfig) -> Hull {
+    let mut out = *hull;
+    for a in 0..frame.dims() {
+        let pad =
+            config.margin_sds * frame.std()[a] + config.margin_frac * (hull.hi[a] - hull.lo[a]);
+        out.lo[a] -= pad;
+        out.hi[a] += pad;
     }
-    RangeReport {
-        hull_lo: lo,
-        hull_hi: hi,
-        lo: blo,
-        hi: bhi,
-        steps,
-        runs,
-        diverged,
-    }
+    out
 }

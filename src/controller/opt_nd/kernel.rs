@@ -136,12 +136,7 @@ impl AxisKernel {
                 }
             })
             .collect();
-        AxisKernel {
-            radius,
-            w,
-            e,
-            rule,
-        }
+        AxisKernel { radius, w, e, rule }
     }
 
     /// `D`.
@@ -222,7 +217,11 @@ fn cell_closed(d: i64, h: f64, sigma: f64) -> [f64; 4] {
         // Cell [d h, (d+1) h], left of the mean: its right end (d+1) h <= 0
         // is nearest; t = h - sigma tau, t^k expanded in tau.
         let m = near_moments(-(d + 1) as f64 * h / sigma, u);
-        let (s1, s2, s3) = (sigma * m[1], sigma * sigma * m[2], sigma * sigma * sigma * m[3]);
+        let (s1, s2, s3) = (
+            sigma * m[1],
+            sigma * sigma * m[2],
+            sigma * sigma * sigma * m[3],
+        );
         [
             m[0],
             h * m[0] - s1,
@@ -265,7 +264,13 @@ mod tests {
     /// used from 2 sigma on), to rounding of the kernel's scale `h^k`.
     #[test]
     fn closed_form_and_gauss_legendre_agree() {
-        for &(h, sigma) in &[(0.01, 0.002), (0.004, 0.002), (0.002, 0.002), (0.3, 0.2), (0.7, 0.1)] {
+        for &(h, sigma) in &[
+            (0.01, 0.002),
+            (0.004, 0.002),
+            (0.002, 0.002),
+            (0.3, 0.2),
+            (0.7, 0.1),
+        ] {
             let a = AxisKernel::new(h, sigma, 10.0, Some(KernelRule::ClosedForm));
             let b = AxisKernel::new(h, sigma, 10.0, Some(KernelRule::GaussLegendre));
             let r = a.radius() as i64;

@@ -89,8 +89,13 @@ impl Objective<'_> {
         let (n, m) = (self.n, self.m);
         let d = n + m;
         let (mut f, mut jac, mut hf) = ([0.0; 2], [0.0; 8], [0.0; 32]);
-        self.plant
-            .derivs(x, &u[..m], &mut f[..n], &mut jac[..n * d], &mut hf[..n * d * d]);
+        self.plant.derivs(
+            x,
+            &u[..m],
+            &mut f[..n],
+            &mut jac[..n * d],
+            &mut hf[..n * d * d],
+        );
         let mut y = [0.0; 2];
         self.frame.to_grid(&f, &mut y);
         let e = self.q.eval(&y[..n]);
@@ -193,7 +198,8 @@ impl Objective<'_> {
         let counts = self.scan_counts(x, &candidates[best_c], &half);
         let mut result = None;
         for _ in 0..=WIDENINGS {
-            let (out, edge) = self.scan_and_polish(x, &center, &half, &counts, scan, &mut evaluations);
+            let (out, edge) =
+                self.scan_and_polish(x, &center, &half, &counts, scan, &mut evaluations);
             result = Some((out, edge));
             if !edge.iter().any(|&e| e) {
                 break;
@@ -217,7 +223,8 @@ impl Objective<'_> {
         let (n, m) = (self.n, self.m);
         let d = n + m;
         let (mut f, mut jac) = ([0.0; 2], [0.0; 8]);
-        self.plant.jacobian(x, &u[..m], &mut f[..n], &mut jac[..n * d]);
+        self.plant
+            .jacobian(x, &u[..m], &mut f[..n], &mut jac[..n * d]);
         let (lo, hi) = if m == 1 { SCAN_1D } else { SCAN_2D };
         let axes = self.q.axes();
         let mut counts = [1; 2];

@@ -11,7 +11,10 @@ mod minimise;
 mod spline;
 mod table;
 
-pub use grid::{range_rule, Frame, Lq, RangeReport, RULE_RUNS, RULE_SEED};
+pub use grid::{
+    closed_loops, widen, Frame, Hull, Lq, RangeReport, RULE_POINTS, RULE_ROUNDS, RULE_RUNS,
+    RULE_SEED,
+};
 pub use kernel::{near_moments, AxisKernel, KernelRule};
 pub use minimise::{Objective, Outcome, Scan, POLISHED, SCAN_1D, SCAN_2D, WIDENINGS};
 pub use spline::{Axis, Eval, FitScratch, TensorSpline};

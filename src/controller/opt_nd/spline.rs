@@ -75,7 +75,12 @@ impl Axis {
             let d = s - self.hi();
             Basis {
                 cell: last,
-                v: [1.0, h + d, h * h + 2.0 * h * d + d * d, h * h * h + 3.0 * h * h * d + 3.0 * h * d * d],
+                v: [
+                    1.0,
+                    h + d,
+                    h * h + 2.0 * h * d + d * d,
+                    h * h * h + 3.0 * h * h * d + 3.0 * h * d * d,
+                ],
                 d1: [0.0, 1.0, 2.0 * (h + d), 3.0 * h * h + 6.0 * h * d],
                 d2: [0.0, 0.0, 2.0, 6.0 * h],
                 outside: true,
@@ -303,7 +308,10 @@ mod tests {
 
     #[test]
     fn reproduces_bicubic_polynomials_and_their_extension() {
-        let axes = [Axis::new(-1.0, 2.0, 9).unwrap(), Axis::new(0.5, 1.5, 7).unwrap()];
+        let axes = [
+            Axis::new(-1.0, 2.0, 9).unwrap(),
+            Axis::new(0.5, 1.5, 7).unwrap(),
+        ];
         let f = |x: f64, y: f64| 1.0 + x - 2.0 * y + x * y * y + 0.5 * x * x * x * y * y;
         let mut vals = Vec::new();
         for x in axes[0].points() {
@@ -334,7 +342,12 @@ mod tests {
             let e = s.eval(&[x, y]);
             assert!(e.outside);
             // (Rounding of the cubic coefficients, ~1e-12, grows with the distance.)
-            assert!((e.value - q(x, y)).abs() < 1e-9, "{x} {y}: {} vs {}", e.value, q(x, y));
+            assert!(
+                (e.value - q(x, y)).abs() < 1e-9,
+                "{x} {y}: {} vs {}",
+                e.value,
+                q(x, y)
+            );
             assert!((e.grad[0] - (1.0 + 0.6 * x + y)).abs() < 1e-9);
             assert!((e.grad[1] - (-2.0 + x - 2.0 * y)).abs() < 1e-9);
             assert!((e.hess[0] - 0.6).abs() < 1e-9 && (e.hess[3] + 2.0).abs() < 1e-9);

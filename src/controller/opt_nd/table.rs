@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use super::grid::{range_rule, Frame, Lq, RangeReport};
+use super::grid::{closed_loops, widen, Frame, Hull, Lq, RangeReport, RULE_POINTS, RULE_ROUNDS};
 use super::kernel::{AxisKernel, KernelRule};
 use super::minimise::{Objective, Outcome, Scan};
 use super::spline::{Axis, FitScratch, TensorSpline};
@@ -44,6 +44,13 @@ pub struct OptNdTable {
     frame: Frame,
     lq: Lq,
     range: RangeReport,
+    solved: Solved,
+    build_seconds: f64,
+}
+
+/// The DP on one box.
+#[derive(Clone, Debug)]
+struct Solved {
     axes: Vec<Axis>,
     rules: Vec<KernelRule>,
     /// `Q_1 = E[J_1(s + w)]` (`E[gN]` for N = 1), in grid coordinates.
@@ -52,7 +59,6 @@ pub struct OptNdTable {
     /// for run time.
     u1: Option<Vec<[f64; 2]>>,
     stats: Vec<StageStats>,
-    build_seconds: f64,
 }
 
 /// What one run-time decision found.
@@ -96,13 +102,176 @@ impl OptNdTable {
         }
         let frame = Frame::of(&problem.noise);
         let lq = Lq::new(problem)?;
-        let range = range_rule(problem, &frame, &lq, config);
+        // The range rule (module docs): a coarse opt on a provisional box,
+        // its closed loops' hull, the box grown until that hull (widened)
+        // lies inside it and no closed-loop decision left its grid.
+        let mut start = Hull::empty();
+        for x in problem.plant.x0_grid() {
+            start.include(&frame, &x);
+        }
+        start.include(&frame, problem.cost.x_ref());
+        let mut pad = [0.0; 2];
+        for a in 0..n {
+            pad[a] =
+                (0.5 * (start.hi[a] - start.lo[a])).max(2.0 * config.margin_sds * frame.std()[a]);
+        }
+        let mut round = 0;
+        let (hull, report) = loop {
+            round += 1;
+            let mut provisional = start;
+            for a in 0..n {
+                provisional.lo[a] -= pad[a];
+                provisional.hi[a] += pad[a];
+            }
+            let coarse =
+                Solved::solve(problem, config, &frame, &lq, &provisional, RULE_POINTS, 1.0)?;
+            let mut hull = Hull::empty();
+            let mut scan = Scan::default();
+            let (runs, steps, flagged) = closed_loops(problem, &frame, &mut hull, |x, u| {
+                let d = coarse.decide(problem, &frame, &lq, x, &mut scan);
+                u[..m].copy_from_slice(&d.u);
+                d.out_of_range()
+            });
+            let need = widen(&hull, &frame, config);
+            let inside =
+                (0..n).all(|a| need.lo[a] >= provisional.lo[a] && need.hi[a] <= provisional.hi[a]);
+            let report = RangeReport {
+                hull_lo: hull.lo,
+                hull_hi: hull.hi,
+                lo: need.lo,
+                hi: need.hi,
+                coarse_lo: provisional.lo,
+                coarse_hi: provisional.hi,
+                steps,
+                runs,
+                rounds: round,
+                flagged,
+            };
+            if (inside && flagged == 0) || round == RULE_ROUNDS {
+                break (need, report);
+            }
+            for a in 0..n {
+                pad[a] = 2.0
+                    * pad[a]
+                        .max(start.lo[a] - need.lo[a])
+                        .max(need.hi[a] - start.hi[a]);
+            }
+        };
+        let solved = Solved::solve(
+            problem,
+            config,
+            &frame,
+            &lq,
+            &hull,
+            config.points,
+            config.enlarge,
+        )?;
+        Ok(OptNdTable {
+            problem: problem.clone(),
+            config: *config,
+            frame,
+            lq,
+            range: report,
+            solved,
+            build_seconds: t0.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// The problem it solves.
+    pub fn problem(&self) -> &Problem {
+        &self.problem
+    }
+
+    /// Its build options.
+    pub fn config(&self) -> &OptNdConfig {
+        &self.config
+    }
+
+    /// The grid's coordinates.
+    pub fn frame(&self) -> &Frame {
+        &self.frame
+    }
+
+    /// The range rule's closed-loop hull and box.
+    pub fn range(&self) -> &RangeReport {
+        &self.range
+    }
+
+    /// The grid's axes (grid coordinates).
+    pub fn axes(&self) -> &[Axis] {
+        &self.solved.axes
+    }
+
+    /// The expectation rule of each axis.
+    pub fn kernel_rules(&self) -> &[KernelRule] {
+        &self.solved.rules
+    }
+
+    /// Grid points in all.
+    pub fn points(&self) -> usize {
+        self.solved.axes.iter().map(|a| a.len).product()
+    }
+
+    /// `Q_1`.
+    pub fn q1(&self) -> &TensorSpline {
+        &self.solved.q1
+    }
+
+    /// Per stage `1..N-1`, what the build met.
+    pub fn stats(&self) -> &[StageStats] {
+        &self.solved.stats
+    }
+
+    /// Grid states of all stages whose minimiser sat on the u range's edge.
+    pub fn u_border_in_build(&self) -> usize {
+        self.solved.stats.iter().map(|s| s.u_border).sum()
+    }
+
+    /// Grid states of all stages whose optimal successor left the grid.
+    pub fn successor_outside_in_build(&self) -> usize {
+        self.solved.stats.iter().map(|s| s.successor_outside).sum()
+    }
+
+    /// Wall time of the build, seconds.
+    pub fn build_seconds(&self) -> f64 {
+        self.build_seconds
+    }
+
+    /// Whether the state `x` lies on the grid.
+    pub fn contains(&self, x: &[f64]) -> bool {
+        let mut y = [0.0; 2];
+        self.frame.to_grid(x, &mut y);
+        self.solved.q1.contains(&y[..self.problem.states()])
+    }
+
+    /// Stage 0 at the measured state `x`: the minimisation itself, with
+    /// `u_ref`, the LQ control and the stage-1 control of the nearest grid
+    /// state as candidates. Allocation-free given `scan`.
+    pub fn decide(&self, x: &[f64], scan: &mut Scan) -> NdDecision {
+        self.solved
+            .decide(&self.problem, &self.frame, &self.lq, x, scan)
+    }
+}
+
+impl Solved {
+    /// The DP on the box `hull` with `points` per axis (scaled by `enlarge`
+    /// about the box's centre at the same spacing).
+    fn solve(
+        problem: &Problem,
+        config: &OptNdConfig,
+        frame: &Frame,
+        lq: &Lq,
+        hull: &Hull,
+        points: usize,
+        enlarge: f64,
+    ) -> Result<Solved> {
+        let (n, m) = (problem.states(), problem.controls());
         let mut axes = Vec::with_capacity(n);
         for a in 0..n {
-            let (lo, hi) = (range.lo[a], range.hi[a]);
+            let (lo, hi) = (hull.lo[a], hull.hi[a]);
             let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
-            let cells = ((config.points - 1) as f64 * config.enlarge).round() as usize;
-            let half = half * cells as f64 / (config.points - 1) as f64;
+            let cells = ((points - 1) as f64 * enlarge).round() as usize;
+            let half = half * cells as f64 / (points - 1) as f64;
             axes.push(Axis::new(mid - half, mid + half, cells + 1)?);
         }
         let kernels: Vec<AxisKernel> = (0..n)
@@ -136,7 +305,7 @@ impl OptNdTable {
             let obj = Objective {
                 plant: &problem.plant,
                 cost,
-                frame: &frame,
+                frame,
                 q: &q,
                 n,
                 m,
@@ -177,101 +346,31 @@ impl OptNdTable {
             u_next = Some(u_k);
         }
         stats.reverse();
-        Ok(OptNdTable {
-            problem: problem.clone(),
-            config: *config,
-            frame,
-            lq,
-            range,
+        Ok(Solved {
             axes,
             rules,
             q1: q,
             u1: u_next,
             stats,
-            build_seconds: t0.elapsed().as_secs_f64(),
         })
     }
 
-    /// The problem it solves.
-    pub fn problem(&self) -> &Problem {
-        &self.problem
-    }
-
-    /// Its build options.
-    pub fn config(&self) -> &OptNdConfig {
-        &self.config
-    }
-
-    /// The grid's coordinates.
-    pub fn frame(&self) -> &Frame {
-        &self.frame
-    }
-
-    /// The range rule's closed-loop hull and box.
-    pub fn range(&self) -> &RangeReport {
-        &self.range
-    }
-
-    /// The grid's axes (grid coordinates).
-    pub fn axes(&self) -> &[Axis] {
-        &self.axes
-    }
-
-    /// The expectation rule of each axis.
-    pub fn kernel_rules(&self) -> &[KernelRule] {
-        &self.rules
-    }
-
-    /// Grid points in all.
-    pub fn points(&self) -> usize {
-        self.axes.iter().map(|a| a.len).product()
-    }
-
-    /// `Q_1`.
-    pub fn q1(&self) -> &TensorSpline {
-        &self.q1
-    }
-
-    /// Per stage `1..N-1`, what the build met.
-    pub fn stats(&self) -> &[StageStats] {
-        &self.stats
-    }
-
-    /// Grid states of all stages whose minimiser sat on the u range's edge.
-    pub fn u_border_in_build(&self) -> usize {
-        self.stats.iter().map(|s| s.u_border).sum()
-    }
-
-    /// Grid states of all stages whose optimal successor left the grid.
-    pub fn successor_outside_in_build(&self) -> usize {
-        self.stats.iter().map(|s| s.successor_outside).sum()
-    }
-
-    /// Wall time of the build, seconds.
-    pub fn build_seconds(&self) -> f64 {
-        self.build_seconds
-    }
-
-    /// Whether the state `x` lies on the grid.
-    pub fn contains(&self, x: &[f64]) -> bool {
-        let mut y = [0.0; 2];
-        self.frame.to_grid(x, &mut y);
-        self.q1.contains(&y[..self.problem.states()])
-    }
-
-    /// Stage 0 at the measured state `x`: the minimisation itself, with
-    /// `u_ref`, the LQ control and the stage-1 control of the nearest grid
-    /// state as candidates. Allocation-free given `scan`.
-    pub fn decide(&self, x: &[f64], scan: &mut Scan) -> NdDecision {
-        let (n, m) = (self.problem.states(), self.problem.controls());
-        let cost = &self.problem.cost;
+    fn decide(
+        &self,
+        problem: &Problem,
+        frame: &Frame,
+        lq: &Lq,
+        x: &[f64],
+        scan: &mut Scan,
+    ) -> NdDecision {
+        let (n, m) = (problem.states(), problem.controls());
+        let cost = &problem.cost;
         let mut cands = [[0.0; 2]; 3];
         let mut nc = 2;
         cands[0][..m].copy_from_slice(cost.u_ref());
-        self.lq
-            .control(&x[..n], cost.x_ref(), cost.u_ref(), &mut cands[1]);
+        lq.control(&x[..n], cost.x_ref(), cost.u_ref(), &mut cands[1]);
         let mut y = [0.0; 2];
-        self.frame.to_grid(x, &mut y);
+        frame.to_grid(x, &mut y);
         let inside = self.q1.contains(&y[..n]);
         if let (Some(u1), true) = (&self.u1, inside) {
             let mut g = 0;
@@ -284,9 +383,9 @@ impl OptNdTable {
             nc = 3;
         }
         let obj = Objective {
-            plant: &self.problem.plant,
+            plant: &problem.plant,
             cost,
-            frame: &self.frame,
+            frame,
             q: &self.q1,
             n,
             m,
