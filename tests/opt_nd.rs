@@ -155,7 +155,8 @@ x0 = { x = [-2, -1, 0, 1, 2] }
 
 /// sine-pair is two uncoupled copies of the thesis' sine plant: opt's
 /// control is, coordinate by coordinate, the scalar opt's (3001 points,
-/// accurate to ~1e-8) and J_0 the sum.
+/// accurate to ~1e-8) and J_0 the sum. Measured (81 x 81): |du| 3.2e-5,
+/// |dJ0| 3.4e-5 at the 25 initial states.
 #[test]
 fn sine_pair_is_two_scalar_opts() {
     let problem = Problem::of_plant(Plant::from_name("sine-pair").unwrap()).unwrap();
@@ -179,7 +180,7 @@ fn sine_pair_is_two_scalar_opts() {
         table.build_seconds()
     );
     assert_eq!(two.fallbacks().out_of_range, 0);
-    assert!(du < 2e-4 && dj < 2e-4, "du {du:e} dJ {dj:e}");
+    assert!(du < 1e-4 && dj < 1e-4, "du {du:e} dJ {dj:e}");
 }
 
 /// The Python reference's file for `plant`.
@@ -219,13 +220,16 @@ struct Against {
 }
 
 fn against_reference(name: &str) -> Against {
+    let problem = Problem::of_plant(Plant::from_name(name).unwrap()).unwrap();
+    against_reference_with(name, table_for(&problem))
+}
+
+fn against_reference_with(name: &str, table: Arc<OptNdTable>) -> Against {
     let doc = reference(name);
-    let plant = Plant::from_name(name).unwrap();
-    let problem = Problem::of_plant(plant.clone()).unwrap();
+    let problem = table.problem().clone();
     assert_eq!(doc["N"].as_u64().unwrap() as usize, problem.horizon);
     assert_eq!(floats(&doc["noise_std"]), problem.noise.std());
     let (n, m) = (problem.states(), problem.controls());
-    let table = table_for(&problem);
     let mut ctl = OptNd::with_table(table.clone());
     let x0s = doc["x0"].as_array().unwrap();
     let (u0, j0) = (floats(&doc["u0"]), floats(&doc["J0"]));
@@ -287,21 +291,31 @@ fn against_reference(name: &str) -> Against {
 }
 
 /// The reactor: the reference's grid halving moves u0 by 1.4e-9, J0 by
-/// 6e-9, run costs by 8e-10.
+/// 6e-9, run costs by 8e-10. Measured (81 x 81): |du| 1.4e-8, |dJ0|
+/// 1.6e-7, run costs 1.7e-9, means 3.6e-10 (121 x 121: 1.6e-9, 3.8e-8,
+/// 5.4e-10, 3.3e-11: opt's own grid error dominates and falls with h).
 #[test]
 fn reactor_matches_the_python_reference() {
     let a = against_reference("reactor");
     assert_eq!(a.out_of_range, 0);
-    assert!(a.du < 1e-6 && a.dj < 1e-6 && a.run < 1e-6, "{a:?}");
+    assert!(
+        a.du < 5e-8 && a.dj < 5e-7 && a.run < 5e-9 && a.mean < 1e-9,
+        "{a:?}"
+    );
 }
 
 /// The pendulum: the reference's grid halving moves u0 by 1.4e-7, J0 by
-/// 2.3e-6, run costs by 1.2e-7.
+/// 2.3e-6, run costs by 1.2e-7. Measured (81 x 81): |du| 1.2e-6, |dJ0|
+/// 6.7e-6, run costs 1.6e-6, means 2.6e-7 (121 x 121: 2.9e-7, 1.5e-6,
+/// 4.8e-7, 7.2e-8).
 #[test]
 fn pendulum_matches_the_python_reference() {
     let a = against_reference("pendulum");
     assert_eq!(a.out_of_range, 0);
-    assert!(a.du < 1e-4 && a.dj < 1e-4 && a.run < 1e-4, "{a:?}");
+    assert!(
+        a.du < 4e-6 && a.dj < 2e-5 && a.run < 5e-6 && a.mean < 1e-6,
+        "{a:?}"
+    );
 }
 
 /// sine-chain: the reference's grid halving moves u0 by 3.6e-5, J0 by
@@ -375,5 +389,27 @@ fn speed() {
             evals,
             per * 1e6
         );
+        eprintln!("  range rule: {:?}", tb.range());
+        eprintln!(
+            "  kernels: {:?}, last stage: {:?}",
+            tb.kernel_rules(),
+            tb.stats().first()
+        );
+    }
+}
+
+/// Accuracy against the reference and build time by grid size (run with
+/// --ignored --nocapture, release build).
+#[test]
+#[ignore]
+fn accuracy_by_points() {
+    for name in ["reactor", "pendulum", "sine-chain"] {
+        let problem = Problem::of_plant(Plant::from_name(name).unwrap()).unwrap();
+        for points in [41, 61, 81, 121] {
+            let table = OptNdTable::build(&problem, &OptNdConfig::with_points(points)).unwrap();
+            let secs = table.build_seconds();
+            let a = against_reference_with(name, Arc::new(table));
+            eprintln!("BY-POINTS {name} {points}: build {secs:.2} s, {a:?}");
+        }
     }
 }

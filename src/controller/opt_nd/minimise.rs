@@ -11,7 +11,7 @@ use super::spline::TensorSpline;
 use crate::problem::{Cost, Plant};
 
 /// Scan points of one control (m = 1): at least, at most.
-pub const SCAN_1D: (usize, usize) = (24, 400);
+pub const SCAN_1D: (usize, usize) = (16, 400);
 /// Scan points per control (m = 2): at least, at most.
 pub const SCAN_2D: (usize, usize) = (12, 32);
 /// Local minima of the scan that are polished.
