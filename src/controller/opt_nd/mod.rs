@@ -3,7 +3,185 @@
 //! thesis' scalar form, for which [`crate::controller::opt`] is the
 //! reference).
 //!
-//! DOCS-PLACEHOLDER
+//! # What it computes
+//!
+//! The exact N-step stochastic DP (docs/ALGORITHMS.md#problem) for a plant
+//! with n = 1 or 2 states and m = 1 or 2 controls, any `f(x, u)` (a map or
+//! an RK4-discretised ODE; not necessarily input-affine):
+//!
+//! ```text
+//! J_N = gN,   J_k(x) = min_u g(x, u) + Q_{k+1}(f(x, u)),   Q_{k+1}(s) = E[J_{k+1}(s + w)],
+//! w ~ N(0, Sigma), u continuous and unconstrained.
+//! ```
+//!
+//! At run time [`OptNd::decide`](Controller::decide) solves the stage-0
+//! minimisation at the measured state itself (not a table look-up) on
+//! `Q_1`, and `Decision::value` is `J_0(x)`. Reading taken (as the scalar
+//! `opt` and the Python reference do): the closed-loop policy is this
+//! receding-horizon one, the same N-step problem at every step.
+//!
+//! # Grid and range rule
+//!
+//! *Coordinates.* For a diagonal Sigma the grid's axes are the state's
+//! coordinates (bit for bit `y = x`); otherwise `y = V' x` with `V` the
+//! eigenvectors of Sigma ([`Frame`]), so that the noise is independent
+//! along the grid's axes (standard deviations `sqrt(lambda_a)`) and the
+//! expectation factorises. The plant, the cost and the controls stay in
+//! state coordinates; only the value functions live on the grid.
+//!
+//! *Grid.* A uniform tensor grid, [`OptNdConfig::points`] per axis
+//! ([`DEFAULT_POINTS`] = 81), over a box from the *range rule*, which uses
+//! the problem alone:
+//!
+//! 1. a provisional box: the bounding box of the initial states and
+//!    `x_ref`, widened per axis by half its width or `2 margin_sds` noise
+//!    standard deviations, whichever is more;
+//! 2. a coarse `opt` ([`RULE_POINTS`] = 21 per axis) on it, and its closed
+//!    loops on the plant from every initial state and from `x_ref`: one
+//!    noise-free run and [`RULE_RUNS`] = 10 noisy ones each (fixed seed
+//!    [`RULE_SEED`]), over the plant's episode length (else 2 N steps);
+//!    the hull of every state and successor mean they visit;
+//! 3. the grid's box: that hull widened per axis by `margin_sds` = 6 noise
+//!    standard deviations plus `margin_frac` = 10 % of its width. If that
+//!    box does not lie inside the provisional one, or a closed-loop decision
+//!    left the coarse grid, the provisional box grows and steps 2-3 repeat
+//!    (at most [`RULE_ROUNDS`] rounds; [`RangeReport`] says what happened).
+//!
+//! (A closed loop of the LQ controller of the linearisation was tried first
+//! as the "simple controller": on sine-chain it swings to |x2| = 15, a box
+//! 10 times too large.) Measured boxes (grid coordinates) and the hull of
+//! the Python reference's own closed loops (30 runs per x0, its noise):
+//!
+//! | plant | opt's box | rule's hull | reference's closed loops |
+//! | --- | --- | --- | --- |
+//! | reactor | [0.143, 0.762] x [-0.018, 0.194] | [0.205, 0.7] x [0.01, 0.167] | [0.204, 0.7] x [0.01, 0.169] |
+//! | pendulum | [1.87, 4.42] x [-1.89, 1.88] | [2.10, 4.18] x [-1.48, 1.46] | [2.10, 4.18] x [-1.46, 1.47] |
+//! | sine-chain | [-2.17, 2.25] x [-2.89, 2.88] | [-1.31, 1.38] x [-1.41, 1.40] | [-1.40, 1.39] x [-1.50, 1.42] |
+//! | sine-pair | [-2.69, 2.50] x [-2.73, 2.44] | [-1.26, 1.07] x [-1.30, 1.01] | |
+//!
+//! *Beyond the grid* every function on it (`J_k`, `Q_k`) is extended axis
+//! by axis by the quadratic Taylor polynomial of its spline at the end (C2
+//! across the border, exact for quadratics; [`Axis::basis`]). That is a
+//! reading, not the DP: it is used by the Gaussian windows of border points
+//! and by successors that leave the grid. Every such successor or minimiser
+//! is counted, never silent: per stage of the build
+//! ([`StageStats::successor_outside`], [`StageStats::u_border`]) and at run
+//! time ([`Fallbacks::out_of_range`]: the measured state outside the grid,
+//! its optimal successor outside, or its control on the u range's edge).
+//! In the build, grid states at the border whose dynamics point outward do
+//! have successors outside (reactor 2182 of 124659 state-stages, pendulum
+//! 3546, sine-chain 788, sine-pair 0; the reference counts the same kind:
+//! 418, 2286, 0); in every closed loop of the tests the count is 0.
+//!
+//! # Expectation
+//!
+//! `J_{k+1}` is the not-a-knot tensor-product cubic spline through its grid
+//! values (thesis Appendix E.1: the spline along axis 0 of the splines along
+//! axis 1; [`TensorSpline`]). On a grid line it is the 1-D not-a-knot
+//! spline of that line's values, and its Gaussian expectation factorises
+//! per axis, so `Q_{k+1}` at the grid points is exact by two passes: along
+//! axis 0 for every grid line, then along axis 1 of the first pass's values
+//! (whose 1-D splines are exactly the first pass applied to the tensor
+//! spline's, extension included: the extension is a linear operator per
+//! axis, so it commutes with the other axis' expectation). Each pass is a
+//! discrete convolution with a kernel computed once per axis ([`AxisKernel`],
+//! the integrals of each cubic piece and of the quadratic extensions against
+//! the Gaussian): in closed form (erf/exp recurrence of the truncated
+//! moments about the cell's end nearest the mean) when cells are at least
+//! 2 sigma wide — the reactor's cA axis, h = 3.9 sigma —, by composite
+//! 8-point Gauss-Legendre on sub-cells of at most sigma / 2 otherwise (error
+//! term below 1e-21 relative). The two agree to 2e-15 h^k where both apply,
+//! the convolution agrees with the erf closed form
+//! [`CubicSpline::gaussian_integral`](crate::math::spline::CubicSpline::gaussian_integral)
+//! to 2e-15 relative, and integrates quadratics exactly (unit tests). The
+//! window is cut at [`DEFAULT_TAIL_SDS`] = 10 standard deviations (mass
+//! 1.5e-23 dropped). Cost O(points x window) per axis. `Q_{k+1}` is then
+//! itself the tensor spline through those values, evaluated with its exact
+//! gradient and Hessian.
+//!
+//! # Minimisation
+//!
+//! At a state x, `V(u) = g(x, u) + Q_{k+1}(V' f(x, u))` ([`Objective`]):
+//!
+//! * *u range.* From candidates (u_ref, the LQ control
+//!   `u_ref - K_0 (x - x_ref)` of the linearisation at the target, and the
+//!   next stage's optimal control at the same grid state; at run time the
+//!   stage-1 control of the nearest grid state): `B = min V(u_c) - g(x,
+//!   u_ref) - min(0, min Q)`. Since Q >= 0, every u with `V(u) <= V(u_c)`
+//!   satisfies `1/2 (u - u_ref)' R (u - u_ref) <= B`: the global minimiser
+//!   lies in that ellipse, and the scan covers its bounding box (times
+//!   1.05). A minimiser on the box's edge (only possible where the
+//!   extension makes Q negative, or by rounding) doubles the box, up to
+//!   [`WIDENINGS`] = 3 times; if it still sits there it is counted
+//!   (`u_border`). None in any build or closed loop of the tests.
+//! * *Scan.* Uniform, with a spacing that moves the successor by about one
+//!   grid cell per step along each axis (from the plant's Jacobian at the
+//!   best candidate), [`SCAN_1D`] = 16..400 points for one control,
+//!   [`SCAN_2D`] = 12..32 per control for two.
+//! * *Polish.* The [`POLISHED`] = 3 best discrete local minima of the scan:
+//!   one control by Newton's method on `V'` within the scan bracket,
+//!   safeguarded by bisection on the sign of `V'` (golden section if `V'`
+//!   does not bracket); two controls by Newton with the Hessian shifted to
+//!   positive definiteness where it is not and an Armijo line search. Exact
+//!   derivatives: `V_u = R (u - u_ref) + f_u' grad Q`, `V_uu = R + f_u' H_Q
+//!   f_u + sum_i (grad Q)_i f_i,uu`, with the plant's Jacobian and Hessian
+//!   ([`crate::plant::Plant::derivs`]). The best is the global minimum over
+//!   the range *as far as the scan resolves its basins*: a basin narrower
+//!   than a scan step could be missed (not proven impossible; the scan step
+//!   is one grid cell of successor motion, below what Q's spline resolves).
+//!
+//! `decide` is a pure function of x (no warm start from earlier calls) and
+//! allocation-free after construction ([`Scan`] holds the scan's storage).
+//!
+//! # Accuracy (tests/opt_nd.rs, measured)
+//!
+//! - Linear plants with quadratic costs (two states and one control with a
+//!   full Sigma, so the rotated grid; two states and two controls with a
+//!   full R; one state): the tensor spline reproduces quadratics and the
+//!   expectation of a quadratic is exact, so the first control equals the
+//!   Riccati feedback `u_ref - L_0 (x - x_ref)` and `J_0` equals
+//!   `1/2 e' K_0 e + 1/2 sum_{k=1}^{N} tr(Sigma K_k)` (`K_N = P`) to
+//!   rounding: |du| <= 4e-15, relative |dJ_0| <= 4e-16, on 21 points per
+//!   axis.
+//! - sine-pair against the scalar `opt` (3001 points) at each coordinate:
+//!   |du| 3.2e-5, |dJ_0| 3.4e-5 at the 25 initial states (81 x 81).
+//! - Against the independent Python reference (tests/reference/vector_ref.py:
+//!   quintic splines, Gauss-Legendre quadrature, its own grids), at its x0
+//!   and on its stored noise in closed loop (30 runs per x0, T = 40, 40, 10):
+//!
+//!   | plant | points | build | max |du0| | max |dJ0| | max |d run cost| | max |d mean cost| |
+//!   | --- | --- | --- | --- | --- | --- | --- |
+//!   | reactor | 41 | 4.3 s | 1.1e-7 | 2.2e-6 | 1.7e-8 | 3.9e-9 |
+//!   | reactor | 81 | 8.0 s | 1.4e-8 | 1.6e-7 | 1.7e-9 | 3.6e-10 |
+//!   | reactor | 121 | 15 s | 1.6e-9 | 3.8e-8 | 5.4e-10 | 3.3e-11 |
+//!   | pendulum | 41 | 1.0 s | 1.7e-5 | 1.2e-4 | 1.5e-5 | 2.0e-6 |
+//!   | pendulum | 81 | 3.0 s | 1.2e-6 | 6.7e-6 | 1.6e-6 | 2.6e-7 |
+//!   | pendulum | 121 | 10 s | 2.9e-7 | 1.5e-6 | 4.8e-7 | 7.2e-8 |
+//!   | sine-chain | 41 | 0.15 s | 1.1e-3 | 2.8e-3 | 1.7e-1 | 7.0e-3 |
+//!   | sine-chain | 81 | 0.46 s | 1.4e-4 | 1.2e-4 | 2.7e-2 | 4.6e-4 |
+//!   | sine-chain | 121 | 1.1 s | 2.2e-5 | 1.2e-5 | 2.8e-3 | 1.2e-4 |
+//!
+//!   The reference's own grid halving moves u0 / J0 by 1.4e-9 / 6.3e-9
+//!   (reactor), 1.4e-7 / 2.3e-6 (pendulum), 3.6e-5 / 5.5e-5 (sine-chain,
+//!   single runs by 2.5e-2): the differences fall with opt's spacing, so at
+//!   81 points opt's own grid error dominates on reactor and pendulum and is
+//!   of the reference's size on sine-chain. No closed-loop decision of opt
+//!   is out of range.
+//! - [`OptNdAccuracy::check`]: the refinement check against the grid with
+//!   `(points + 1) / 2` points per axis (largest |du| and |dJ_0| at given
+//!   states) and the build's border counts.
+//!
+//! Not checked: plants whose optimal closed loops leave the rule's hull by
+//! more than its margins (they would be counted, not hidden), and the
+//! global optimality of the scan beyond the resolution argument above.
+//!
+//! # Speed (this machine, release, 81 x 81, shared with another build)
+//!
+//! Build (range rule included, ~1-2 s of it on the reactor): reactor
+//! (N = 20) 8-11 s, pendulum (N = 20) 3.0 s, sine-chain (N = 5) 0.4 s,
+//! sine-pair (N = 5, two controls) 3.4 s. One `decide`: 45-80 us, 28 us,
+//! 15 us, 140-170 us. About 40 % of the build is the plant's second-order
+//! derivatives (forward-mode jets through RK4) and 40 % its values.
 
 mod grid;
 mod kernel;

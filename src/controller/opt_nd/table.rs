@@ -97,7 +97,8 @@ impl OptNdTable {
                 format!("{n} states and {m} controls (opt solves 1 or 2 of each)"),
             ));
         }
-        if config.points < 5 || !(config.tail_sds > 0.0) || !(config.enlarge >= 1.0) {
+        let valid = config.tail_sds > 0.0 && config.enlarge >= 1.0 && config.margin_sds >= 0.0;
+        if config.points < 5 || !valid {
             return Err(Error::invalid("opt", format!("configuration {config:?}")));
         }
         let frame = Frame::of(&problem.noise);
