@@ -69,8 +69,8 @@
 //! time ([`Fallbacks::out_of_range`]: the measured state outside the grid,
 //! its optimal successor outside, or its control on the u range's edge).
 //! In the build, grid states at the border whose dynamics point outward do
-//! have successors outside (reactor 2182 of 124659 state-stages, pendulum
-//! 3546, sine-chain 788, sine-pair 0; the reference counts the same kind:
+//! have successors outside (reactor 2192 of 124659 state-stages, pendulum
+//! 3589, sine-chain 788, sine-pair 0; the reference counts the same kind:
 //! 418, 2286, 0); in every closed loop of the tests the count is 0.
 //!
 //! # Expectation
@@ -164,9 +164,10 @@
 //!   The reference's own grid halving moves u0 / J0 by 1.4e-9 / 6.3e-9
 //!   (reactor), 1.4e-7 / 2.3e-6 (pendulum), 3.6e-5 / 5.5e-5 (sine-chain,
 //!   single runs by 2.5e-2): the differences fall with opt's spacing, so at
-//!   81 points opt's own grid error dominates on reactor and pendulum and is
-//!   of the reference's size on sine-chain. No closed-loop decision of opt
-//!   is out of range.
+//!   81 points opt's own grid error (cubic against the reference's quintic
+//!   splines) dominates on all three; at 121 points sine-chain is within the
+//!   reference's own halving figures. No closed-loop decision of opt is out
+//!   of range.
 //! - [`OptNdAccuracy::check`]: the refinement check against the grid with
 //!   `(points + 1) / 2` points per axis (largest |du| and |dJ_0| at given
 //!   states) and the build's border counts.
@@ -175,12 +176,13 @@
 //! more than its margins (they would be counted, not hidden), and the
 //! global optimality of the scan beyond the resolution argument above.
 //!
-//! # Speed (this machine, release, 81 x 81, shared with another build)
+//! # Speed (this machine, release, 81 x 81, 2 cores shared with other builds)
 //!
-//! Build (range rule included, ~1-2 s of it on the reactor): reactor
-//! (N = 20) 8-11 s, pendulum (N = 20) 3.0 s, sine-chain (N = 5) 0.4 s,
-//! sine-pair (N = 5, two controls) 3.4 s. One `decide`: 45-80 us, 28 us,
-//! 15 us, 140-170 us. About 40 % of the build is the plant's second-order
+//! Build (range rule included, ~1-2 s of it on the reactor), the spread of
+//! several runs at load averages 2 to 3.4: reactor (N = 20) 8-12 s,
+//! pendulum (N = 20) 3.0-4.8 s, sine-chain (N = 5) 0.4-0.5 s, sine-pair
+//! (N = 5, two controls) 3.1-4.6 s. One `decide`: 45-140 us, 27 us, 15 us,
+//! 140-230 us (tests/opt_nd.rs `speed`, ignored by default). About 40 % of the build is the plant's second-order
 //! derivatives (forward-mode jets through RK4) and 40 % its values.
 
 mod grid;
