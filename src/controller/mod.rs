@@ -14,6 +14,7 @@ pub mod modern;
 pub mod nd;
 pub mod newton;
 pub mod opt;
+pub mod opt_nd;
 mod spline;
 pub mod starts;
 pub mod static_dp;
