@@ -36,9 +36,16 @@ pub fn run_case(
         TIMING_REPEATS,
     );
     let mut report = Report::new(config, &result, &timing, states.len());
-    if config.controllers.contains(&ControllerKind::Opt) && config.problem.is_thesis_form() {
-        let xs: Vec<f64> = config.x0.iter().map(|x| x.first()).collect();
-        report.opt_accuracy = Some(OptAccuracy::check(&config.problem, &xs)?);
+    if config.controllers.contains(&ControllerKind::Opt) {
+        if config.problem.is_thesis_form() {
+            let xs: Vec<f64> = config.x0.iter().map(|x| x.first()).collect();
+            report.opt_accuracy = Some(OptAccuracy::check(&config.problem, &xs)?);
+        } else {
+            report.opt_nd_accuracy = Some(crate::controller::opt_nd::OptNdAccuracy::check(
+                &config.problem,
+                &config.x0,
+            )?);
+        }
     }
     Ok((report, result))
 }

@@ -88,6 +88,9 @@ pub struct Report {
     pub timing_states: usize,
     /// `opt`'s own accuracy check on this plant, when `opt` ran.
     pub opt_accuracy: Option<OptAccuracy>,
+    /// The same for `opt` on a plant in several dimensions.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub opt_nd_accuracy: Option<crate::controller::opt_nd::OptNdAccuracy>,
     /// The options of today's methods, when any differs from its default
     /// (absent: every default, docs/ALGORITHMS.md#todays-methods).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -187,6 +190,7 @@ impl Report {
             elapsed_s: result.elapsed,
             timing_states,
             opt_accuracy: None,
+            opt_nd_accuracy: None,
             controller_options: (config.controller_options != ControllerOptions::default())
                 .then_some(config.controller_options),
         }
@@ -240,6 +244,9 @@ impl Report {
         if self
             .opt_accuracy
             .is_some_and(|a| !a.refinement_du.is_finite())
+            || self
+                .opt_nd_accuracy
+                .is_some_and(|a| !(a.refinement_du.is_finite() && a.refinement_dj.is_finite()))
         {
             return bad("refinement_du", "opt");
         }
@@ -398,6 +405,18 @@ impl Report {
             s.push_str(&format!(
                 "\ncalls at states beyond the offline tables (edge control held / successor on the border): {}\n",
                 beyond.join(", ")
+            ));
+        }
+        if let Some(a) = &self.opt_nd_accuracy {
+            s.push_str(&format!(
+                "opt: {} grid points per axis; refinement check |du| <= {:.1e}, |dJ0| <= {:.1e} \
+                 against half the points; in the build {} grid states on the u range's edge, {} \
+                 with their successor off the grid\n",
+                a.points,
+                a.refinement_du,
+                a.refinement_dj,
+                a.u_border_in_build,
+                a.successor_outside_in_build
             ));
         }
         if let Some(a) = &self.opt_accuracy {

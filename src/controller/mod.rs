@@ -145,8 +145,14 @@ fn check_model(problem: &Problem) -> Result<()> {
 pub fn check_controllers(problem: &Problem, kinds: &[ControllerKind]) -> Result<()> {
     check_supported(problem, kinds)?;
     check_plant(problem)?;
-    if kinds.contains(&ControllerKind::Opt) && problem.is_thesis_form() {
-        opt::check_domain(problem)?;
+    if kinds.contains(&ControllerKind::Opt) {
+        if problem.is_thesis_form() {
+            opt::check_domain(problem)?;
+        } else {
+            // Builds (and caches) the table: a plant not finite on its grid
+            // is an error here, before any work, not a panic later.
+            opt_nd::try_table_for(problem)?;
+        }
     }
     Ok(())
 }
@@ -330,7 +336,8 @@ impl ControllerKind {
                 "its moment map's exact Hessian is taken in n + n(n+1)/2 + m variables, for up to {} states",
                 nd::moments::MAX_STATES
             )),
-            Opt => Err("not yet in several dimensions".into()),
+            Opt if problem.states() <= 2 && problem.controls() <= 2 => Ok(()),
+            Opt => Err("its exact DP is tabulated on a tensor grid, for up to 2 states and 2 controls".into()),
         }
     }
 
@@ -391,7 +398,7 @@ impl ControllerKind {
 }
 
 impl ControllerKind {
-    /// The n-dimensional kernel of init, tree, saa or moments for any
+    /// The n-dimensional kernel of init, tree, saa, moments or opt for any
     /// problem, also one of the thesis' form (where
     /// [`ControllerKind::build_with`] takes the scalar kernel): the tests
     /// hold the two against each other. Panics for another controller or an
@@ -402,6 +409,7 @@ impl ControllerKind {
             ControllerKind::Tree => Box::new(nd::TreeNd::new(problem, options)),
             ControllerKind::Saa => Box::new(nd::SaaNd::new(problem, options)),
             ControllerKind::Moments => Box::new(nd::MomentsNd::new(problem, options)),
+            ControllerKind::Opt => Box::new(opt_nd::OptNd::new(problem)),
             other => panic!(
                 "{other} has no kernel for plant '{}' ({})",
                 problem.plant.name(),

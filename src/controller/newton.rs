@@ -109,11 +109,23 @@ pub fn minimise(
     search: LineSearch,
     max_iter: usize,
 ) -> Option<f64> {
+    minimise_to(s, stats, search, max_iter, TOL)
+}
+
+/// [`minimise`] to the stationarity tolerance `tol` instead of [`TOL`]
+/// (init's continuation corrects its intermediate points more loosely).
+pub fn minimise_to(
+    s: &mut impl Surrogate,
+    stats: &mut NewtonStats,
+    search: LineSearch,
+    max_iter: usize,
+    tol: f64,
+) -> Option<f64> {
     let mut j = s.start();
     let mut mu = 0.0;
     for _ in 0..=max_iter {
         let residual = s.gradient();
-        if residual < TOL {
+        if residual < tol {
             let minimum = s.is_minimum();
             return stats.stationary(minimum, j);
         }

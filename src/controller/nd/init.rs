@@ -11,14 +11,19 @@
 //! and one Newton step solves it exactly; for the thesis' scalar plants the
 //! companion is `x + u` instead ([`crate::controller::init`]), which is why
 //! those keep their own kernel. gamma then rises to 1 in adaptive steps: each
-//! step's solution is corrected by Newton through the stage structure (the
-//! chain of [`super::tree`], a block Riccati recursion), a step whose
+//! step's solution is predicted along the secant through the last two points
+//! of the path and corrected by Newton through the stage structure (the
+//! chain of [`super::tree`], a block Riccati recursion; to [`PATH_TOL`] short
+//! of gamma = 1, to the solver's tolerance there), a step whose
 //! corrector does not reach a strict local minimum within [`CORRECTOR_IT`]
 //! iterations is halved, one that converges in two iterations or fewer is
-//! doubled. Where the step falls below [`MIN_STEP`] the path has folded: the
-//! solve falls back to Newton at gamma = 1 from the LQ solution (counted as a
-//! global fallback), and if that fails too, to the LQ solution itself
-//! (counted).
+//! doubled. Where the step falls below [`MIN_STEP`] the path has folded: a
+//! full Newton solve at the next gamma from the last point jumps to the
+//! minimum it finds there and the continuation goes on (counted). Where even
+//! that fails, the solve falls back to Newton at gamma = 1 from the last
+//! point and from the LQ solution, the lower minimum kept (counted as a
+//! global fallback), and where neither converges to the lowest cost among
+//! the iterates and starts (counted).
 //!
 //! The value estimate is (4.6) with matrices: the noise-free cost plus
 //! `1/2 sum_k tr(Sigma V_k)`, `V_k` the value function's Hessian of the
@@ -29,13 +34,17 @@
 
 use super::stages::Homotopy;
 use super::tree::{Shape, TreeNewton};
-use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
+use crate::controller::newton::{minimise_to, LineSearch, NewtonStats, MAX_NEWTON, TOL};
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::problem::Problem;
 use crate::vector::Control;
 
 /// Newton iterations the corrector of one continuation step may use.
 pub const CORRECTOR_IT: usize = 8;
+/// The stationarity tolerance of the corrector short of gamma = 1: the path
+/// is followed, not solved exactly, on the way (gamma = 1 takes the solver's
+/// own tolerance and the polish).
+pub const PATH_TOL: f64 = 1e-5;
 /// The first continuation step.
 pub const FIRST_STEP: f64 = 0.25;
 /// The smallest continuation step before the path counts as folded.
@@ -53,6 +62,9 @@ pub struct InitNdStats {
     pub newton: NewtonStats,
     /// Continuation steps whose corrector failed and that were halved.
     pub rejected_steps: u64,
+    /// Folds of the path where a full solve at the next gamma jumped to
+    /// another minimum and the continuation went on.
+    pub jumps: u64,
     /// Calls whose continuation folded and that solved at gamma = 1 from
     /// the LQ solution instead.
     pub global_fallbacks: u64,
@@ -71,6 +83,8 @@ pub struct InitNd {
     lq: Vec<f64>,
     plan: Vec<f64>,
     saved: Vec<f64>,
+    /// The solution at the path's point before the last (the secant's other end).
+    before: Vec<f64>,
     value: Option<f64>,
     stats: InitNdStats,
 }
@@ -90,6 +104,7 @@ impl InitNd {
             lq: u_ref.clone(),
             plan: u_ref.clone(),
             saved: u_ref.clone(),
+            before: u_ref.clone(),
             u_ref,
             value: None,
             stats: InitNdStats::default(),
@@ -122,11 +137,13 @@ impl InitNd {
     fn correct(&mut self, gamma: f64, max_iter: usize) -> Option<(f64, u64)> {
         self.chain.stages.gamma = gamma;
         let before = self.stats.newton.iterations;
-        let j = minimise(
+        let tol = if gamma < 1.0 { PATH_TOL } else { TOL };
+        let j = minimise_to(
             &mut self.chain,
             &mut self.stats.newton,
             LineSearch::Halving,
             max_iter,
+            tol,
         )?;
         Some((j, self.stats.newton.iterations - before))
     }
@@ -145,11 +162,36 @@ impl InitNd {
         }
         let done = lq_ok && self.continuation();
         if !done {
+            // The continuation ended without a minimum at gamma = 1: Newton
+            // there from its last point and from the LQ plan; where neither
+            // converges, the lowest cost among the iterates reached and the
+            // starts (a descent method never ends above its start).
             self.stats.global_fallbacks += 1;
-            self.chain.u.copy_from_slice(&self.lq);
-            if self.correct(1.0, MAX_NEWTON).is_none() {
-                self.stats.lq_fallbacks += 1;
-                self.chain.u.copy_from_slice(&self.lq);
+            let last = self.chain.u.clone();
+            let mut best: Option<(f64, Vec<f64>)> = None;
+            for start in [&last, &self.lq.clone()] {
+                self.chain.u.copy_from_slice(start);
+                if let Some((j, _)) = self.correct(1.0, MAX_NEWTON) {
+                    if best.as_ref().is_none_or(|(b, _)| j < *b) {
+                        best = Some((j, self.chain.u.clone()));
+                    }
+                }
+            }
+            match best {
+                Some((_, u)) => self.chain.u.copy_from_slice(&u),
+                None => {
+                    self.stats.lq_fallbacks += 1;
+                    let tried = self.chain.u.clone();
+                    let mut lowest = (f64::INFINITY, self.lq.clone());
+                    for candidate in [tried, last, self.lq.clone()] {
+                        self.chain.u.copy_from_slice(&candidate);
+                        let j = self.chain.objective();
+                        if j < lowest.0 {
+                            lowest = (j, candidate);
+                        }
+                    }
+                    self.chain.u.copy_from_slice(&lowest.1);
+                }
             }
         }
         self.chain.stages.gamma = 1.0;
@@ -162,11 +204,22 @@ impl InitNd {
     /// gamma from 0 to 1 in adaptive steps; false where the path folds.
     fn continuation(&mut self) -> bool {
         let (mut gamma, mut step) = (0.0_f64, FIRST_STEP);
+        // The previous point on the path, for the secant predictor.
+        let mut previous: Option<f64> = None;
         while gamma < 1.0 {
             let next = (gamma + step).min(1.0);
             self.saved.copy_from_slice(&self.chain.u);
+            if let Some(g0) = previous {
+                // Predicted along the secant through the last two points.
+                let t = (next - gamma) / (gamma - g0);
+                for ((u, s), p) in self.chain.u.iter_mut().zip(&self.saved).zip(&self.before) {
+                    *u = s + t * (s - p);
+                }
+            }
             match self.correct(next, CORRECTOR_IT) {
                 Some((_, it)) => {
+                    self.before.copy_from_slice(&self.saved);
+                    previous = Some(gamma);
                     gamma = next;
                     if it <= 2 {
                         step = (2.0 * step).min(1.0);
@@ -177,7 +230,17 @@ impl InitNd {
                     self.chain.u.copy_from_slice(&self.saved);
                     step *= 0.5;
                     if step < MIN_STEP {
-                        return false;
+                        // A fold: the minimum followed so far ends here. A full
+                        // solve at the next gamma from the last point jumps to
+                        // the minimum Newton finds there, and the path goes on.
+                        let next = (gamma + MIN_STEP).min(1.0);
+                        if self.correct(next, MAX_NEWTON).is_none() {
+                            return false;
+                        }
+                        self.stats.jumps += 1;
+                        previous = None;
+                        gamma = next;
+                        step = 2.0 * MIN_STEP;
                     }
                 }
             }
