@@ -101,7 +101,11 @@ def mpclab_tree(binary, r, x):
          "--tree-weights", "equal", "--tree-beyond", "hold",
          f"--x={x[0]},{x[1]}", "--json"],
         check=True, capture_output=True, text=True)
-    return json.loads(out.stdout)
+    doc = json.loads(out.stdout)
+    # the reactor has one control: `control --json` gives u as a vector of one
+    assert len(doc["u"]) == 1, doc["u"]
+    doc["u"] = doc["u"][0]
+    return doc
 
 
 def mpclab_bench(binary, r):
