@@ -47,9 +47,12 @@ impl<const CAP: usize> Vector<CAP> {
         v
     }
 
-    /// One entry.
+    /// One entry (the scalar controllers' every decision: no length check).
+    #[inline]
     pub fn scalar(x: f64) -> Self {
-        Vector::from_slice(&[x])
+        let mut data = [0.0; CAP];
+        data[0] = x;
+        Vector { len: 1, data }
     }
 
     /// The first entry: the value of a one-entry vector.

@@ -39,7 +39,7 @@ fn dynamic_programming(
 ) -> Option<(f64, f64)> {
     let (n, cost, plant, sigma) = (
         problem.horizon,
-        problem.cost,
+        &problem.cost,
         &problem.plant,
         problem.sigma(),
     );

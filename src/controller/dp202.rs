@@ -182,7 +182,7 @@ impl Workspace {
     ) -> Option<(f64, f64)> {
         let (n, cost, plant, sigma) = (
             problem.horizon,
-            problem.cost,
+            &problem.cost,
             &problem.plant,
             problem.sigma(),
         );

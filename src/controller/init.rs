@@ -657,9 +657,19 @@ fn corrector<const N: usize>(
 /// and the caller runs the fixed scheme from gamma = 0 instead.
 fn adaptive<const N: usize>(init: &mut Init, x0: f64) -> Option<()> {
     init.refresh_d0(x0);
-    let (d0, problem) = (init.d0, init.problem.clone());
-    let floor = PIVOT_FLOOR * problem.cost.a();
-    let model = |gamma: f64| Init::model(&problem, d0, gamma, x0);
+    // The plant (a reference count) and the two numbers the model needs, not
+    // the whole problem: its cost and noise hold n x n arrays.
+    let (d0, plant) = (init.d0, init.problem.plant.clone());
+    let (a, c) = (init.problem.cost.a(), init.problem.cost.c());
+    let floor = PIVOT_FLOOR * a;
+    let model = |gamma: f64| Model {
+        plant: &plant,
+        gamma,
+        x0,
+        d0,
+        a,
+        c,
+    };
     let mut u = [0.0; N];
     u.copy_from_slice(&init.u[..N]);
     let start = model(0.0);
@@ -834,7 +844,7 @@ impl GlobalMinimiser {
 
     fn solve(&mut self, problem: &Problem, x0: f64, u: &mut [f64]) {
         let n = problem.horizon;
-        let cost = problem.cost;
+        let cost = &problem.cost;
         let m = FALLBACK_GRID;
         // States between x0 and the target, with a margin: the optimum of a
         // quadratic tracking cost does not wander far beyond them.

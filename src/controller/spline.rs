@@ -139,7 +139,7 @@ impl Workspace {
         x0: f64,
     ) -> Option<(f64, f64)> {
         let n = problem.horizon;
-        let cost = problem.cost;
+        let cost = &problem.cost;
         let plant = &problem.plant;
         for (k, st) in self.stages.iter_mut().enumerate() {
             st.init.clear();

@@ -90,7 +90,7 @@ impl StaticTable {
     /// Runs the N-stage DP for `problem` (O(N (250^2 + 250 * 300))).
     pub fn build(problem: &Problem) -> StaticTable {
         let ((lo, hi), (ulo, uhi)) = grid_ranges(problem);
-        let (plant, cost, sigma) = (&problem.plant, problem.cost, problem.sigma());
+        let (plant, cost, sigma) = (&problem.plant, &problem.cost, problem.sigma());
         let dx = (hi - lo) / (STATES - 1) as f64;
         let du = (uhi - ulo) / (CONTROLS - 1) as f64;
         let xs: Vec<f64> = (0..STATES).map(|i| lo + dx * i as f64).collect();

@@ -111,6 +111,14 @@ struct Spec {
     identity: u64,
 }
 
+/// The scalar kernels' call on a plant of another form: a bug, kept out of
+/// line so that the drift's hot path stays small.
+#[cold]
+#[inline(never)]
+fn not_scalar(name: &str) -> ! {
+    panic!("plant '{name}' is not of the form x+ = f0(x) + u")
+}
+
 /// A plant `x+ = f(x, u)`: the scalar form `f0(x) + u`, or any map in n states
 /// and m controls.
 #[derive(Clone, Debug)]
@@ -591,7 +599,7 @@ impl Plant {
     fn drift(&self) -> &Drift {
         match &self.0.map {
             Map::Affine(d) => d,
-            Map::General(_) => panic!("plant '{}' is not of the form x+ = f0(x) + u", self.0.name),
+            Map::General(_) => not_scalar(&self.0.name),
         }
     }
 
