@@ -3,6 +3,7 @@
 //! the qualitative findings checked with paired differences.
 
 use std::fmt::Write as _;
+use std::path::Path;
 
 use crate::controller::opt::OptAccuracy;
 use crate::controller::ControllerKind;
@@ -11,6 +12,31 @@ use crate::problem::{Plant, Problem};
 use crate::report::Report;
 use crate::sim::montecarlo::{self, McConfig, McResult};
 use crate::sink::Sink;
+
+/// `mpclab bench`: runs the case ([`run_case`]) into `sink`, finishes the
+/// sink, then writes the JSON report to `json` and the CSV table to `csv`.
+/// Both are encoded before either is written and each is written atomically,
+/// so a failure leaves no file behind; on an error the sink is dropped
+/// unfinished (a saved recording is discarded, not left half-written).
+pub fn run_and_write(
+    config: &McConfig,
+    json: Option<&Path>,
+    csv: Option<&Path>,
+    sink: &mut dyn Sink,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Report> {
+    let (report, _) = run_case(config, sink, progress)?;
+    sink.finish();
+    let json_text = report.to_json()?;
+    let csv_text = report.to_csv()?;
+    if let Some(path) = json {
+        crate::report::write_atomic(path, json_text.as_bytes())?;
+    }
+    if let Some(path) = csv {
+        crate::report::write_atomic(path, csv_text.as_bytes())?;
+    }
+    Ok(report)
+}
 
 /// Calls per state in the relative-time measurement.
 pub const TIMING_REPEATS: usize = 3;

@@ -5,9 +5,9 @@ use clap::{Args, Parser, Subcommand};
 
 use mpclab::controller::{ControllerKind, ControllerOptions};
 use mpclab::problem::{Cost, Noise, Plant, Problem, MAX_HORIZON, MAX_HORIZON_ND};
-use mpclab::report::{self, Report};
+use mpclab::report;
 use mpclab::reproduce::{Progress, ReproduceOptions};
-use mpclab::sim::montecarlo::{McConfig, McOptions, McResult};
+use mpclab::sim::montecarlo::{McConfig, McOptions};
 use mpclab::sink::{NullSink, Sink};
 use mpclab::vector::{parse_states, parse_vector, State};
 use mpclab::Error;
@@ -53,6 +53,7 @@ pub struct TuiArgs {
     pub rerun: Option<String>,
 }
 
+#[cfg(feature = "tui")]
 impl TuiArgs {
     /// The validated dashboard options.
     pub fn options(&self) -> Result<mpclab::tui::TuiOptions, Error> {
@@ -67,15 +68,16 @@ impl TuiArgs {
         let controllers = parse_controllers(&self.controllers)?;
         // The default selection is the thesis' one; on another plant it is
         // the controllers that run there.
-        let controllers = if self.controllers == DASHBOARD_CONTROLLERS {
-            controllers
-                .into_iter()
-                .filter(|k| k.supports(&problem).is_ok())
-                .collect()
-        } else {
-            mpclab::controller::check_supported(&problem, &controllers)?;
-            controllers
-        };
+        let controllers =
+            if self.controllers == DASHBOARD_CONTROLLERS || self.controllers.trim() == "all" {
+                controllers
+                    .into_iter()
+                    .filter(|k| k.supports(&problem).is_ok())
+                    .collect()
+            } else {
+                mpclab::controller::check_supported(&problem, &controllers)?;
+                controllers
+            };
         let steps = steps_of(self.steps, &problem.plant);
         if steps == 0 || steps > 10_000 {
             return Err(Error::invalid(
@@ -320,20 +322,8 @@ pub fn sweep(args: &SweepArgs) -> Result<(), Error> {
         choice.source
     ));
     let outcome = cell::run_shard(&sweep, &args.out, choice.shard, &mut progress)?;
-    if !outcome.failed.is_empty() {
-        let list: Vec<String> = outcome
-            .failed
-            .iter()
-            .map(|(id, e)| format!("  cell {}: {e}", cell::describe_id(&sweep.manifest(), id)))
-            .collect();
-        return Err(Error::Numerical(format!(
-            "{} of {} cells of shard {} failed (the others are written; run the same command \
-             again to retry them):\n{}",
-            outcome.failed.len(),
-            outcome.in_shard,
-            choice.shard,
-            list.join("\n")
-        )));
+    if let Some(e) = outcome.failure(&sweep, choice.shard) {
+        return Err(e);
     }
     progress.log(&format!(
         "shard {} complete: {} cells computed, {} were already complete",
@@ -397,7 +387,8 @@ pub struct ReproduceArgs {
 /// The problem flags shared by every command.
 #[derive(Debug, Args, Clone)]
 pub struct ProblemArgs {
-    /// Plant: a built-in (sine, shifted-sine, bistable, hump, nearly-linear) or a
+    /// Plant: a built-in (sine, shifted-sine, bistable, hump, nearly-linear, reactor,
+    /// pendulum, sine-pair, sine-chain) or a
     /// TOML plant file (see the README) [default: sine].
     #[arg(long, value_name = "NAME|FILE")]
     pub plant: Option<String>,
@@ -769,18 +760,6 @@ impl CaseBar {
     }
 }
 
-/// Runs one Monte-Carlo case with a progress bar.
-fn run_case(
-    config: &McConfig,
-    sink: &mut dyn Sink,
-    quiet: bool,
-) -> Result<(Report, McResult), Error> {
-    let bar = CaseBar::new(quiet, config);
-    let out = mpclab::bench::run_case(config, sink, &mut |done, total| bar.update(done, total));
-    bar.finish();
-    out
-}
-
 /// `mpclab reproduce`.
 pub fn reproduce(args: &ReproduceArgs) -> Result<(), Error> {
     let mut bar: Option<CaseBar> = None;
@@ -857,6 +836,17 @@ fn warn_to_stderr() -> Box<dyn FnMut(&str) + Send> {
 }
 
 /// `mpclab` with no command: the dashboard.
+#[cfg(not(feature = "tui"))]
+pub fn dashboard(_args: &TuiArgs) -> Result<(), Error> {
+    Err(Error::invalid(
+        "dashboard",
+        "this mpclab was built without the feature `tui`; rebuild with the default features \
+         for the dashboard, or run a command (mpclab --help)",
+    ))
+}
+
+/// `mpclab` with no command: the dashboard.
+#[cfg(feature = "tui")]
 pub fn dashboard(args: &TuiArgs) -> Result<(), Error> {
     let opts = args.options()?;
     match rerun_target(args.rerun.as_deref())? {
@@ -886,19 +876,16 @@ pub fn bench(args: &BenchArgs) -> Result<(), Error> {
         }
         None => Box::new(NullSink),
     };
-    // On an error the sink is dropped unfinished: a saved recording is then
-    // discarded instead of left half-written.
-    let (report, _) = run_case(&config, sink.as_mut(), args.quiet)?;
-    sink.finish();
-    // Encode both before writing either, so a failure leaves no file behind.
-    let json = report.to_json()?;
-    let csv = report.to_csv()?;
-    if let Some(path) = &args.out {
-        report::write_atomic(path, json.as_bytes())?;
-    }
-    if let Some(path) = &args.csv {
-        report::write_atomic(path, csv.as_bytes())?;
-    }
+    let bar = CaseBar::new(args.quiet, &config);
+    let report = mpclab::bench::run_and_write(
+        &config,
+        args.out.as_deref(),
+        args.csv.as_deref(),
+        sink.as_mut(),
+        &mut |done, total| bar.update(done, total),
+    );
+    bar.finish();
+    let report = report?;
     if !args.quiet {
         print!("{}", report.summary());
     }

@@ -10,7 +10,6 @@ use std::time::Instant;
 use crate::bench::{self, CaseOutcome};
 use crate::controller::{Continuation, ControllerKind, ControllerOptions};
 use crate::error::{Error, Result};
-use crate::plots;
 use crate::problem::Problem;
 use crate::report;
 use crate::sim::montecarlo::{McConfig, McOptions};
@@ -91,7 +90,10 @@ pub fn reproduce(
             result,
         });
     }
+    #[cfg(feature = "plots")]
     write_figures(&out.join("figures"), &cases)?;
+    #[cfg(not(feature = "plots"))]
+    log("no figures: this mpclab was built without the feature `plots`");
     let threads = configs.first().map_or(1, |c| c.threads);
     let md = bench::summary_markdown(
         &cases,
@@ -137,11 +139,13 @@ pub fn thesis_configs(options: &ReproduceOptions) -> Result<Vec<McConfig>> {
 }
 
 /// The thesis' figures as SVG files in `dir` (created if missing).
+#[cfg(feature = "plots")]
 fn write_figures(dir: &std::path::Path, cases: &[CaseOutcome]) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::Io {
         path: dir.to_path_buf(),
         source: e,
     })?;
+    use crate::plots;
     for spec in plots::thesis_figures() {
         let svg = plots::render(&spec, cases)?;
         report::write_atomic(&dir.join(plots::file_name(&spec)), svg.as_bytes())?;

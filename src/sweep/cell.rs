@@ -233,6 +233,28 @@ pub struct ShardOutcome {
     pub failed: Vec<(String, String)>,
 }
 
+impl ShardOutcome {
+    /// The error naming every failed cell, if any failed.
+    pub fn failure(&self, sweep: &Sweep, shard: Shard) -> Option<Error> {
+        if self.failed.is_empty() {
+            return None;
+        }
+        let manifest = sweep.manifest();
+        let list: Vec<String> = self
+            .failed
+            .iter()
+            .map(|(id, e)| format!("  cell {}: {e}", describe_id(&manifest, id)))
+            .collect();
+        Some(Error::Numerical(format!(
+            "{} of {} cells of shard {shard} failed (the others are written; run the same \
+             command again to retry them):\n{}",
+            self.failed.len(),
+            self.in_shard,
+            list.join("\n")
+        )))
+    }
+}
+
 /// Runs this shard's share of the sweep into `dir`. A cell that fails (a
 /// non-finite state in a run) does not stop the others; it is reported in
 /// the outcome, and the command exits non-zero.

@@ -1,5 +1,7 @@
-//! SVG figures of the Monte-Carlo value-function estimates over x0, one per
-//! thesis figure of Chapter 4 (docs/ALGORITHMS.md#findings), drawn with plotters.
+//! SVG figures, drawn with plotters (feature `plots`): the Monte-Carlo
+//! value-function estimates over x0, one per thesis figure of Chapter 4
+//! (docs/ALGORITHMS.md#findings), the frontier of `reproduce`, and the
+//! figures of a merged sweep ([`sweep`]).
 
 use plotters::prelude::*;
 
@@ -7,6 +9,8 @@ use crate::bench::CaseOutcome;
 use crate::controller::ControllerKind;
 use crate::error::{Error, Result};
 use crate::problem::Plant;
+
+pub mod sweep;
 
 /// One thesis figure: two controllers compared over x0, one panel per sigma.
 #[derive(Clone, Debug, PartialEq)]
