@@ -6,7 +6,9 @@
 //! (`step/sine/0.2/init`).
 //!
 //! Each iteration is one controller call at the next state of the 11-point
-//! grid, so a median is the per-step time averaged over the grid.
+//! grid, so a median is the per-step time averaged over the grid. Beside
+//! them, the plants in two dimensions (`step-nd/<plant>/<controller>`, over
+//! each plant's x0 grid) and opt's table build there (`opt-nd/build/<plant>`).
 //! Run: `cargo bench --bench controllers`.
 
 use std::hint::black_box;
@@ -14,6 +16,7 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
+use mpclab::controller::opt_nd::{OptNdConfig, OptNdTable};
 use mpclab::controller::{Continuation, ControllerKind, ControllerOptions, StaticTable};
 use mpclab::problem::{Plant, Problem};
 
@@ -97,6 +100,55 @@ fn expression_plant(c: &mut Criterion) {
     );
 }
 
+/// Every controller that runs on the plants in two dimensions, one call per
+/// iteration at the next state of the plant's x0 grid (opt's table built
+/// before the measurement).
+fn nd_step(c: &mut Criterion) {
+    for name in ["reactor", "pendulum", "sine-chain", "sine-pair"] {
+        let problem =
+            Problem::of_plant(Plant::from_name(name).expect("shipped plant")).expect("its problem");
+        let grid = problem.plant.x0_grid();
+        let mut group = c.benchmark_group(format!("step-nd/{name}"));
+        group.warm_up_time(Duration::from_millis(500));
+        group.measurement_time(Duration::from_secs(3));
+        for kind in ControllerKind::ALL
+            .into_iter()
+            .filter(|k| k.supports(&problem).is_ok())
+        {
+            let mut ctrl = kind.build(&problem);
+            let mut i = 0;
+            group.bench_function(BenchmarkId::from_parameter(kind.name()), |b| {
+                b.iter(|| {
+                    i = (i + 1) % grid.len();
+                    black_box(ctrl.decide(black_box(&grid[i])))
+                })
+            });
+        }
+        group.finish();
+    }
+}
+
+/// opt's table in two dimensions at its default grid.
+fn nd_opt_build(c: &mut Criterion) {
+    let mut group = c.benchmark_group("opt-nd/build");
+    group.sample_size(10);
+    group.warm_up_time(Duration::from_millis(1));
+    group.measurement_time(Duration::from_secs(1));
+    for name in ["reactor", "pendulum", "sine-chain", "sine-pair"] {
+        let problem =
+            Problem::of_plant(Plant::from_name(name).expect("shipped plant")).expect("its problem");
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                black_box(OptNdTable::build(
+                    black_box(&problem),
+                    &OptNdConfig::default(),
+                ))
+            })
+        });
+    }
+    group.finish();
+}
+
 fn static_table(c: &mut Criterion) {
     let problem = Problem::thesis(Plant::sine(), 0.2).expect("thesis problem");
     let mut group = c.benchmark_group("static");
@@ -121,6 +173,8 @@ criterion_group!(
     mpc_step,
     fixed_step,
     expression_plant,
-    static_table
+    static_table,
+    nd_step,
+    nd_opt_build
 );
 criterion_main!(benches);

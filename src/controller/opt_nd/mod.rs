@@ -49,15 +49,9 @@
 //!
 //! (A closed loop of the LQ controller of the linearisation was tried first
 //! as the "simple controller": on sine-chain it swings to |x2| = 15, a box
-//! 10 times too large.) Measured boxes (grid coordinates) and the hull of
-//! the Python reference's own closed loops (30 runs per x0, its noise):
-//!
-//! | plant | opt's box | rule's hull | reference's closed loops |
-//! | --- | --- | --- | --- |
-//! | reactor | [0.143, 0.762] x [-0.018, 0.194] | [0.205, 0.7] x [0.01, 0.167] | [0.204, 0.7] x [0.01, 0.169] |
-//! | pendulum | [1.87, 4.42] x [-1.89, 1.88] | [2.10, 4.18] x [-1.48, 1.46] | [2.10, 4.18] x [-1.46, 1.47] |
-//! | sine-chain | [-2.17, 2.25] x [-2.89, 2.88] | [-1.31, 1.38] x [-1.41, 1.40] | [-1.40, 1.39] x [-1.50, 1.42] |
-//! | sine-pair | [-2.69, 2.50] x [-2.73, 2.44] | [-1.26, 1.07] x [-1.30, 1.01] | |
+//! 10 times too large.) The boxes this gives the shipped plants, against
+//! the hull of the Python reference's own closed loops, are in
+//! docs/ALGORITHMS.md#opt-in-two-dimensions.
 //!
 //! *Beyond the grid* every function on it (`J_k`, `Q_k`) is extended axis
 //! by axis by the quadratic Taylor polynomial of its spline at the end (C2
@@ -69,9 +63,8 @@
 //! time ([`Fallbacks::out_of_range`]: the measured state outside the grid,
 //! its optimal successor outside, or its control on the u range's edge).
 //! In the build, grid states at the border whose dynamics point outward do
-//! have successors outside (reactor 2192 of 124659 state-stages, pendulum
-//! 3589, sine-chain 788, sine-pair 0; the reference counts the same kind:
-//! 418, 2286, 0); in every closed loop of the tests the count is 0.
+//! have successors outside (counted and reported; the docs give the counts
+//! of the shipped plants); in every closed loop of the tests the count is 0.
 //!
 //! # Expectation
 //!
@@ -88,7 +81,7 @@
 //! the integrals of each cubic piece and of the quadratic extensions against
 //! the Gaussian): in closed form (erf/exp recurrence of the truncated
 //! moments about the cell's end nearest the mean) when cells are at least
-//! 2 sigma wide — the reactor's cA axis, h = 3.9 sigma —, by composite
+//! 2 sigma wide (the reactor's), by composite
 //! 8-point Gauss-Legendre on sub-cells of at most sigma / 2 otherwise (error
 //! term below 1e-21 relative). The two agree to 2e-15 h^k where both apply,
 //! the convolution agrees with the erf closed form
@@ -133,57 +126,26 @@
 //! `decide` is a pure function of x (no warm start from earlier calls) and
 //! allocation-free after construction ([`Scan`] holds the scan's storage).
 //!
-//! # Accuracy (tests/opt_nd.rs, measured)
+//! # Accuracy
 //!
-//! - Linear plants with quadratic costs (two states and one control with a
-//!   full Sigma, so the rotated grid; two states and two controls with a
-//!   full R; one state): the tensor spline reproduces quadratics and the
-//!   expectation of a quadratic is exact, so the first control equals the
-//!   Riccati feedback `u_ref - L_0 (x - x_ref)` and `J_0` equals
-//!   `1/2 e' K_0 e + 1/2 sum_{k=1}^{N} tr(Sigma K_k)` (`K_N = P`) to
-//!   rounding: |du| <= 4e-15, relative |dJ_0| <= 4e-16, on 21 points per
-//!   axis.
-//! - sine-pair against the scalar `opt` (3001 points) at each coordinate:
-//!   |du| 3.2e-5, |dJ_0| 3.4e-5 at the 25 initial states (81 x 81).
-//! - Against the independent Python reference (tests/reference/vector_ref.py:
-//!   quintic splines, Gauss-Legendre quadrature, its own grids), at its x0
-//!   and on its stored noise in closed loop (30 runs per x0, T = 40, 40, 10):
-//!
-//!   | plant | points | build | max |du0| | max |dJ0| | max |d run cost| | max |d mean cost| |
-//!   | --- | --- | --- | --- | --- | --- | --- |
-//!   | reactor | 41 | 4.3 s | 1.1e-7 | 2.2e-6 | 1.7e-8 | 3.9e-9 |
-//!   | reactor | 81 | 8.0 s | 1.4e-8 | 1.6e-7 | 1.7e-9 | 3.6e-10 |
-//!   | reactor | 121 | 15 s | 1.6e-9 | 3.8e-8 | 5.4e-10 | 3.3e-11 |
-//!   | pendulum | 41 | 1.0 s | 1.7e-5 | 1.2e-4 | 1.5e-5 | 2.0e-6 |
-//!   | pendulum | 81 | 3.0 s | 1.2e-6 | 6.7e-6 | 1.6e-6 | 2.6e-7 |
-//!   | pendulum | 121 | 10 s | 2.9e-7 | 1.5e-6 | 4.8e-7 | 7.2e-8 |
-//!   | sine-chain | 41 | 0.15 s | 1.1e-3 | 2.8e-3 | 1.7e-1 | 7.0e-3 |
-//!   | sine-chain | 81 | 0.46 s | 1.4e-4 | 1.2e-4 | 2.7e-2 | 4.6e-4 |
-//!   | sine-chain | 121 | 1.1 s | 2.2e-5 | 1.2e-5 | 2.8e-3 | 1.2e-4 |
-//!
-//!   The reference's own grid halving moves u0 / J0 by 1.4e-9 / 6.3e-9
-//!   (reactor), 1.4e-7 / 2.3e-6 (pendulum), 3.6e-5 / 5.5e-5 (sine-chain,
-//!   single runs by 2.5e-2): the differences fall with opt's spacing, so at
-//!   81 points opt's own grid error (cubic against the reference's quintic
-//!   splines) dominates on all three; at 121 points sine-chain is within the
-//!   reference's own halving figures. No closed-loop decision of opt is out
-//!   of range.
-//! - [`OptNdAccuracy::check`]: the refinement check against the grid with
-//!   `(points + 1) / 2` points per axis (largest |du| and |dJ_0| at given
-//!   states) and the build's border counts.
+//! Checked by tests/opt_nd.rs: linear plants with quadratic costs (two
+//! states and one control with a full Sigma, so the rotated grid; two states
+//! and two controls with a full R; one state), where the tensor spline
+//! reproduces quadratics and the expectation of a quadratic is exact, so the
+//! first control must be the Riccati feedback `u_ref - L_0 (x - x_ref)` and
+//! `J_0` must be `1/2 e' K_0 e + 1/2 sum_{k=1}^{N} tr(Sigma K_k)` (`K_N = P`)
+//! to rounding; sine-pair against the scalar `opt` at each coordinate; and
+//! the independent Python reference (tests/reference/vector_ref.py) at its
+//! x0 and on its stored noise in closed loop. The measured figures, by grid
+//! size, with the build times: docs/ALGORITHMS.md#opt-in-two-dimensions
+//! (`cargo run --release --example opt_nd_grid` prints them).
+//! [`OptNdAccuracy::check`]: the refinement check against the grid with
+//! `(points + 1) / 2` points per axis (largest |du| and |dJ_0| at given
+//! states) and the build's border counts, in every bench report with `opt`.
 //!
 //! Not checked: plants whose optimal closed loops leave the rule's hull by
 //! more than its margins (they would be counted, not hidden), and the
 //! global optimality of the scan beyond the resolution argument above.
-//!
-//! # Speed (this machine, release, 81 x 81, 2 cores shared with other builds)
-//!
-//! Build (range rule included, ~1-2 s of it on the reactor), the spread of
-//! several runs at load averages 2 to 3.4: reactor (N = 20) 8-12 s,
-//! pendulum (N = 20) 3.0-4.8 s, sine-chain (N = 5) 0.4-0.5 s, sine-pair
-//! (N = 5, two controls) 3.1-4.6 s. One `decide`: 45-140 us, 27 us, 15 us,
-//! 140-230 us (tests/opt_nd.rs `speed`, ignored by default). About 40 % of the build is the plant's second-order
-//! derivatives (forward-mode jets through RK4) and 40 % its values.
 
 mod grid;
 mod kernel;
