@@ -314,3 +314,41 @@ fn header_cuts_a_long_f0_and_keeps_the_run_state() {
         assert_eq!(header.contains('…'), w < 400, "{w}: {header}");
     }
 }
+
+#[test]
+fn switched_off_rows_keep_the_time_table_columns() {
+    let app = app_after(
+        Plant::shifted_sine(),
+        24,
+        &[ControllerKind::Dp202, ControllerKind::Init],
+    );
+    for (w, h) in [(100, 30), (160, 48)] {
+        let screen = render(&app, w, h);
+        let lines: Vec<&str> = screen.lines().collect();
+        let titles = lines
+            .iter()
+            .find(|l| l.contains("controller") && l.contains("thesis"))
+            .expect(&screen);
+        let col = |line: &str, word: &str| -> usize {
+            let byte = line
+                .find(word)
+                .unwrap_or_else(|| panic!("{word} in {line}"));
+            line[..byte].chars().count() + word.chars().count()
+        };
+        let thesis_end = col(titles, "thesis");
+        let mean_end = col(titles, "mean");
+        for (name, thesis) in [("dp202", "31.72"), ("init", "1.00")] {
+            let row = lines
+                .iter()
+                .find(|l| l.contains(&format!("│{name} ")))
+                .unwrap_or_else(|| panic!("{name}'s off row:\n{screen}"));
+            assert_eq!(
+                col(row, thesis),
+                thesis_end,
+                "{w}x{h}: {name}'s {thesis} under 'thesis':\n{titles}\n{row}"
+            );
+            let under_mean: String = row.chars().skip(mean_end - 7).take(7).collect();
+            assert!(under_mean.trim().is_empty(), "{w}x{h}: {row}");
+        }
+    }
+}

@@ -278,8 +278,10 @@ fn stats_row(app: &App, i: usize, init: Option<f64>, best: Option<f64>) -> Row<'
             .map_or_else(|| "—".to_string(), |t| format!("{t:.2}")),
     );
     if !r.enabled {
+        // Empty cells of their own (a default `Cell` spans no column), so
+        // that the thesis' time stays under "thesis".
         let mut cells = vec![name, Cell::from(Span::styled("off", THEME.dim))];
-        cells.extend((0..5).map(|_| Cell::default()));
+        cells.extend((0..5).map(|_| Cell::from("")));
         cells.push(thesis);
         return Row::new(cells);
     }
