@@ -571,3 +571,203 @@ fn at_80x24_the_rows_condense_and_scroll_and_none_is_cut_silently() {
     }
     assert_eq!(rows_of(&app)[0], 0);
 }
+
+/// Presses `p` until the plant is `name`.
+fn switch_to_plant(app: &mut App, name: &str) {
+    for _ in 0..app.plants.len() {
+        if app.problem.plant.name() == name {
+            return;
+        }
+        press(app, 'p');
+    }
+    assert_eq!(app.problem.plant.name(), name, "not in the plant menu");
+}
+
+#[test]
+fn a_vector_plant_offers_only_the_controllers_that_run_on_it() {
+    use mpclab::tui::app::Target;
+    use mpclab::tui::ui::click_regions;
+    use ratatui::layout::Rect;
+    use ControllerKind::{Init, Moments, Opt, Saa, Tree};
+    let (mut app, _) = started(&ControllerKind::ALL);
+    switch_to_plant(&mut app, "reactor");
+    // Today's methods, and opt's tensor-grid DP (up to two states and
+    // controls); not the thesis' grid family, written for its scalar form.
+    let nd = vec![Init, Tree, Saa, Moments, Opt];
+    let supported: Vec<ControllerKind> = ControllerKind::ALL
+        .into_iter()
+        .filter(|k| k.supports(&app.problem).is_ok())
+        .collect();
+    assert_eq!(supported, nd);
+    let offered: Vec<ControllerKind> = app
+        .offered_rows()
+        .into_iter()
+        .map(|i| app.rows[i].kind)
+        .collect();
+    assert_eq!(offered, nd);
+    assert_eq!(app.enabled(), nd, "the selection that runs there");
+    assert_eq!(app.steps, 40, "the plant's own episode length");
+    assert_eq!(app.problem.horizon, 20);
+    assert!(
+        app.message.as_deref().unwrap_or("").contains("5 of 11"),
+        "{:?}",
+        app.message
+    );
+    // The worker is told to run just those.
+    match app.take_commands().last() {
+        Some(Command::Reset(cfg)) => assert_eq!(cfg.enabled, nd),
+        other => panic!("{other:?}"),
+    }
+    // Only their rows are on screen (and clickable), at 80x24 and larger.
+    for (w, h) in [(80, 24), (160, 48)] {
+        let rows: Vec<ControllerKind> = click_regions(Rect::new(0, 0, w, h), &app)
+            .into_iter()
+            .filter_map(|(_, t)| match t {
+                Target::Row(i) => Some(app.rows[i].kind),
+                _ => None,
+            })
+            .collect();
+        assert!(!rows.is_empty());
+        assert!(rows.iter().all(|k| nd.contains(k)), "{w}x{h}: {rows:?}");
+    }
+    // A key of one that does not run there is refused, saying why.
+    press(&mut app, '2');
+    assert!(!app.rows[1].enabled);
+    assert!(app.take_commands().is_empty(), "nothing for the worker");
+    let msg = app.message.clone().unwrap_or_default();
+    assert!(
+        msg.contains("spline does not run on plant reactor") && msg.contains("thesis' form"),
+        "{msg}"
+    );
+    press(&mut app, '6');
+    assert!(
+        app.message
+            .as_deref()
+            .unwrap_or("")
+            .contains("dp202 does not run"),
+        "{:?}",
+        app.message
+    );
+    assert!(app.take_commands().is_empty());
+    // They run there without a failure.
+    let mut sim = Simulation::new(app.sim_config());
+    let mut out = Vec::new();
+    sim.build_enabled(&mut out);
+    for r in out {
+        app.on_report(r);
+    }
+    pump(&mut app, &mut sim, 3);
+    for k in &nd {
+        let row = app.rows.iter().find(|r| r.kind == *k).unwrap();
+        assert_eq!(row.status(), Status::Ready, "{k}");
+        assert_eq!(row.x.len(), 4, "{k}: x_0..x_3");
+        assert_eq!(row.x[0].len(), 2);
+    }
+    assert!(app
+        .rows
+        .iter()
+        .all(|r| r.failed.is_none() && (r.enabled == nd.contains(&r.kind))));
+    // The thesis' cost keys say why they do nothing here.
+    press(&mut app, 'a');
+    assert!(
+        app.message.as_deref().unwrap_or("").contains("has its own"),
+        "{:?}",
+        app.message
+    );
+    // Switched off on one plant, a controller stays off on the next; the
+    // others asked for come back on the thesis' plant.
+    press(&mut app, '9'); // saa off
+    switch_to_plant(&mut app, "sine");
+    let on: Vec<ControllerKind> = ControllerKind::ALL
+        .into_iter()
+        .filter(|&k| k != Saa)
+        .collect();
+    assert_eq!(app.enabled(), on);
+    assert_eq!(app.steps, 10);
+    assert_eq!(app.offered_rows().len(), 11);
+}
+
+#[test]
+fn a_vector_plant_at_start_runs_what_runs_there() {
+    use ControllerKind::{Init, Moments, Saa, Spline, Tree};
+    let plant = Plant::from_name("pendulum").unwrap();
+    let mut opts = options(&[Init, Spline, Tree, Saa, Moments]);
+    opts.problem = Problem::of_plant(plant.clone()).unwrap();
+    opts.x0 = plant.x0_grid()[0];
+    let mut app = App::new(&opts);
+    assert_eq!(app.enabled(), [Init, Tree, Saa, Moments]);
+    // spline waits for a plant it runs on.
+    switch_to_plant(&mut app, "sine");
+    assert_eq!(app.enabled(), [Init, Spline, Tree, Saa, Moments]);
+}
+
+#[test]
+fn tab_offers_the_phase_plane_on_a_plant_of_two_states() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    assert_eq!(app.views(), [View::Live, View::Value]);
+    switch_to_plant(&mut app, "sine-chain");
+    assert_eq!(app.views(), View::ALL);
+    for want in [View::Phase, View::Value, View::Live] {
+        app.on_key(key(KeyCode::Tab));
+        assert_eq!(app.view, want);
+    }
+    app.on_key(key(KeyCode::BackTab));
+    assert_eq!(app.view, View::Value);
+    app.on_key(key(KeyCode::BackTab));
+    assert_eq!(app.view, View::Phase);
+    // On a plant of one state the phase plane goes, and its view with it.
+    switch_to_plant(&mut app, "sine");
+    assert_eq!(app.view, View::Live);
+    app.on_click(mpclab::tui::app::Target::Tab(View::Phase));
+    assert_eq!(app.view, View::Live);
+}
+
+#[test]
+fn state_and_control_keys_cycle_on_a_vector_plant_only() {
+    let (mut app, _) = started(&ControllerKind::ALL);
+    press(&mut app, 'i');
+    assert_eq!(app.shown_state, 0);
+    assert!(
+        app.message
+            .as_deref()
+            .unwrap_or("")
+            .contains("nothing to cycle"),
+        "{:?}",
+        app.message
+    );
+    switch_to_plant(&mut app, "sine-pair");
+    for (key, state, control) in [
+        ('i', 1, 0),
+        ('i', 0, 0),
+        ('U', 0, 1),
+        ('u', 0, 0),
+        ('I', 1, 0),
+    ] {
+        press(&mut app, key);
+        assert_eq!(
+            (app.shown_state, app.shown_control),
+            (state, control),
+            "{key}"
+        );
+    }
+    assert!(
+        app.message
+            .as_deref()
+            .unwrap_or("")
+            .contains("state shown: x2 (2 of 2)"),
+        "{:?}",
+        app.message
+    );
+    // The sigma and x0 keys step through the plant's own levels and grid.
+    let sigma = app.problem.noise;
+    press(&mut app, 'S');
+    assert_ne!(app.problem.noise, sigma);
+    assert_eq!(app.shown_state, 1, "the same plant keeps the state shown");
+    let x0 = app.x0;
+    press(&mut app, 'X');
+    assert_ne!(app.x0, x0);
+    assert_eq!(app.x0.len(), 2);
+    // Another plant of other dimensions starts from the first again.
+    switch_to_plant(&mut app, "sine");
+    assert_eq!((app.shown_state, app.shown_control), (0, 0));
+}

@@ -301,6 +301,37 @@ fn dashboard_answers_keys_and_quits_cleanly() {
     t.assert_restored();
 }
 
+/// A plant of two states: the controllers that run on it, the state shown
+/// cycled with `i`, the phase plane under the tables and in its own view,
+/// and back on the thesis' plant the live view; quits cleanly.
+#[test]
+fn a_two_state_plant_shows_its_states_and_phase_plane() {
+    let mut t = Tui::spawn(&["--plant", "sine-chain"], 80, 24);
+    t.wait_for("sine-chain");
+    t.wait_for("σ=(0.1, 0.2) N=5 x0=(-1, -0.5)");
+    t.wait_for("x1_k");
+    t.wait_for("Phase plane: x1 ");
+    assert!(!t.screen.text().contains("spline"), "{}", t.screen.text());
+    t.send("i");
+    t.wait_for("x2_k");
+    t.send("\t");
+    t.wait_for("Phase plane (x1, x2), this episode");
+    t.wait_for("State x2_k, this episode");
+    t.resize(160, 48);
+    t.wait_for("Phase plane (x1, x2), this episode");
+    // A key of a controller that does not run here says why.
+    t.send("2");
+    t.wait_for("spline does not run on plant sine-chain");
+    // The next plant is the thesis' sine: no phase plane, the live view.
+    t.send("p");
+    t.wait_for("sine f0 = sin(3*pi/4*x)");
+    t.wait_for("State x_k, this episode");
+    t.send("q");
+    let status = t.wait_exit();
+    assert!(exited_ok(status), "{status:?}");
+    t.assert_restored();
+}
+
 /// The f0 editor: `f` opens it on the plant's f0, a syntax error shows as
 /// you type, `q` is text there, Enter switches to the plant `custom`.
 #[test]

@@ -315,6 +315,208 @@ fn header_cuts_a_long_f0_and_keeps_the_run_state() {
     }
 }
 
+/// The dashboard after `steps` closed-loop steps of a plant in several
+/// dimensions at its own problem (noise, cost, horizon, episode length), seed
+/// 1, with the dashboard's default selection as the command line makes it
+/// there: the controllers that run on the plant.
+fn app_after_nd(plant: Plant, steps: usize) -> App {
+    let problem = Problem::of_plant(plant.clone()).unwrap();
+    let controllers = "init,spline,dp11,static,tree,saa,moments,opt"
+        .split(',')
+        .map(|n| ControllerKind::from_name(n).unwrap())
+        .filter(|k| k.supports(&problem).is_ok())
+        .collect();
+    let opts = TuiOptions {
+        problem,
+        x0: plant.x0_grid()[0],
+        seed: 1,
+        controllers,
+        steps: plant.defaults().steps.unwrap_or(10),
+        controller_options: Default::default(),
+    };
+    let mut app = App::new(&opts);
+    let mut sim = Simulation::new(app.sim_config());
+    let mut out = Vec::new();
+    sim.build_enabled(&mut out);
+    for _ in 0..steps {
+        sim.step(&mut out);
+    }
+    for r in out {
+        app.on_report(deterministic(r));
+    }
+    app
+}
+
+/// The names of the controllers with a row in the trajectory table.
+fn trajectory_names(screen: &str) -> Vec<String> {
+    ControllerKind::ALL
+        .iter()
+        .map(|k| k.name())
+        .filter(|name| {
+            screen
+                .lines()
+                .any(|l| l.split_whitespace().nth(1) == Some(*name))
+        })
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn live_view_sine_chain_80x24() {
+    let app = app_after_nd(Plant::from_name("sine-chain").unwrap(), 23);
+    let screen = render(&app, 80, 24);
+    let header = screen.lines().next().unwrap();
+    // The vector noise level and x0; no a and c (the plant's cost is its own).
+    assert!(
+        header.contains("σ=(0.1, 0.2) N=5 x0=(-1, -0.5) seed=1"),
+        "{header}"
+    );
+    assert!(
+        !header.contains(" a=") && !header.contains(" c="),
+        "{header}"
+    );
+    assert!(header.contains("episode 3 k 3/10"), "{header}");
+    // One row per controller that runs on the plant, showing x1 and u.
+    assert_eq!(
+        trajectory_names(&screen),
+        ["init", "tree", "saa", "moments", "opt"],
+        "{screen}"
+    );
+    assert!(screen.contains("x1_k"), "{screen}");
+    assert!(screen.contains("i: next state"), "{screen}");
+    // What the tables leave holds the phase plane, without axes.
+    assert!(screen.contains("Phase plane: x1 "), "{screen}");
+    assert!(screen.contains("Tab: larger"), "{screen}");
+    assert!(
+        screen.contains("6 controllers do not run on plant sine-chain"),
+        "{screen}"
+    );
+    assert!(
+        !screen.contains("NaN") && !screen.contains("inf"),
+        "{screen}"
+    );
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn phase_view_sine_chain_80x24() {
+    let mut app = app_after_nd(Plant::from_name("sine-chain").unwrap(), 23);
+    app.view = View::Phase;
+    let screen = render(&app, 80, 24);
+    for title in [
+        "Phase plane (x1, x2), this episode",
+        "State x1_k, this episode",
+        "Control u_k, this episode",
+    ] {
+        assert!(screen.contains(title), "{title}:\n{screen}");
+    }
+    assert!(
+        !screen.contains("NaN") && !screen.contains("inf"),
+        "{screen}"
+    );
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn live_view_reactor_160x48_stacks_every_state() {
+    let app = app_after_nd(Plant::from_name("reactor").unwrap(), 52);
+    let screen = render(&app, 160, 48);
+    let header = screen.lines().next().unwrap();
+    assert!(
+        header.contains("σ=(0.002, 0.002) N=20 x0=(0.3, 0.01) seed=1"),
+        "{header}"
+    );
+    assert!(header.contains("episode 2 k 12/40"), "{header}");
+    // Each controller's row has a line per state, each labelled.
+    let init = screen
+        .lines()
+        .position(|l| l.contains("│1 init"))
+        .expect(&screen);
+    let lines: Vec<&str> = screen.lines().collect();
+    assert!(lines[init].contains(" cA "), "{}", lines[init]);
+    assert!(lines[init + 1].contains(" cB "), "{}", lines[init + 1]);
+    assert!(lines[init].contains(" u "), "{}", lines[init]);
+    // The phase plane, the state shown and the control.
+    for title in [
+        "Phase plane (cA, cB)",
+        "State cA_k, this episode",
+        "Control u_k, this episode",
+        "x_ref",
+    ] {
+        assert!(screen.contains(title), "{title}:\n{screen}");
+    }
+    assert!(
+        !screen.contains("NaN") && !screen.contains("inf"),
+        "{screen}"
+    );
+    insta::assert_snapshot!(screen);
+}
+
+#[test]
+fn i_and_u_cycle_the_state_and_control_shown() {
+    let mut app = app_after_nd(Plant::from_name("sine-pair").unwrap(), 4);
+    let screen = render(&app, 80, 24);
+    assert!(
+        screen.contains("x1_k") && screen.contains("u1_k"),
+        "{screen}"
+    );
+    keys(&mut app, &[KeyCode::Char('i'), KeyCode::Char('u')]);
+    let screen = render(&app, 80, 24);
+    assert!(
+        screen.contains("x2_k") && screen.contains("u2_k"),
+        "{screen}"
+    );
+    assert!(!screen.contains("x1_k"), "{screen}");
+    assert!(
+        screen.contains("i: next state · u: next control"),
+        "{screen}"
+    );
+    keys(&mut app, &[KeyCode::Char('I')]);
+    let screen = render(&app, 80, 24);
+    assert!(
+        screen.contains("x1_k") && screen.contains("u2_k"),
+        "{screen}"
+    );
+    // The help lists the keys in place of the thesis' a and c.
+    app.help = true;
+    let screen = render(&app, 80, 24);
+    for (k, _) in mpclab::tui::ui::VECTOR_KEYS {
+        assert!(screen.contains(k), "{k} missing:\n{screen}");
+    }
+    assert!(!screen.contains("control weight a"), "{screen}");
+    assert!(screen.contains("mpclab keys"), "{screen}");
+}
+
+#[test]
+fn no_nan_and_no_panic_on_any_plant_at_any_size() {
+    for plant in Plant::builtins() {
+        let problem = Problem::of_plant(plant.clone()).unwrap();
+        let vector = !problem.is_thesis_form();
+        for steps in [0, 3] {
+            let app = if vector {
+                app_after_nd(plant.clone(), steps)
+            } else {
+                app_after(plant.clone(), steps, &[])
+            };
+            for view in View::ALL {
+                let mut app = app.clone();
+                app.view = view;
+                for help in [false, true] {
+                    app.help = help;
+                    for (w, h) in [(80, 24), (100, 30), (120, 40), (160, 48), (200, 60)] {
+                        let screen = render(&app, w, h);
+                        assert!(
+                            !screen.contains("NaN") && !screen.contains("inf"),
+                            "{} {view:?} {w}x{h}:\n{screen}",
+                            plant.name()
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn switched_off_rows_keep_the_time_table_columns() {
     let app = app_after(

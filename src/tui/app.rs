@@ -45,16 +45,22 @@ const MESSAGE_TTL: Duration = Duration::from_secs(6);
 pub enum View {
     /// Trajectories, Monte-Carlo costs and execution times.
     Live,
+    /// The phase plane of the first two states, large, with the state and
+    /// control shown over the steps (plants of two states or more:
+    /// [`App::views`]).
+    Phase,
     /// Adaptive grid and spline value functions of a spline-family controller.
     Value,
 }
 
 impl View {
-    pub const ALL: [View; 2] = [View::Live, View::Value];
+    /// Every view; a plant offers [`App::views`] of them.
+    pub const ALL: [View; 3] = [View::Live, View::Phase, View::Value];
 
     pub fn title(self) -> &'static str {
         match self {
             View::Live => "Live",
+            View::Phase => "Phase plane",
             View::Value => "Value function",
         }
     }
@@ -110,7 +116,11 @@ pub enum Status {
 #[derive(Clone, Debug)]
 pub struct ControllerRow {
     pub kind: ControllerKind,
+    /// Running: switched on, on a problem the controller supports.
     pub enabled: bool,
+    /// Switched on but set aside because the current problem is not one the
+    /// controller supports; it runs again on the next problem it supports.
+    pub parked: bool,
     /// Build time of the controller (static: its table), once built.
     pub built: Option<f64>,
     pub failed: Option<String>,
@@ -140,6 +150,7 @@ impl ControllerRow {
         ControllerRow {
             kind,
             enabled,
+            parked: false,
             built: None,
             failed: None,
             episode: 0,
@@ -251,6 +262,11 @@ pub struct App {
     pub rows: Vec<ControllerRow>,
     /// First switched-on row shown when they do not all fit (PgUp/PgDn).
     pub row_scroll: usize,
+    /// The state (its index) the one-line rows and the state chart show on a
+    /// plant of several states (`i`/`I`).
+    pub shown_state: usize,
+    /// The control the one-line rows and the control chart show (`u`/`U`).
+    pub shown_control: usize,
     /// Tag of the current configuration (see [`SimConfig::generation`]).
     pub generation: u64,
     /// Current episode (0-based noise run index) and steps done in it.
@@ -284,9 +300,17 @@ impl App {
     /// The dashboard at start, as `opts` asks. Queue empty: the worker is
     /// started from [`App::sim_config`].
     pub fn new(opts: &TuiOptions) -> App {
+        // A controller asked for that does not run on the problem waits,
+        // parked, for a plant it runs on.
         let rows = ControllerKind::ALL
             .iter()
-            .map(|&k| ControllerRow::new(k, opts.controllers.contains(&k)))
+            .map(|&k| {
+                let wanted = opts.controllers.contains(&k);
+                let runs = k.supports(&opts.problem).is_ok();
+                let mut row = ControllerRow::new(k, wanted && runs);
+                row.parked = wanted && !runs;
+                row
+            })
             .collect();
         App {
             plants: plant_menu(&opts.problem.plant),
@@ -303,6 +327,8 @@ impl App {
             rows,
             controller_options: opts.controller_options,
             row_scroll: 0,
+            shown_state: 0,
+            shown_control: 0,
             generation: 0,
             episode: 0,
             k: 0,
@@ -341,6 +367,93 @@ impl App {
     /// How many controllers are switched on.
     pub fn enabled_count(&self) -> usize {
         self.rows.iter().filter(|r| r.enabled).count()
+    }
+
+    /// Whether the dashboard offers `kind` on the current problem: `Err`
+    /// says why not ([`ControllerKind::supports`]).
+    pub fn offers(&self, kind: ControllerKind) -> Result<(), String> {
+        kind.supports(&self.problem)
+    }
+
+    /// The rows (indices into [`App::rows`]) of the controllers the current
+    /// problem offers, in [`ControllerKind::ALL`] order: every row on the
+    /// thesis' problems.
+    pub fn offered_rows(&self) -> Vec<usize> {
+        (0..self.rows.len())
+            .filter(|&i| self.offers(self.rows[i].kind).is_ok())
+            .collect()
+    }
+
+    /// Whether the plant has more than one state or control (the layouts
+    /// that show one of them at a time, or all stacked, and the phase plane).
+    pub fn is_vector(&self) -> bool {
+        self.problem.states() > 1 || self.problem.controls() > 1
+    }
+
+    /// Steps the state (`Some(true)`, forward) or the control shown on the
+    /// one-line rows and in the charts, round the plant's list.
+    pub(super) fn cycle_shown(&mut self, state: bool, forward: bool) {
+        let (names, current) = if state {
+            (self.problem.plant.state_names(), self.shown_state)
+        } else {
+            (self.problem.plant.control_names(), self.shown_control)
+        };
+        let n = names.len();
+        let what = if state { "state" } else { "control" };
+        if n < 2 {
+            let only = names.first().copied().unwrap_or("?");
+            self.say(format!(
+                "plant {} has one {what}, {only}: nothing to cycle",
+                self.problem.plant
+            ));
+            return;
+        }
+        let next = if forward {
+            (current + 1) % n
+        } else {
+            (current + n - 1) % n
+        };
+        let name = names[next].to_string();
+        if state {
+            self.shown_state = next;
+        } else {
+            self.shown_control = next;
+        }
+        self.say(format!("{what} shown: {name} ({} of {n})", next + 1));
+    }
+
+    /// Replaces the problem and starts over: the controllers it does not
+    /// support are parked (switched off, and on again on the next problem
+    /// that supports them), the parked ones it supports run again. If none
+    /// of the selection runs on it, every controller it supports does, so
+    /// that a plant switch never leaves an empty dashboard.
+    pub(super) fn replace_problem(&mut self, problem: Problem) {
+        let dims = (problem.states(), problem.controls());
+        if dims != (self.problem.states(), self.problem.controls()) {
+            self.shown_state = 0;
+            self.shown_control = 0;
+        }
+        self.problem = problem;
+        if !self.views().contains(&self.view) {
+            self.view = View::Live;
+        }
+        for i in 0..self.rows.len() {
+            let runs = self.offers(self.rows[i].kind).is_ok();
+            let row = &mut self.rows[i];
+            if row.enabled && !runs {
+                row.enabled = false;
+                row.parked = true;
+            } else if row.parked && runs {
+                row.enabled = true;
+                row.parked = false;
+            }
+        }
+        if self.enabled_count() == 0 {
+            for i in self.offered_rows() {
+                self.rows[i].enabled = true;
+            }
+        }
+        self.restart();
     }
 
     /// PgUp/PgDn: moves the window of shown rows (clamped when drawn).
@@ -501,9 +614,25 @@ impl App {
         self.selected = Some(candidates[j]);
     }
 
-    pub(super) fn next_view(&mut self, by: usize) {
-        let i = View::ALL.iter().position(|&v| v == self.view).unwrap_or(0);
-        self.view = View::ALL[(i + by) % View::ALL.len()];
+    /// The views of the current plant, in Tab order: the phase plane only
+    /// with two states or more.
+    pub fn views(&self) -> Vec<View> {
+        View::ALL
+            .into_iter()
+            .filter(|&v| v != View::Phase || self.problem.states() >= 2)
+            .collect()
+    }
+
+    /// The next view (`forward`) or the previous one, round the plant's.
+    pub(super) fn next_view(&mut self, forward: bool) {
+        let views = self.views();
+        let n = views.len();
+        let i = views.iter().position(|&v| v == self.view).unwrap_or(0);
+        self.view = views[if forward {
+            (i + 1) % n
+        } else {
+            (i + n - 1) % n
+        }];
     }
 
     pub(super) fn set_paused(&mut self, paused: bool) {
@@ -531,7 +660,8 @@ impl App {
     pub fn on_click(&mut self, target: Target) {
         match target {
             Target::Row(i) => self.toggle(i),
-            Target::Tab(v) => self.view = v,
+            Target::Tab(v) if self.views().contains(&v) => self.view = v,
+            Target::Tab(_) => {}
         }
     }
 
@@ -544,11 +674,21 @@ impl App {
         }
     }
 
-    /// Toggles controller `i` (its position in [`ControllerKind::ALL`]).
+    /// Toggles controller `i` (its position in [`ControllerKind::ALL`]);
+    /// one the problem does not support is refused, saying why.
     pub fn toggle(&mut self, i: usize) {
-        let Some(row) = self.rows.get_mut(i) else {
+        let Some(kind) = self.rows.get(i).map(|r| r.kind) else {
             return;
         };
+        if let Err(why) = self.offers(kind) {
+            self.say(format!(
+                "{kind} does not run on plant {}: {why}",
+                self.problem.plant
+            ));
+            return;
+        }
+        let row = &mut self.rows[i];
+        row.parked = false;
         row.enabled = !row.enabled;
         let (kind, on) = (row.kind, row.enabled);
         self.commands.push(Command::Enable(kind, on));
@@ -562,7 +702,9 @@ impl App {
         self.k = 0;
         self.episodes_done = 0;
         for row in &mut self.rows {
+            let parked = row.parked;
             *row = ControllerRow::new(row.kind, row.enabled);
+            row.parked = parked;
         }
         self.commands
             .push(Command::Reset(Box::new(self.sim_config())));

@@ -4,7 +4,7 @@
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
-use super::app::{App, View, SIGMAS};
+use super::app::{App, SIGMAS};
 use super::editor::{F0Editor, Verdict};
 use crate::controller::check_plant;
 use crate::plant::Origin;
@@ -31,8 +31,8 @@ impl App {
             KeyCode::Esc if self.help => self.help = false,
             KeyCode::Esc => self.should_quit = true,
             KeyCode::Char('?') | KeyCode::F(1) => self.help = !self.help,
-            KeyCode::Tab | KeyCode::Char('v') => self.next_view(1),
-            KeyCode::BackTab => self.next_view(View::ALL.len() - 1),
+            KeyCode::Tab | KeyCode::Char('v') => self.next_view(true),
+            KeyCode::BackTab => self.next_view(false),
             KeyCode::Char(' ') => self.set_paused(!self.paused),
             KeyCode::Char('.') => self.single_step(),
             KeyCode::Char('r') => {
@@ -54,6 +54,10 @@ impl App {
             KeyCode::Char('A') => self.scale_a(2.0),
             KeyCode::Char('c') => self.step_c(-1.0),
             KeyCode::Char('C') => self.step_c(1.0),
+            KeyCode::Char('i') => self.cycle_shown(true, true),
+            KeyCode::Char('I') => self.cycle_shown(true, false),
+            KeyCode::Char('u') => self.cycle_shown(false, true),
+            KeyCode::Char('U') => self.cycle_shown(false, false),
             KeyCode::Char('n') => self.step_horizon(false),
             KeyCode::Char('N') => self.step_horizon(true),
             KeyCode::Char('-') | KeyCode::Char('_') => self.set_speed(self.speed.saturating_sub(1)),
@@ -153,8 +157,7 @@ impl App {
         if !scalar {
             self.x0 = plant.x0_grid()[0];
         }
-        self.problem = problem;
-        self.restart();
+        self.replace_problem(problem);
         self.say(format!(
             "plant {plant}: f0 = {}, sigma {}, x0 {}",
             plant.f0_source(),
@@ -163,7 +166,8 @@ impl App {
         ));
     }
 
-    /// Replaces the problem if it is valid, restarting; else says why not.
+    /// Replaces the problem if it is valid, restarting (with the
+    /// controllers it supports, [`App::replace_problem`]); else says why not.
     fn set_problem(&mut self, plant: Plant, noise: Noise, horizon: usize, cost: Cost) {
         let problem = if plant.is_scalar_affine() {
             Problem::new(plant, noise.sigma(), horizon, cost)
@@ -171,10 +175,7 @@ impl App {
             Problem::with_noise(plant, noise, horizon, cost)
         };
         match problem {
-            Ok(p) => {
-                self.problem = p;
-                self.restart();
-            }
+            Ok(p) => self.replace_problem(p),
             Err(e) => self.say(e.to_string()),
         }
     }
@@ -188,21 +189,33 @@ impl App {
         let plant = self.plants[(i + 1) % self.plants.len()].clone();
         // The new plant's own scale: its default noise and first x0 (as the
         // command line defaults); between plants of the thesis' form the
-        // cost and horizon stay, another plant brings its own.
+        // cost, horizon and episode length stay, another plant brings its
+        // own (the reactor's 40 steps of 1 ms, not the thesis' 10).
         self.x0 = plant.x0_grid()[0];
         let p = self.problem.clone();
         let noise = plant.default_noise();
         let (horizon, cost) = if plant.is_scalar_affine() && p.is_thesis_form() {
             (p.horizon, p.cost)
         } else {
+            if let Some(steps) = plant.defaults().steps {
+                self.steps = steps.max(1);
+            }
             (plant.defaults().horizon.unwrap_or(5), plant.default_cost())
         };
         self.set_problem(plant.clone(), noise, horizon, cost);
-        self.say(format!(
+        let mut msg = format!(
             "plant {plant}: sigma {}, x0 {}",
             self.problem.noise.label(),
             self.x0
-        ));
+        );
+        let offered = self.offered_rows().len();
+        if offered < self.rows.len() {
+            msg.push_str(&format!(
+                "; {offered} of {} controllers run on it",
+                self.rows.len()
+            ));
+        }
+        self.say(msg);
     }
 
     fn step_sigma(&mut self, up: bool) {

@@ -47,6 +47,28 @@ pub(super) fn fmt_param(v: f64) -> String {
     }
 }
 
+/// A vector's entries rounded to 4 significant digits, each in its shortest
+/// form: `(2.142, -1)`, so that a plant's x0 of `pi - 1` fits the header; one
+/// entry as [`fmt_param`] writes it (the thesis' header keeps its numbers).
+pub(super) fn fmt_vector(v: &[f64]) -> String {
+    if let [x] = v {
+        return fmt_param(*x);
+    }
+    let entries: Vec<String> = v
+        .iter()
+        .map(|&x| {
+            if !x.is_finite() {
+                return "—".to_string();
+            }
+            // Round-tripped through 4 significant digits in scientific
+            // notation, then printed in the shortest form that reads back.
+            let r: f64 = format!("{x:.3e}").parse().unwrap_or(x);
+            format!("{}", if r == 0.0 { 0.0 } else { r })
+        })
+        .collect();
+    format!("({})", entries.join(", "))
+}
+
 /// A duration in seconds, in µs, ms or s, with no space before the unit.
 ///
 /// Not [`crate::report::duration`]: that one writes "80.0 µs" and goes down
@@ -165,6 +187,19 @@ mod tests {
         assert_eq!(truncate("x + sin(x)", 3), "x…", "no space before the …");
         assert_eq!(truncate("π*x*x", 3), "π*…");
         assert!(str_width(&truncate("a very long expression", 7)) <= 7);
+    }
+
+    #[test]
+    fn vectors_print_short_and_one_entry_as_a_parameter() {
+        assert_eq!(fmt_vector(&[0.2]), "0.2");
+        assert_eq!(fmt_vector(&[-10.0]), "-10");
+        assert_eq!(
+            fmt_vector(&[std::f64::consts::PI - 1.0, -1.0]),
+            "(2.142, -1)"
+        );
+        assert_eq!(fmt_vector(&[0.3, 0.01]), "(0.3, 0.01)");
+        assert_eq!(fmt_vector(&[-0.0, 19.6]), "(0, 19.6)");
+        assert_eq!(fmt_vector(&[f64::NAN, 1e-7]), "(—, 0.0000001)");
     }
 
     #[test]

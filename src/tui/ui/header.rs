@@ -6,7 +6,7 @@ use ratatui::layout::Rect;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::Widget;
 
-use super::format::{fmt_param, one_line, str_width, truncate};
+use super::format::{fmt_param, fmt_vector, one_line, str_width, truncate};
 use crate::tui::app::{App, View};
 use crate::tui::theme::THEME;
 
@@ -19,21 +19,33 @@ const MIN_F0_WIDTH: usize = 4;
 pub(super) fn header_line(app: &App, width: u16) -> (Line<'static>, Vec<(View, u16, u16)>) {
     let p = &app.problem;
     let name = Span::styled(p.plant.name().to_string(), THEME.value);
-    let params = params(app);
     let state = run_state(app);
     let brand = Span::styled(" mpclab ", THEME.brand);
     let w = width as usize;
+    // Without the seed when even the parameters do not fit (a long x0 of a
+    // plant in several dimensions), so that the run state keeps its place.
+    let mut spans_of_params = params(app, true);
+    if name.width() + width_of(&spans_of_params) + state.width() > w {
+        spans_of_params = params(app, false);
+    }
+    let params = spans_of_params;
     let base = name.width() + width_of(&params) + state.width();
-    let f0 = one_line(p.plant.f0_source());
-    let full = str_width(" f0 = ") + str_width(&f0);
-    let (with_brand, f0_spans) = if base + full + brand.width() < w {
-        (true, Some((" f0 = ", f0)))
-    } else if base + full <= w {
-        (false, Some((" f0 = ", f0)))
+    // The thesis' form shows f0; another plant its dynamics, `x1+ = ...`
+    // or `dx1/dt = ...`.
+    let (label, short_label, f0) = if p.plant.is_scalar_affine() {
+        (" f0 = ", " f0=", one_line(p.plant.f0_source()))
     } else {
-        let room = w.saturating_sub(base + str_width(" f0="));
+        (" ", " ", one_line(&p.plant.formula()))
+    };
+    let full = str_width(label) + str_width(&f0);
+    let (with_brand, f0_spans) = if base + full + brand.width() < w {
+        (true, Some((label, f0)))
+    } else if base + full <= w {
+        (false, Some((label, f0)))
+    } else {
+        let room = w.saturating_sub(base + str_width(short_label));
         let short =
-            (room >= MIN_F0_WIDTH.min(str_width(&f0))).then(|| (" f0=", truncate(&f0, room)));
+            (room >= MIN_F0_WIDTH.min(str_width(&f0))).then(|| (short_label, truncate(&f0, room)));
         (false, short)
     };
     let mut spans = Vec::new();
@@ -57,29 +69,49 @@ fn width_of(spans: &[Span]) -> usize {
     spans.iter().map(Span::width).sum()
 }
 
-/// The problem's parameters, the seed and the position in the episode.
-fn params(app: &App) -> Vec<Span<'static>> {
+/// The problem's parameters, the seed (`with_seed`) and the position in the
+/// episode. The noise is its standard deviation per state (with "corr."
+/// when the states' noises are correlated); a and c only for the thesis'
+/// cost form (another plant's cost is its own Q, R, P and targets).
+fn params(app: &App, with_seed: bool) -> Vec<Span<'static>> {
     let p = &app.problem;
-    vec![
+    let mut sigma = fmt_vector(p.noise.std());
+    if !p.noise.is_diagonal() {
+        sigma.push_str(" corr.");
+    }
+    let mut spans = vec![
         Span::styled(" σ=", THEME.header),
-        Span::styled(fmt_param(p.noise.std()[0]), THEME.value),
+        Span::styled(sigma, THEME.value),
         Span::styled(" N=", THEME.header),
         Span::styled(p.horizon.to_string(), THEME.value),
-        Span::styled(" a=", THEME.header),
-        Span::styled(fmt_param(p.cost.a()), THEME.value),
-        Span::styled(" c=", THEME.header),
-        Span::styled(fmt_param(p.cost.c()), THEME.value),
+    ];
+    if p.is_thesis_form() {
+        spans.extend([
+            Span::styled(" a=", THEME.header),
+            Span::styled(fmt_param(p.cost.a()), THEME.value),
+            Span::styled(" c=", THEME.header),
+            Span::styled(fmt_param(p.cost.c()), THEME.value),
+        ]);
+    }
+    spans.extend([
         Span::styled(" x0=", THEME.header),
-        Span::styled(fmt_param(app.x0.first()), THEME.value),
-        Span::styled(" seed=", THEME.header),
-        Span::styled(app.seed.to_string(), THEME.value),
+        Span::styled(fmt_vector(&app.x0), THEME.value),
+    ]);
+    if with_seed {
+        spans.extend([
+            Span::styled(" seed=", THEME.header),
+            Span::styled(app.seed.to_string(), THEME.value),
+        ]);
+    }
+    spans.extend([
         Span::styled(" │ ", THEME.border),
         Span::styled("episode ", THEME.header),
         Span::styled((app.episode + 1).to_string(), THEME.value),
         Span::styled(" k ", THEME.header),
         Span::styled(format!("{}/{}", app.k, app.steps), THEME.value),
         Span::styled(" │ ", THEME.border),
-    ]
+    ]);
+    spans
 }
 
 /// Running or paused, at which speed.
@@ -98,7 +130,8 @@ fn run_state(app: &App) -> Span<'static> {
 /// The view tabs, right-aligned after `spans` in a line of `w` cells if
 /// they fit (with two cells to spare), and their column ranges.
 fn push_tabs(app: &App, spans: &mut Vec<Span<'static>>, w: usize) -> Vec<(View, u16, u16)> {
-    let tabs: Vec<Span> = View::ALL
+    let views = app.views();
+    let tabs: Vec<Span> = views
         .iter()
         .map(|&v| {
             let style = if v == app.view {
@@ -115,7 +148,7 @@ fn push_tabs(app: &App, spans: &mut Vec<Span<'static>>, w: usize) -> Vec<(View, 
     if used + 2 + tabs_width <= w {
         let mut x = (w - tabs_width) as u16;
         spans.push(Span::raw(" ".repeat(w - tabs_width - used)));
-        for (i, (tab, &v)) in tabs.into_iter().zip(View::ALL.iter()).enumerate() {
+        for (i, (tab, &v)) in tabs.into_iter().zip(views.iter()).enumerate() {
             if i > 0 {
                 spans.push(Span::raw(" "));
                 x += 1;

@@ -78,14 +78,45 @@ pub const KEYS: [(&str, &str); 19] = [
     ),
 ];
 
+/// The keys that stand for the thesis' `a A` and `c C` lines on a plant of
+/// several states or controls (whose cost is its own, so a and c are
+/// refused there): which state and control the rows and charts show.
+pub const VECTOR_KEYS: [(&str, &str); 2] = [
+    ("i  I", "next / previous state shown in the rows and charts"),
+    (
+        "u  U",
+        "next / previous control shown in the rows and charts",
+    ),
+];
+
+/// The keys the help lists for `app`'s plant: [`KEYS`], with
+/// [`VECTOR_KEYS`] in place of a and c on a plant of several states or
+/// controls (the overlay keeps its height, which 80x24 has room for), and
+/// with two states or more the phase plane among the views.
+pub fn keys_for(app: &App) -> Vec<(&'static str, &'static str)> {
+    if !app.is_vector() {
+        return KEYS.to_vec();
+    }
+    let phase = app.problem.states() >= 2;
+    KEYS.iter()
+        .map(|&(k, what)| match k {
+            "a  A" => VECTOR_KEYS[0],
+            "c  C" => VECTOR_KEYS[1],
+            "Tab  v" if phase => (k, "switch view (live / phase plane / value function)"),
+            _ => (k, what),
+        })
+        .collect()
+}
+
 /// The help overlay: every key, and how the UI itself is doing.
 pub struct HelpOverlay<'a>(pub &'a App);
 
 impl Widget for HelpOverlay<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let ui = &self.0.ui;
+        let keys = keys_for(self.0);
         let w = area.width.min(78);
-        let h = (KEYS.len() as u16 + 4).min(area.height);
+        let h = (keys.len() as u16 + 4).min(area.height);
         let popup = Rect::new(
             area.x + (area.width - w) / 2,
             area.y + (area.height - h) / 2,
@@ -93,7 +124,7 @@ impl Widget for HelpOverlay<'_> {
             h,
         );
         Clear.render(popup, buf);
-        let mut lines: Vec<Line> = KEYS
+        let mut lines: Vec<Line> = keys
             .iter()
             .map(|(k, what)| {
                 Line::from(vec![

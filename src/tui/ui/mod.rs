@@ -27,8 +27,8 @@ use ratatui::widgets::{Block, BorderType, Borders, Paragraph, Widget, Wrap};
 
 pub use editor::EditorOverlay;
 pub use format::{fmt_num, fmt_time, sparkline};
-pub use help::{HelpOverlay, KEYS};
-pub use live::{live_layout, LiveLayout, LiveView};
+pub use help::{keys_for, HelpOverlay, KEYS, VECTOR_KEYS};
+pub use live::{live_layout, LiveChart, LiveLayout, LiveView, PhaseView};
 pub use value::ValueView;
 
 use super::app::{App, ControllerRow, Target, View};
@@ -50,6 +50,7 @@ impl Widget for &App {
         header::render_header(self, header, buf);
         match self.view {
             View::Live => LiveView(self).render(body, buf),
+            View::Phase => PhaseView(self).render(body, buf),
             View::Value => ValueView(self).render(body, buf),
         }
         help::render_hints(self, hints, buf);
@@ -89,16 +90,18 @@ pub fn click_regions(area: Rect, app: &App) -> Vec<(Rect, Target)> {
     if app.view != View::Live {
         return regions;
     }
-    let l = live_layout(body, app.rows.len(), app.steps);
-    for table in [l.trajectories, l.stats] {
+    let l = live_layout(body, app);
+    for (table, height) in [(l.trajectories, l.row_height), (l.stats, 1)] {
         let first = table.y + 2; // border and column titles
-        let (shown, _, _) = live::shown_rows(app, live::table_capacity(table.height));
+        let (shown, _, _) = live::shown_rows(app, live::table_capacity(table.height, height));
         for (j, &i) in shown.iter().enumerate() {
-            let y = first + j as u16;
-            if y >= table.bottom().saturating_sub(1) {
+            let y = first + j as u16 * height;
+            let last = table.bottom().saturating_sub(1);
+            if y >= last {
                 break;
             }
-            let inner = Rect::new(table.x + 1, y, table.width.saturating_sub(2), 1);
+            let h = height.min(last - y);
+            let inner = Rect::new(table.x + 1, y, table.width.saturating_sub(2), h);
             regions.push((inner, Target::Row(i)));
         }
     }

@@ -11,7 +11,7 @@ use ratatui::widgets::{Chart, Dataset, GraphType, Paragraph, Widget, Wrap};
 use super::chart::{axis_labels, chart_axis, padded, range, stage_labels};
 use super::format::{fmt_num, fmt_opt};
 use super::{block, index_of};
-use crate::controller::StageView;
+use crate::controller::{ControllerKind, StageView};
 use crate::tui::app::App;
 use crate::tui::theme::THEME;
 
@@ -27,14 +27,22 @@ impl Widget for ValueView<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let app = self.0;
         let Some(row) = app.value_row() else {
+            let what = match app.offers(ControllerKind::Spline) {
+                Ok(()) => "This view shows the spline-family controllers (spline, spline-ut, \
+                     spline-ut-scaled): switch one on with its number key (see the live \
+                     view), and run (space) or single-step (.)."
+                    .to_string(),
+                Err(why) => format!(
+                    "This view shows the spline-family controllers (spline, spline-ut, \
+                     spline-ut-scaled), which do not run on plant {}: {why}. Switch to one \
+                     of the thesis' form with p.",
+                    app.problem.plant
+                ),
+            };
             let text = Text::from(vec![
                 Line::styled("No value function to show yet.", THEME.title),
                 Line::from(""),
-                Line::from(
-                    "This view shows the spline-family controllers (spline, spline-ut, \
-                     spline-ut-scaled): switch one on with its number key (see the live \
-                     view), and run (space) or single-step (.).",
-                ),
+                Line::from(what),
             ]);
             Paragraph::new(text)
                 .wrap(Wrap { trim: true })
