@@ -262,6 +262,12 @@ impl Recording {
     /// activated, whose layout is the sink's: the views below, the time
     /// panel on `tick`.
     fn assert_sound(&self, app_id: &str) {
+        self.assert_sound_with(app_id, &[]);
+    }
+
+    /// [`Recording::assert_sound`] with `extra` views (class, name, origin)
+    /// beside the thesis' ones.
+    fn assert_sound_with(&self, app_id: &str, extra: &[(&str, &str, &str)]) {
         assert!(self.errors.is_empty(), "{:#?}", self.errors);
         let kinds: BTreeSet<(StoreKind, String)> = self
             .stores
@@ -329,6 +335,7 @@ impl Recording {
             ("TextDocument", "problem", "/problem"),
         ]
         .into_iter()
+        .chain(extra.iter().copied())
         .map(|(c, n, o)| (c.to_string(), n.to_string(), o.to_string()))
         .collect();
         assert_eq!(views, expected);
@@ -1244,6 +1251,249 @@ fn dashboard_recording_has_episode_timelines() {
         assert_eq!(row.time("x0_index"), 0);
     }
     assert_series_style(&rec, "/episode_cost/init", ControllerKind::Init, "init");
+}
+
+/// Entry j of a step's state or control.
+type Entry = fn(&StepEvent, usize) -> f64;
+
+/// A Monte-Carlo case of the two-state, two-control `sine-pair` plant
+/// recorded through `sink` by the real collector (init and tree, which run
+/// in several dimensions).
+fn run_bench_nd(sink: &mut dyn Sink) -> Bench {
+    let plant = Plant::from_name("sine-pair").unwrap();
+    let config = McConfig {
+        problem: Problem::of_plant(plant.clone()).expect("problem"),
+        x0: vec![
+            State::from_slice(&[-1.0, 0.5]),
+            State::from_slice(&[0.5, -0.5]),
+        ],
+        runs: 2,
+        steps: 4,
+        seed: 7,
+        controllers: vec![ControllerKind::Init, ControllerKind::Tree],
+        threads: 1,
+        limited_runs: Vec::new(),
+        record_runs: 1,
+        controller_options: Default::default(),
+    };
+    let mut tee = Tee {
+        inner: sink,
+        given: Given::default(),
+    };
+    let result = montecarlo::run(&config, &mut tee, &mut |_, _| {}).expect("monte carlo");
+    Bench {
+        config,
+        result,
+        given: tee.given,
+    }
+}
+
+#[test]
+fn a_two_state_recording_has_a_series_per_state_and_control_and_a_phase_plane() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nd.rrd");
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let target = RerunTarget::Save(path.clone());
+    let mut sink = rerun_sink::open_with_warnings(&target, "mpclab-bench", warnings_to(&log));
+    let bench = run_bench_nd(&mut sink);
+    sink.finish();
+    assert!(log.lock().unwrap().is_empty(), "{:?}", log.lock().unwrap());
+    let Bench {
+        config,
+        result,
+        given,
+    } = &bench;
+    let rec = Recording::read(&path);
+    rec.assert_sound_with(
+        "mpclab-bench",
+        &[("2D", "phase plane (x1, x2)", "/phase_plane")],
+    );
+    let nx = config.x0.len();
+    let (states, controls) = (["x1", "x2"], ["u1", "u2"]);
+
+    // Exactly these entities: per controller and x0 a series per state and
+    // per control (none on their parents), the stage cost and time, the
+    // phase-plane strip; the episode costs and Monte-Carlo curves; the y
+    // flips (the phase plane's too), the target point and the problem.
+    let mut expected: BTreeSet<String> = flipped_roots().into_iter().collect();
+    for p in ["/problem", "/phase_plane", "/phase_plane/x_ref"] {
+        expected.insert(p.into());
+    }
+    for kind in &config.controllers {
+        let name = kind.name();
+        for i in 0..nx {
+            for s in states {
+                expected.insert(format!("/state/{name}/x0_{i}/{s}"));
+            }
+            for c in controls {
+                expected.insert(format!("/control/{name}/x0_{i}/{c}"));
+            }
+            expected.insert(format!("/stage_cost/{name}/x0_{i}"));
+            expected.insert(format!("/step_time_us/{name}/x0_{i}"));
+            expected.insert(format!("/phase_plane/{name}/x0_{i}"));
+        }
+        expected.insert(format!("/episode_cost/{name}"));
+        for leaf in ["mean_cost", "points", "stderr_band", "error_bars"] {
+            expected.insert(format!("/montecarlo/{name}/{leaf}"));
+        }
+    }
+    let expected: BTreeSet<&str> = expected.iter().map(String::as_str).collect();
+    assert_eq!(rec.paths(), expected);
+    assert_eq!(
+        rec.timelines(),
+        BTreeSet::from(["episode", "step", "tick", "x0_index"])
+    );
+    assert_y_flipped(&rec);
+    let flip = rec.static_row("/phase_plane", "Transform3D:scale");
+    let scale =
+        rerun::components::Scale3D::from_arrow(flip.cell("Transform3D:scale")).expect("Scale3D");
+    assert_eq!(scale[0].0 .0, [1.0, -1.0, 1.0]);
+
+    // The problem: the plant's states, controls, dynamics and cost.
+    let text = rec
+        .static_row("/problem", "TextDocument:text")
+        .string("TextDocument:text");
+    for line in [
+        "| plant | sine-pair |",
+        "| states | x1, x2 |",
+        "| controls | u1, u2 |",
+        "| dynamics | `x1+ = sin(3*pi*x1/4) + u1, x2+ = sin(3*pi*x2/4) + u2` |",
+        "| sigma | (0.2, 0.2) |",
+        "| horizon N | 5 |",
+        "| Q | diag(1, 1) |",
+        "| R | diag(2, 2) |",
+        "| P | diag(1, 1) |",
+        "| x_ref | (0, 0) |",
+        "| u_ref | (0, 0) |",
+    ] {
+        assert!(text.contains(line), "{line:?} not in {text:?}");
+    }
+    assert!(!text.contains("| a |"), "{text}");
+
+    // The target, static.
+    let target = rec.static_row("/phase_plane/x_ref", "Points2D:positions");
+    assert_eq!(target.positions(), [[0.0, 0.0]]);
+
+    for &kind in &config.controllers {
+        let name = kind.name();
+        for i in 0..nx {
+            let steps = given.steps_of(kind, i);
+            assert_eq!(steps.len(), config.steps, "{name} x0_{i}");
+            assert_eq!(steps[0].x, config.x0[i]);
+            let entries: [(&str, &str, Entry); 2] = [
+                ("state", "x", |e, j| e.x[j]),
+                ("control", "u", |e, j| e.u[j]),
+            ];
+            for (q, prefix, value) in entries {
+                for j in 0..2 {
+                    let path = format!("/{q}/{name}/x0_{i}/{prefix}{}", j + 1);
+                    let rows = rec.scalar_rows(&path);
+                    assert_eq!(rows.len(), config.steps, "{path}");
+                    for (row, ev) in rows.iter().zip(&steps) {
+                        assert_eq!(row.scalar(), value(ev, j), "{path} step {}", ev.step);
+                        assert_eq!(row.time("step"), ev.step as i64, "{path}");
+                        assert_eq!(row.time("x0_index"), i as i64, "{path}");
+                    }
+                    let label = format!("{name} x0[{i}] {prefix}{}", j + 1);
+                    assert_series_style(&rec, &path, kind, &label);
+                }
+            }
+            // The phase plane: at step k, the strip of (x1, x2) over steps
+            // 0..=k, in the controller's colour.
+            let path = format!("/phase_plane/{name}/x0_{i}");
+            let rows = rec.rows_with(&path, "LineStrips2D:strips");
+            assert_eq!(rows.len(), config.steps, "{path}");
+            for (k, row) in rows.iter().enumerate() {
+                assert_eq!(row.time("step"), k as i64, "{path}");
+                let want: Vec<[f32; 2]> = steps[..=k]
+                    .iter()
+                    .map(|e| [e.x[0] as f32, e.x[1] as f32])
+                    .collect();
+                assert_eq!(row.strips(), [want], "{path} step {k}");
+                let (r, g, b) = rgb(kind);
+                assert_eq!(
+                    row.colors("LineStrips2D:colors"),
+                    [rerun::Color::from_rgb(r, g, b)]
+                );
+                assert_eq!(
+                    row.strings("LineStrips2D:labels"),
+                    [format!("{name} x0[{i}]")]
+                );
+            }
+        }
+        // Monte-Carlo curves over the index of x0 in the list.
+        let report = result.controller(kind).expect("in the report");
+        let mean: Vec<[f32; 2]> = report
+            .cost
+            .iter()
+            .enumerate()
+            .map(|(i, w)| [i as f32, w.mean() as f32])
+            .collect();
+        let strip = rec.static_row(
+            &format!("/montecarlo/{name}/mean_cost"),
+            "LineStrips2D:strips",
+        );
+        assert_eq!(strip.strips(), [mean]);
+    }
+}
+
+/// The dashboard switching from the thesis' plant to one of two states: the
+/// blueprint is sent again, once, with the phase plane; the thesis' series
+/// keep their paths and the two-state ones go below them.
+#[test]
+fn a_switch_to_a_two_state_plant_sends_the_blueprint_again_with_the_phase_plane() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("switch.rrd");
+    let mut sink = rerun_sink::open(&RerunTarget::Save(path.clone()), "mpclab");
+    sink.on_problem(&Problem::thesis(Plant::sine(), 0.2).unwrap());
+    sink.on_step(&step(ControllerKind::Init, 0, 0));
+    let chain = Problem::of_plant(Plant::from_name("sine-chain").unwrap()).unwrap();
+    sink.on_problem(&chain);
+    sink.on_problem(&chain);
+    let mut ev = step(ControllerKind::Init, 1, 0);
+    ev.x = State::from_slice(&[0.25, -0.5]);
+    sink.on_step(&ev);
+    sink.finish();
+
+    let rec = Recording::read(&path);
+    assert!(rec.errors.is_empty(), "{:#?}", rec.errors);
+    assert_eq!(rec.activations.len(), 2, "{:?}", rec.activations);
+    assert!(rec.activations.iter().all(|a| a.make_active));
+    assert_ne!(
+        rec.activations[0].blueprint_id,
+        rec.activations[1].blueprint_id
+    );
+    let phase_views = rec
+        .blueprint
+        .values()
+        .flatten()
+        .filter(|r| r.cells.contains_key("ViewBlueprint:space_origin"))
+        .filter(|r| r.string("ViewBlueprint:space_origin") == "/phase_plane")
+        .map(|r| r.string("ViewBlueprint:display_name"))
+        .collect::<Vec<_>>();
+    assert_eq!(phase_views, ["phase plane (x1, x2)"]);
+    for p in [
+        "/state/init/x0_0",
+        "/control/init/x0_0",
+        "/state/init/x0_0/x1",
+        "/state/init/x0_0/x2",
+        "/control/init/x0_0/u",
+        "/phase_plane/init/x0_0",
+        "/phase_plane/x_ref",
+    ] {
+        assert!(rec.paths().contains(p), "{p} not in {:?}", rec.paths());
+    }
+    let x2 = rec.scalar_rows("/state/init/x0_0/x2");
+    assert_eq!(x2.len(), 1);
+    assert_eq!(x2[0].scalar(), -0.5);
+    assert_eq!(
+        rec.scalar_rows("/state/init/x0_0").len(),
+        1,
+        "the sine step"
+    );
+    let strip = rec.rows_with("/phase_plane/init/x0_0", "LineStrips2D:strips");
+    assert_eq!(strip.len(), 1);
+    assert_eq!(strip[0].strips(), [vec![[0.25, -0.5]]]);
 }
 
 #[test]

@@ -17,16 +17,20 @@
 //!
 //! | entity | archetype |
 //! | --- | --- |
-//! | `/problem` | `TextDocument`: plant, its f0, sigma, N, a, c (static, the latest problem) |
+//! | `/problem` | `TextDocument`: plant, its f0, sigma, N, a, c (static, the latest problem); for a plant not of the thesis' form its states, controls, dynamics, parameters, noise, N, Q, R, P, x_ref, u_ref |
 //! | `/state/<name>/x0_<i>` | `Scalars` x_k; static `SeriesLines` in the controller's colour |
 //! | `/control/<name>/x0_<i>` | `Scalars` u_k |
+//! | `/state/<name>/x0_<i>/<state>` | on a plant of several states or controls: `Scalars` of each state, named as the plant names it (and no series on `/state/<name>/x0_<i>` itself) |
+//! | `/control/<name>/x0_<i>/<control>` | the same for each control |
+//! | `/phase_plane/<name>/x0_<i>` | with two states or more: `LineStrips2D`, the episode's (x1_k, x2_k) so far, re-logged every step |
+//! | `/phase_plane/x_ref` | `Points2D`: the cost's target (x1, x2), static |
 //! | `/stage_cost/<name>/x0_<i>` | `Scalars` g(x_k, u_k) |
 //! | `/step_time_us/<name>/x0_<i>` | `Scalars` wall time of the controller call, µs |
 //! | `/episode_cost/<name>` | `Scalars` cost of a finished episode (dashboard) or recorded run (bench) |
 //! | `/value_function/<name>/x0_<i>/stage_<k>/grid` | `Points2D` (x, J_k(x)) on the adaptive grid `G_k^ext` |
 //! | `/value_function/<name>/x0_<i>/stage_<k>/init` | `Points2D` (x, J_k(x)) on `G_k^init` |
 //! | `/value_function/<name>/x0_<i>/stage_<k>/spline` | `LineStrips2D`: the spline J_k, sampled |
-//! | `/montecarlo/<name>/mean_cost` | `LineStrips2D` (x0, mean cost), static; `/montecarlo/<name>/points` the same as `Points2D` |
+//! | `/montecarlo/<name>/mean_cost` | `LineStrips2D` (x0, mean cost), static; `/montecarlo/<name>/points` the same as `Points2D`; on a plant of several states the x-axis is the index of x0 in the list |
 //! | `/montecarlo/<name>/stderr_band` | `LineStrips2D`: mean ± one standard error (two strips), static |
 //! | `/montecarlo/<name>/error_bars` | `LineStrips2D`: one vertical segment mean ± se per x0, static |
 //!
@@ -44,14 +48,19 @@
 //!
 //! The 2-D entities `/value_function/<name>` and `/montecarlo/<name>` carry a
 //! static `Transform3D` that flips y, because a 2-D view draws y downwards
-//! (image convention) and a cost plot wants it upwards.
+//! (image convention) and a cost plot wants it upwards; so does
+//! `/phase_plane` (x2 upwards), on a plant of two states or more.
 //!
 //! # Blueprint
 //!
-//! Sent once when the stream opens (also into a saved file): a grid of
-//! time-series views (state, control, stage cost, controller time), below it
-//! a 2-D view of the value functions, a 2-D view of the Monte-Carlo curves,
-//! and the episode costs with the problem text; the time panel on `tick`.
+//! Sent with the first problem (or the first event, also into a saved
+//! file): a grid of time-series views (state, control, stage cost,
+//! controller time), below it a 2-D view of the value functions, a 2-D view
+//! of the Monte-Carlo curves, and the episode costs with the problem text;
+//! the time panel on `tick`. On a plant of two states or more a 2-D
+//! phase-plane view (`/phase_plane`) comes first in that lower row. A later
+//! problem that needs the phase plane when the blueprint sent has none (the
+//! dashboard switched plant), or names other states, sends it again.
 //!
 //! # Failure handling
 //!
@@ -80,7 +89,8 @@ use rerun::blueprint::{
     TextDocumentView, TimePanel, TimeSeriesView, Vertical,
 };
 use rerun::{
-    Color, LineStrips2D, Points2D, RecordingStream, Scalars, SeriesLines, TextDocument, Transform3D,
+    Color, LineStrips2D, Points2D, Radius, RecordingStream, Scalars, SeriesLines, TextDocument,
+    Transform3D,
 };
 
 use crate::controller::{ControllerKind, StageView};
@@ -113,6 +123,11 @@ const FLUSH_TIMEOUT: Duration = Duration::from_secs(10);
 /// Samples per spline strip.
 const SPLINE_SAMPLES: usize = 96;
 
+/// The most points of an episode a phase-plane strip holds (the latest):
+/// the strip is logged whole at every step, and the cap keeps a long episode
+/// (up to 10000 steps) from making that quadratic in its length.
+const PHASE_POINTS: usize = 1000;
+
 /// Opens the stream; never fails. When no viewer can be spawned or reached
 /// (or the save file cannot be created) it prints one warning to stderr and
 /// returns a disabled sink that drops everything.
@@ -129,14 +144,12 @@ pub fn open_with_warnings(
 ) -> RerunSink {
     match connect(target, app_id) {
         Ok((rec, link)) => {
+            // The blueprint follows with the first problem, which tells
+            // whether it has a phase plane.
             let mut sink = RerunSink::disabled();
             sink.warn = warn;
             sink.rec = Some(rec);
             sink.link = link;
-            if let Err(e) = sink.send_blueprint() {
-                (sink.warn)(&format!("rerun: could not send the blueprint: {e}"));
-                sink.warned = true;
-            }
             sink
         }
         Err(msg) => {
@@ -164,6 +177,34 @@ pub struct RerunSink {
     pending: HashMap<ControllerKind, PendingStages>,
     /// Stage count last logged per value-function entity, to clear stale stages.
     stage_count: HashMap<String, usize>,
+    /// The blueprint sent, if any: with the phase plane of these two
+    /// states, or without one.
+    blueprint: Option<Option<[String; 2]>>,
+    /// The state and control names of the latest problem.
+    names: (Vec<String>, Vec<String>),
+    /// The phase-plane strip of each controller and x0.
+    phase: HashMap<(ControllerKind, usize), PhaseStrip>,
+}
+
+/// A phase-plane strip: the episode it belongs to and its (x1, x2) so far.
+type PhaseStrip = (u64, Vec<[f32; 2]>);
+
+/// The entity path of entry `name` of a series at `base`: `base` itself for
+/// the one entry of a thesis' problem, a child per entry otherwise.
+fn entry_path(base: &str, vector: bool, name: &str) -> String {
+    if vector {
+        format!("{base}/{name}")
+    } else {
+        base.to_string()
+    }
+}
+
+/// Entry `i`'s name in `names`, else `x1`, `x2`, ... (`prefix` + index).
+fn entry_name(names: &[String], len: usize, prefix: &str, i: usize) -> String {
+    match names.get(i) {
+        Some(n) if names.len() == len => n.clone(),
+        _ => format!("{prefix}{}", i + 1),
+    }
 }
 
 impl RerunSink {
@@ -180,6 +221,9 @@ impl RerunSink {
             last_step: HashMap::new(),
             pending: HashMap::new(),
             stage_count: HashMap::new(),
+            blueprint: None,
+            names: (Vec::new(), Vec::new()),
+            phase: HashMap::new(),
         }
     }
 
@@ -211,7 +255,37 @@ impl RerunSink {
         }
     }
 
-    fn send_blueprint(&mut self) -> std::result::Result<(), String> {
+    /// Sends the blueprint unless the one sent already fits: `phase` names
+    /// the two states of a phase plane the problem wants (`None`: it wants
+    /// none, and one sent before stays). One warning if it cannot be sent.
+    fn ensure_blueprint(&mut self, phase: Option<[String; 2]>) {
+        let sent = self.blueprint.clone();
+        let want = phase.or_else(|| sent.clone().flatten());
+        if sent.as_ref() == Some(&want) || self.live().is_none() {
+            return;
+        }
+        let first = sent.is_none();
+        match self.send_blueprint(want.as_ref(), first) {
+            Ok(()) => self.blueprint = Some(want),
+            Err(e) => {
+                // Not tried again for this layout: what fails is building
+                // it, which would fail the same way.
+                self.blueprint = Some(want);
+                if !self.warned {
+                    (self.warn)(&format!("rerun: could not send the blueprint: {e}"));
+                    self.warned = true;
+                }
+            }
+        }
+    }
+
+    /// The blueprint (with a phase plane of the states `phase`), and with
+    /// the `first` one the static y flips of the 2-D entities.
+    fn send_blueprint(
+        &mut self,
+        phase: Option<&[String; 2]>,
+        first: bool,
+    ) -> std::result::Result<(), String> {
         let Some(rec) = self.live() else {
             return Ok(());
         };
@@ -224,7 +298,15 @@ impl RerunSink {
             series("stage cost g(x, u)", "/stage_cost"),
             series("controller time (µs)", "/step_time_us"),
         ]);
-        let second_row: Vec<ContainerLike> = vec![
+        let mut second_row: Vec<ContainerLike> = Vec::new();
+        if let Some([a, b]) = phase {
+            second_row.push(
+                Spatial2DView::new(format!("phase plane ({a}, {b})"))
+                    .with_origin("/phase_plane")
+                    .into(),
+            );
+        }
+        second_row.extend([
             Spatial2DView::new("value functions J_k(x)")
                 .with_origin("/value_function")
                 .into(),
@@ -238,23 +320,60 @@ impl RerunSink {
                     .into(),
             ])
             .into(),
-        ];
+        ]);
         let root = Vertical::new([time_series.into(), Horizontal::new(second_row).into()]);
         Blueprint::new(root)
             .with_auto_views(false)
             .with_time_panel(TimePanel::new().with_timeline("tick"))
             .send(rec, BlueprintActivation::default())
             .map_err(|e| e.to_string())?;
-        for kind in ControllerKind::ALL {
-            for root in ["/value_function", "/montecarlo"] {
-                rec.log_static(
-                    format!("{root}/{}", kind.name()),
-                    &Transform3D::from_scale((1.0, -1.0, 1.0)),
-                )
-                .map_err(|e| e.to_string())?;
+        let flip = Transform3D::from_scale((1.0, -1.0, 1.0));
+        if first {
+            for kind in ControllerKind::ALL {
+                for root in ["/value_function", "/montecarlo"] {
+                    rec.log_static(format!("{root}/{}", kind.name()), &flip)
+                        .map_err(|e| e.to_string())?;
+                }
             }
         }
+        if phase.is_some() {
+            rec.log_static("/phase_plane", &flip)
+                .map_err(|e| e.to_string())?;
+        }
         Ok(())
+    }
+
+    /// Adds the step's (x1, x2) to the phase-plane strip of its controller
+    /// and x0 (a new strip at a new episode or at step 0) and logs the strip.
+    fn log_phase(&mut self, ev: &StepEvent) {
+        let kind = ev.controller;
+        let point = [ev.x[0] as f32, ev.x[1] as f32];
+        let entry = self
+            .phase
+            .entry((kind, ev.x0_index))
+            .or_insert_with(|| (ev.episode, Vec::new()));
+        if entry.0 != ev.episode || ev.step == 0 {
+            *entry = (ev.episode, Vec::new());
+        }
+        if point.iter().all(|v| v.is_finite()) {
+            if entry.1.len() == PHASE_POINTS {
+                entry.1.remove(0);
+            }
+            entry.1.push(point);
+        }
+        let strip = entry.1.clone();
+        let (r, g, b) = rgb(kind);
+        let path = format!("/phase_plane/{}/x0_{}", kind.name(), ev.x0_index);
+        let label = format!("{} x0[{}]", kind.name(), ev.x0_index);
+        if let Some(rec) = self.live() {
+            let _ = rec.log(
+                path,
+                &LineStrips2D::new([strip])
+                    .with_colors([Color::from_rgb(r, g, b)])
+                    .with_radii([Radius::new_ui_points(1.0)])
+                    .with_labels([label]),
+            );
+        }
     }
 
     /// The `tick` of step `step` of `episode`: episode e starts one past the
@@ -392,9 +511,23 @@ impl fmt::Debug for RerunSink {
 
 impl Sink for RerunSink {
     fn on_problem(&mut self, problem: &Problem) {
-        if let Some(rec) = self.live() {
-            let text = TextDocument::from_markdown(problem_markdown(problem));
-            let _ = rec.log_static("/problem", &text);
+        let plant = &problem.plant;
+        let owned = |v: Vec<&str>| v.into_iter().map(str::to_string).collect::<Vec<_>>();
+        self.names = (owned(plant.state_names()), owned(plant.control_names()));
+        let phase =
+            (problem.states() >= 2).then(|| [self.names.0[0].clone(), self.names.0[1].clone()]);
+        self.ensure_blueprint(phase.clone());
+        let Some(rec) = self.live() else { return };
+        let text = TextDocument::from_markdown(problem_markdown(problem));
+        let _ = rec.log_static("/problem", &text);
+        if phase.is_some() {
+            let x_ref = problem.cost.x_ref();
+            let _ = rec.log_static(
+                "/phase_plane/x_ref",
+                &Points2D::new([[x_ref[0] as f32, x_ref[1] as f32]])
+                    .with_radii([Radius::new_ui_points(4.0)])
+                    .with_labels(["x_ref"]),
+            );
         }
     }
 
@@ -410,20 +543,45 @@ impl Sink for RerunSink {
             // the x0 of their own step (the latest before this one).
             self.flush_pending(kind);
         }
+        self.ensure_blueprint(None);
         self.set_time(ev.episode, ev.step, ev.x0_index);
         let label = format!("{} x0[{}]", kind.name(), ev.x0_index);
-        let values = [
-            ("state", ev.x.first()),
-            ("control", ev.u.first()),
+        // One state and one control: the thesis' series, as they always
+        // were; otherwise one series per entry, named after it.
+        let vector = ev.x.len() > 1 || ev.u.len() > 1;
+        let mut values: Vec<(String, String, f64)> = Vec::new();
+        let entries = [
+            ("state", &ev.x[..], &self.names.0, "x"),
+            ("control", &ev.u[..], &self.names.1, "u"),
+        ];
+        for (quantity, v, names, prefix) in entries {
+            let base = format!("/{quantity}/{}/x0_{}", kind.name(), ev.x0_index);
+            for (i, &value) in v.iter().enumerate() {
+                let name = entry_name(names, v.len(), prefix, i);
+                let path = entry_path(&base, vector, &name);
+                let label = if vector {
+                    format!("{label} {name}")
+                } else {
+                    label.clone()
+                };
+                values.push((path, label, value));
+            }
+        }
+        for (quantity, value) in [
             ("stage_cost", ev.stage_cost),
             ("step_time_us", ev.seconds * 1e6),
-        ];
-        for (quantity, value) in values {
+        ] {
             let path = format!("/{quantity}/{}/x0_{}", kind.name(), ev.x0_index);
+            values.push((path, label.clone(), value));
+        }
+        for (path, label, value) in values {
             self.style_series(&path, &label, kind);
             if let Some(rec) = self.live() {
                 let _ = rec.log(path, &Scalars::single(value));
             }
+        }
+        if ev.x.len() >= 2 {
+            self.log_phase(ev);
         }
     }
 
@@ -437,6 +595,7 @@ impl Sink for RerunSink {
         if self.live().is_none() {
             return;
         }
+        self.ensure_blueprint(None);
         self.flush_pending(controller);
         let p = PendingStages {
             episode,
@@ -457,6 +616,7 @@ impl Sink for RerunSink {
         if self.live().is_none() {
             return;
         }
+        self.ensure_blueprint(None);
         self.flush_pending(controller);
         let x0 = self.last_step.get(&controller).map_or(0, |s| s.2);
         let path = format!("/episode_cost/{}", controller.name());
@@ -471,19 +631,24 @@ impl Sink for RerunSink {
     }
 
     fn on_summary(&mut self, s: &McSummary<'_>) {
+        self.ensure_blueprint(None);
         self.flush_all_pending();
         let Some(rec) = self.live() else { return };
         let (r, g, b) = rgb(s.controller);
         let color = Color::from_rgb(r, g, b);
         let faint = Color::from_unmultiplied_rgba(r, g, b, 120);
+        // Over x0 itself for one state; over its index in the list for
+        // several (a grid of states has no order of its own).
+        let scalar = s.x0.iter().all(|x| x.len() == 1);
         let rows: Vec<(f32, f32, f32)> =
             s.x0.iter()
+                .enumerate()
                 .zip(s.mean_cost)
                 .zip(s.stderr)
-                .filter(|((x, m), _)| x.is_finite() && m.is_finite())
-                .map(|((x, &m), &se)| {
+                .filter(|(((_, x), m), _)| x.is_finite() && m.is_finite())
+                .map(|(((i, x), &m), &se)| {
                     (
-                        x.first() as f32,
+                        if scalar { x.first() as f32 } else { i as f32 },
                         m as f32,
                         if se.is_finite() { se as f32 } else { 0.0 },
                     )
@@ -528,6 +693,7 @@ impl Sink for RerunSink {
         if self.rec.is_none() {
             return;
         }
+        self.ensure_blueprint(None);
         if let Err(msg) = self.close() {
             if !self.warned {
                 (self.warn)(&format!("rerun: {msg}"));
