@@ -688,6 +688,24 @@ fn a_vector_plant_offers_only_the_controllers_that_run_on_it() {
 }
 
 #[test]
+fn a_plant_switch_brings_the_plants_own_episode_length() {
+    let mut app = App::new(&options(&ControllerKind::ALL));
+    // sine straight after the reactor: the thesis' 10 steps, not the 40 of
+    // the plant before.
+    let reactor = Plant::from_name("reactor").unwrap();
+    app.plants = vec![Plant::sine(), reactor];
+    press(&mut app, 'p');
+    assert_eq!((app.problem.plant.name(), app.steps), ("reactor", 40));
+    press(&mut app, 'p');
+    assert_eq!((app.problem.plant.name(), app.steps), ("sine", 10));
+    // Between plants of the thesis' form the length stays.
+    app.steps = 25;
+    app.plants = vec![Plant::sine(), Plant::shifted_sine()];
+    press(&mut app, 'p');
+    assert_eq!((app.problem.plant.name(), app.steps), ("shifted-sine", 25));
+}
+
+#[test]
 fn a_vector_plant_at_start_runs_what_runs_there() {
     use ControllerKind::{Init, Moments, Saa, Spline, Tree};
     let plant = Plant::from_name("pendulum").unwrap();

@@ -197,9 +197,14 @@ impl App {
         let (horizon, cost) = if plant.is_scalar_affine() && p.is_thesis_form() {
             (p.horizon, p.cost)
         } else {
-            if let Some(steps) = plant.defaults().steps {
-                self.steps = steps.max(1);
-            }
+            // As the command line defaults it: a plant without its own
+            // length (the thesis' sine after the reactor) gets the thesis' 10,
+            // not the 40 steps of the plant before.
+            self.steps = plant
+                .defaults()
+                .steps
+                .unwrap_or(crate::sim::DEFAULT_STEPS)
+                .max(1);
             (plant.defaults().horizon.unwrap_or(5), plant.default_cost())
         };
         self.set_problem(plant.clone(), noise, horizon, cost);
