@@ -107,15 +107,17 @@ fn reference() -> &'static String {
         let t = table_without_times(&out);
         // 24 cells x 3 controllers x 2 x0, plus the header.
         assert_eq!(t.lines().count(), 24 * 3 * 2 + 1);
-        let files: Vec<String> = std::fs::read_dir(out.join("figures"))
-            .unwrap()
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().to_string())
-            .collect();
-        for plant in ["sine", "hump"] {
-            for f in ["gap-vs-sigma", "gap-vs-a", "gap-vs-horizon", "time-vs-gap"] {
-                let name = format!("{f}-{plant}.svg");
-                assert!(files.contains(&name), "{name} not in {files:?}");
+        if cfg!(feature = "plots") {
+            let files: Vec<String> = std::fs::read_dir(out.join("figures"))
+                .unwrap()
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().to_string())
+                .collect();
+            for plant in ["sine", "hump"] {
+                for f in ["gap-vs-sigma", "gap-vs-a", "gap-vs-horizon", "time-vs-gap"] {
+                    let name = format!("{f}-{plant}.svg");
+                    assert!(files.contains(&name), "{name} not in {files:?}");
+                }
             }
         }
         t

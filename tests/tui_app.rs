@@ -1,5 +1,6 @@
 //! The dashboard's state machine: keys, worker commands and reports, without
 //! a terminal.
+#![cfg(feature = "tui")]
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use mpclab::problem::Noise;

@@ -8,6 +8,7 @@
 //! that change, so the raw byte stream alone does not show whole words).
 //! `key_latency_and_frame_rate_while_dp202_runs` prints what it measures
 //! (`cargo test --release --test tui_e2e -- --nocapture`).
+#![cfg(feature = "tui")]
 
 use std::io::Write;
 use std::process::Command;

@@ -5,6 +5,7 @@
 //! The numbers come from the controllers themselves: a change there (or a new
 //! controller in `ControllerKind::ALL`) changes these snapshots; review them
 //! with `cargo insta review` (or `INSTA_UPDATE=always cargo test --test tui_render`).
+#![cfg(feature = "tui")]
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::backend::TestBackend;
