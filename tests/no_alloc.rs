@@ -1,7 +1,7 @@
 //! An MPC step allocates nothing after the first (every controller holds its
-//! workspace), on the thesis' plants and on plants given as expressions
-//! (their compiled f0 allocates nothing either). Checked with a counting
-//! global allocator, per thread.
+//! workspace), on the thesis' plants, on plants given as expressions (their
+//! compiled f0 allocates nothing either) and on the plants in two
+//! dimensions. Checked with a counting global allocator, per thread.
 
 mod common;
 
@@ -35,6 +35,34 @@ fn an_mpc_step_allocates_nothing_after_the_first() {
             assert_eq!(
                 n, 0,
                 "{kind} on {plant}/{sigma}: {n} allocations in 14 calls"
+            );
+        }
+    }
+}
+
+/// The same on the plants in several dimensions: every controller that runs
+/// there, over the plant's x0 grid after one call.
+#[test]
+fn an_mpc_step_in_n_dimensions_allocates_nothing_after_the_first() {
+    for name in ["reactor", "pendulum", "sine-chain", "sine-pair"] {
+        let problem = Problem::of_plant(Plant::from_name(name).unwrap()).unwrap();
+        let grid = problem.plant.x0_grid();
+        for kind in ControllerKind::ALL
+            .into_iter()
+            .filter(|k| k.supports(&problem).is_ok())
+        {
+            let mut c = kind.build(&problem);
+            c.decide(&grid[0]);
+            let before = allocations();
+            for x in &grid {
+                std::hint::black_box(c.decide(x));
+            }
+            let n = allocations() - before;
+            assert_eq!(
+                n,
+                0,
+                "{kind} on {name}: {n} allocations in {} calls",
+                grid.len()
             );
         }
     }
