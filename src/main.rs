@@ -2,6 +2,7 @@
 
 mod cli;
 
+use std::io::Write as _;
 use std::process::ExitCode;
 
 use clap::Parser;
@@ -21,7 +22,9 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("mpclab: error: {e}");
+            // Not eprintln!: with the terminal gone (a dashboard whose window
+            // closed) stderr fails, and the exit status must still say why.
+            let _ = writeln!(std::io::stderr(), "mpclab: error: {e}");
             ExitCode::from(exit_code(&e))
         }
     }

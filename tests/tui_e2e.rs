@@ -383,6 +383,86 @@ fn sigterm_and_sigint_from_outside_quit_and_restore_the_terminal() {
     }
 }
 
+/// A terminal window closed under the dashboard: the pty's master goes away
+/// and the shell's hang-up signal follows. The dashboard must end (crossterm
+/// alone would read the dead tty forever, on a core), with 128 + SIGHUP.
+#[test]
+fn a_closed_terminal_ends_the_dashboard() {
+    use nix::fcntl::{fcntl, FcntlArg, FdFlag, OFlag};
+    use nix::pty::{openpty, Winsize};
+    use std::os::fd::AsRawFd;
+    use std::os::unix::process::ExitStatusExt;
+
+    let size = Winsize {
+        ws_row: 24,
+        ws_col: 80,
+        ws_xpixel: 0,
+        ws_ypixel: 0,
+    };
+    let pty = openpty(Some(&size), None).expect("openpty");
+    // The child must not inherit the master, or closing ours closes nothing.
+    fcntl(
+        pty.master.as_raw_fd(),
+        FcntlArg::F_SETFD(FdFlag::FD_CLOEXEC),
+    )
+    .unwrap();
+    let slave = std::fs::File::from(pty.slave);
+    let mut child = Command::new(BIN)
+        .args(["--controllers", "init"])
+        .env("TERM", "xterm-256color")
+        .stdin(slave.try_clone().unwrap())
+        .stdout(slave.try_clone().unwrap())
+        .stderr(slave)
+        .spawn()
+        .expect("spawn mpclab on the pty");
+    let fd = pty.master.as_raw_fd();
+    let flags = OFlag::from_bits_truncate(fcntl(fd, FcntlArg::F_GETFL).unwrap());
+    fcntl(fd, FcntlArg::F_SETFL(flags | OFlag::O_NONBLOCK)).unwrap();
+    let mut master = std::fs::File::from(pty.master);
+    let mut screen = Screen::new(80, 24);
+    let t0 = Instant::now();
+    let mut buf = [0u8; 65536];
+    while !screen.text().contains("This episode") {
+        match std::io::Read::read(&mut master, &mut buf) {
+            Ok(n) if n > 0 => screen.feed(&buf[..n]),
+            _ => std::thread::sleep(Duration::from_millis(5)),
+        }
+        assert!(
+            t0.elapsed() < TIMEOUT,
+            "no dashboard; the screen:\n{}",
+            screen.text()
+        );
+    }
+    drop(master);
+    std::thread::sleep(Duration::from_millis(300));
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-HUP", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if t0.elapsed() > Duration::from_secs(10) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the dashboard still ran 10 s after its terminal closed and SIGHUP");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // It ends on its own, by a status and not by a signal: 1 where drawing on
+    // the dead terminal failed first (its message to a stderr that is gone
+    // as well), 0 or 128 + 1 where the hang-up was seen first.
+    assert!(
+        matches!(status.code(), Some(0 | 1 | 129)),
+        "{status:?} (signal {:?})",
+        status.signal()
+    );
+}
+
 #[test]
 fn without_a_terminal_it_points_at_bench() {
     let out = Command::new(BIN)

@@ -31,6 +31,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+use signal_hook::iterator::Signals;
 
 use crossterm::event::{
     self, DisableMouseCapture, EnableMouseCapture, Event, MouseButton, MouseEvent, MouseEventKind,
@@ -99,10 +100,10 @@ pub fn run_with_sink(
     // loop like `q`, so the guard restores the terminal. In raw mode Ctrl-C
     // arrives as a key instead.
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [SIGINT, SIGTERM, SIGHUP] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .map_err(|e| io_error("cannot install the signal handlers", e))?;
-    }
+    let signals = Signals::new([SIGINT, SIGTERM, SIGHUP])
+        .map_err(|e| io_error("cannot install the signal handlers", e))?;
+    watch_signals(signals, Arc::clone(&stop))
+        .map_err(|e| io_error("cannot start the signal thread", e))?;
     let mut terminal = ratatui::try_init().map_err(|e| io_error("cannot open the terminal", e))?;
     install_panic_hook();
     let _guard = RestoreGuard;
@@ -111,6 +112,31 @@ pub fn run_with_sink(
     let result = event_loop(&mut terminal, &mut app, &worker, &stop, &notices);
     worker.stop();
     result
+}
+
+/// How long a signal's stop may take before the process ends without the
+/// event loop.
+const STOP_GRACE: Duration = Duration::from_secs(2);
+
+/// On a signal: sets `stop`, which the event loop checks once a frame; if the
+/// process is still running [`STOP_GRACE`] later, restores the terminal and
+/// exits with status 128 + the signal. The loop may never get there: once
+/// the terminal is gone (its window closed), crossterm's event source reads
+/// the hung-up tty in a loop that neither returns nor times out
+/// (crossterm-rs/crossterm#793), and the dashboard would stay behind,
+/// spinning on a core.
+fn watch_signals(mut signals: Signals, stop: Arc<AtomicBool>) -> std::io::Result<()> {
+    std::thread::Builder::new()
+        .name("mpclab-signals".into())
+        .spawn(move || {
+            if let Some(sig) = signals.forever().next() {
+                stop.store(true, Ordering::Relaxed);
+                std::thread::sleep(STOP_GRACE);
+                restore_terminal();
+                std::process::exit(128 + sig);
+            }
+        })
+        .map(|_| ())
 }
 
 fn io_error(what: &str, e: std::io::Error) -> Error {
@@ -129,9 +155,12 @@ impl Drop for RestoreGuard {
     }
 }
 
+/// Best effort, and silent: the terminal may be gone (its window closed),
+/// and then stderr with it, where `ratatui::restore`'s report of the failure
+/// would panic.
 fn restore_terminal() {
     let _ = execute!(std::io::stdout(), DisableMouseCapture);
-    ratatui::restore();
+    let _ = ratatui::try_restore();
 }
 
 /// On top of ratatui's hook (restore, then report): mouse capture off too, and
