@@ -35,6 +35,7 @@
 use super::stages::Homotopy;
 use super::tree::{Shape, TreeNewton};
 use crate::controller::newton::{minimise_to, LineSearch, NewtonStats, MAX_NEWTON, TOL};
+use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::problem::Problem;
 use crate::vector::Control;
@@ -129,6 +130,21 @@ impl InitNd {
     /// The last solution `U`, `N m` numbers stage by stage.
     pub fn controls(&self) -> &[f64] {
         &self.plan
+    }
+
+    /// The open-loop plan (`N m` numbers) today's methods start Newton from
+    /// at `start`: this call's solution, its LQ plan, or `u_ref` at every
+    /// stage. `Scenarios` is tree's own; an open-loop plan takes init's.
+    pub fn open_loop_start(&self, start: Start, u_ref: &[f64], out: &mut [f64]) {
+        match start {
+            Start::Init | Start::Scenarios => out.copy_from_slice(&self.plan),
+            Start::Lq => out.copy_from_slice(&self.lq),
+            Start::Reference => {
+                for stage in out.chunks_exact_mut(u_ref.len()) {
+                    stage.copy_from_slice(u_ref);
+                }
+            }
+        }
     }
 
     /// Newton at homotopy parameter `gamma` from the chain's current

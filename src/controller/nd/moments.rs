@@ -41,7 +41,6 @@ use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::math::ad::{Jet, Num};
 use crate::problem::Problem;
-use crate::vector::Control;
 
 /// The most states `moments` takes in n dimensions (its moment map's Hessian
 /// is computed in `n + n(n+1)/2 + m` variables).
@@ -381,8 +380,7 @@ impl Controller for MomentsNd {
     }
 
     fn decide(&mut self, x: &[f64]) -> Decision {
-        use crate::controller::newton::Surrogate;
-        let (n, m) = (self.problem.states(), self.problem.controls());
+        let n = self.problem.states();
         self.stats.calls += 1;
         self.init.solve(x);
         self.newton.z0[..n].copy_from_slice(x);
@@ -392,15 +390,8 @@ impl Controller for MomentsNd {
         // Newton from every start; the lowest objective at a strict minimum.
         let mut best: Option<f64> = None;
         for i in 0..self.starts.len() {
-            match self.starts[i] {
-                Start::Init | Start::Scenarios => self.start.copy_from_slice(self.init.controls()),
-                Start::Lq => self.start.copy_from_slice(self.init.lq_plan()),
-                Start::Reference => {
-                    for k in 0..self.problem.horizon {
-                        self.start[k * m..(k + 1) * m].copy_from_slice(self.problem.cost.u_ref());
-                    }
-                }
-            }
+            self.init
+                .open_loop_start(self.starts[i], self.problem.cost.u_ref(), &mut self.start);
             self.newton.set_open_loop(&self.start);
             let j = minimise(
                 &mut self.newton,
@@ -408,32 +399,13 @@ impl Controller for MomentsNd {
                 LineSearch::Halving,
                 MAX_NEWTON,
             );
-            if let Some(j) = j {
-                let finite = self.newton.u[..m].iter().all(|u| u.is_finite());
-                if finite && best.is_none_or(|b| j < b) {
-                    best = Some(j);
-                    self.best_u.copy_from_slice(&self.newton.u);
-                }
-            }
+            self.newton.keep_if_best(j, &mut best, &mut self.best_u);
         }
         if best.is_some() {
             self.newton.u.copy_from_slice(&self.best_u);
         }
-        match best {
-            Some(j) => Decision {
-                u: Control::from_slice(&self.newton.u[..m]),
-                value: Some(j),
-            },
-            None => {
-                self.stats.fallbacks += 1;
-                self.newton.set_open_loop(self.init.controls());
-                let j = self.newton.start();
-                Decision {
-                    u: Control::from_slice(&self.newton.u[..m]),
-                    value: j.is_finite().then_some(j),
-                }
-            }
-        }
+        self.newton
+            .decision(best, self.init.controls(), &mut self.stats)
     }
 
     fn plan(&self) -> Option<&[f64]> {

@@ -357,16 +357,8 @@ impl Controller for SaaNd {
         // Newton from every start; the lowest objective at a strict minimum.
         let mut best: Option<f64> = None;
         for i in 0..self.starts.len() {
-            let horizon = self.problem.horizon;
-            match self.starts[i] {
-                Start::Init | Start::Scenarios => self.u.copy_from_slice(self.init.controls()),
-                Start::Lq => self.u.copy_from_slice(self.init.lq_plan()),
-                Start::Reference => {
-                    for k in 0..horizon {
-                        self.u[k * m..(k + 1) * m].copy_from_slice(self.problem.cost.u_ref());
-                    }
-                }
-            }
+            self.init
+                .open_loop_start(self.starts[i], self.problem.cost.u_ref(), &mut self.u);
             let mut stats = self.stats;
             let j = minimise(self, &mut stats, LineSearch::Interpolating, MAX_NEWTON);
             self.stats = stats;

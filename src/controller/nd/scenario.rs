@@ -21,7 +21,6 @@ use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
 use crate::controller::starts::{ScenarioPlans, Start};
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::problem::{Noise, Problem};
-use crate::vector::Control;
 
 /// The children of one branching: noise vector and conditional probability,
 /// in a fixed order (the product rule: the first axis slowest, each axis
@@ -165,25 +164,16 @@ impl TreeNd {
 
     /// Sets the node controls to `start` from the measured state `x`.
     fn load_start(&mut self, start: Start, x: &[f64]) {
-        let m = self.problem.controls();
-        match start {
-            Start::Init => self.start.copy_from_slice(self.init.controls()),
-            Start::Lq => self.start.copy_from_slice(self.init.lq_plan()),
-            Start::Reference => {
-                for k in 0..self.problem.horizon {
-                    self.start[k * m..(k + 1) * m].copy_from_slice(self.problem.cost.u_ref());
-                }
-            }
-            Start::Scenarios => {
-                if let Some(plans) = self.scenario.as_mut() {
-                    let mut u = std::mem::take(&mut self.newton.u);
-                    plans.node_start(&self.newton.shape, x, self.init.controls(), &mut u);
-                    self.newton.u = u;
-                    return;
-                }
-                self.start.copy_from_slice(self.init.controls());
+        if start == Start::Scenarios {
+            if let Some(plans) = self.scenario.as_mut() {
+                let mut u = std::mem::take(&mut self.newton.u);
+                plans.node_start(&self.newton.shape, x, self.init.controls(), &mut u);
+                self.newton.u = u;
+                return;
             }
         }
+        self.init
+            .open_loop_start(start, self.problem.cost.u_ref(), &mut self.start);
         let start = std::mem::take(&mut self.start);
         self.newton.set_open_loop(&start);
         self.start = start;
@@ -215,8 +205,6 @@ impl Controller for TreeNd {
     }
 
     fn decide(&mut self, x: &[f64]) -> Decision {
-        use crate::controller::newton::Surrogate;
-        let m = self.problem.controls();
         self.stats.calls += 1;
         self.init.solve(x);
         self.newton.z0.copy_from_slice(x);
@@ -236,13 +224,8 @@ impl Controller for TreeNd {
                     LineSearch::Halving,
                     MAX_NEWTON,
                 );
-                if let Some(j) = j {
-                    let finite = self.newton.u[..m].iter().all(|u| u.is_finite());
-                    if finite && best.is_none_or(|b| j < b) {
-                        best = Some(j);
-                        self.residual = crate::controller::newton::max_abs(&self.newton.grad);
-                        self.best_u.copy_from_slice(&self.newton.u);
-                    }
+                if self.newton.keep_if_best(j, &mut best, &mut self.best_u) {
+                    self.residual = crate::controller::newton::max_abs(&self.newton.grad);
                 }
             }
             if best.is_some() {
@@ -250,21 +233,8 @@ impl Controller for TreeNd {
             }
             best
         };
-        match result {
-            Some(j) => Decision {
-                u: Control::from_slice(&self.newton.u[..m]),
-                value: Some(j),
-            },
-            None => {
-                self.stats.fallbacks += 1;
-                self.newton.set_open_loop(self.init.controls());
-                let j = self.newton.start();
-                Decision {
-                    u: Control::from_slice(&self.newton.u[..m]),
-                    value: j.is_finite().then_some(j),
-                }
-            }
-        }
+        self.newton
+            .decision(result, self.init.controls(), &mut self.stats)
     }
 
     fn plan(&self) -> Option<&[f64]> {

@@ -23,7 +23,9 @@
 
 use super::stages::Stages;
 use crate::controller::newton::{levenberg, max_abs, NewtonStats, Surrogate};
+use crate::controller::Decision;
 use crate::math::dense;
+use crate::vector::Control;
 
 /// The shape of a tree: nodes in stage order, children contiguous.
 #[derive(Clone, Debug)]
@@ -226,6 +228,47 @@ impl<S: Stages> TreeNewton<S> {
             },
             stages,
             shape,
+        }
+    }
+
+    /// After Newton from one start returned `j` (a strict minimum, or
+    /// `None`): keeps the current controls in `best_u` if their first stage
+    /// is finite and `j` is below `best`; whether it did.
+    pub fn keep_if_best(&self, j: Option<f64>, best: &mut Option<f64>, best_u: &mut [f64]) -> bool {
+        let Some(j) = j else {
+            return false;
+        };
+        let finite = self.u[..self.m].iter().all(|u| u.is_finite());
+        if finite && best.is_none_or(|b| j < b) {
+            *best = Some(j);
+            best_u.copy_from_slice(&self.u);
+            return true;
+        }
+        false
+    }
+
+    /// The decision of a call whose starts gave `result` (the controls of
+    /// the best one current): its first control and objective, or where no
+    /// start reached a strict minimum `fallback` (init's plan, open loop)
+    /// with its objective, counted in `stats.fallbacks`.
+    pub fn decision(
+        &mut self,
+        result: Option<f64>,
+        fallback: &[f64],
+        stats: &mut NewtonStats,
+    ) -> Decision {
+        let value = match result {
+            Some(j) => Some(j),
+            None => {
+                stats.fallbacks += 1;
+                self.set_open_loop(fallback);
+                let j = self.start();
+                j.is_finite().then_some(j)
+            }
+        };
+        Decision {
+            u: Control::from_slice(&self.u[..self.m]),
+            value,
         }
     }
 
