@@ -427,6 +427,62 @@ pub struct ProblemArgs {
     /// [default: the plant's, else 5].
     #[arg(long)]
     pub horizon: Option<usize>,
+    /// Lower bound on the control, a hard actuator limit at every stage: one
+    /// number, or one per control comma-separated, `-inf` for none
+    /// [default: the plant's [bounds], else none].
+    #[arg(long, value_name = "LO", allow_hyphen_values = true)]
+    pub u_min: Option<String>,
+    /// Upper bound on the control, as --u-min; `inf` for none.
+    #[arg(long, value_name = "HI", allow_hyphen_values = true)]
+    pub u_max: Option<String>,
+}
+
+/// Bounds from `--u-min`/`--u-max` over `plant`'s own: one number per
+/// control (`inf`, `-inf` for an open side).
+pub fn bounds_of(
+    plant: &Plant,
+    u_min: Option<&str>,
+    u_max: Option<&str>,
+) -> Result<mpclab::problem::Bounds, Error> {
+    let own = plant.bounds();
+    let m = plant.controls();
+    let side = |flag: &'static str, text: Option<&str>, own: &[f64]| -> Result<Vec<f64>, Error> {
+        let Some(text) = text else {
+            return Ok(own.to_vec());
+        };
+        let t = text.trim();
+        let inner = t
+            .strip_prefix('[')
+            .and_then(|r| r.strip_suffix(']'))
+            .unwrap_or(t);
+        let values = inner
+            .split(',')
+            .map(|w| match w.trim().parse::<f64>() {
+                Ok(v) if !v.is_nan() => Ok(v),
+                _ => Err(Error::invalid(
+                    flag,
+                    format!("'{}' is not a number (inf or -inf for no bound)", w.trim()),
+                )),
+            })
+            .collect::<Result<Vec<f64>, Error>>()?;
+        if values.len() != m {
+            return Err(Error::invalid(
+                flag,
+                format!(
+                    "'{text}' has {} number{}, but plant '{}' has {m} control{} ({})",
+                    values.len(),
+                    if values.len() == 1 { "" } else { "s" },
+                    plant.name(),
+                    if m == 1 { "" } else { "s" },
+                    plant.control_names().join(", ")
+                ),
+            ));
+        }
+        Ok(values)
+    };
+    let lo = side("u-min", u_min, own.lo())?;
+    let hi = side("u-max", u_max, own.hi())?;
+    mpclab::problem::Bounds::new(&lo, &hi, &plant.control_names())
 }
 
 impl ProblemArgs {
@@ -501,7 +557,8 @@ impl ProblemArgs {
                 ));
             }
             let cost = plant.default_cost();
-            return Problem::with_noise(plant, noise, horizon, cost);
+            let bounds = bounds_of(&plant, self.u_min.as_deref(), self.u_max.as_deref())?;
+            return Problem::with_noise(plant, noise, horizon, cost)?.with_bounds(bounds);
         }
         let defaults = plant.default_cost();
         let horizon = self.horizon.or(d.horizon).unwrap_or(5);
@@ -511,6 +568,7 @@ impl ProblemArgs {
                 format!("{horizon} (must be between 1 and {MAX_HORIZON})"),
             ));
         }
+        let bounds = bounds_of(&plant, self.u_min.as_deref(), self.u_max.as_deref())?;
         Problem::new(
             plant,
             noise.sigma(),
@@ -519,7 +577,8 @@ impl ProblemArgs {
                 self.a.unwrap_or(defaults.a()),
                 self.c.unwrap_or(defaults.c()),
             ),
-        )
+        )?
+        .with_bounds(bounds)
     }
 }
 

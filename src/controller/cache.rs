@@ -14,6 +14,7 @@ struct ProblemKey {
     noise: Vec<u64>,
     cost: Vec<u64>,
     horizon: usize,
+    bounds: Vec<u64>,
 }
 
 impl From<&Problem> for ProblemKey {
@@ -38,6 +39,13 @@ impl From<&Problem> for ProblemKey {
                 .map(|v| v.to_bits())
                 .collect(),
             horizon: p.horizon,
+            bounds: p
+                .bounds
+                .lo()
+                .iter()
+                .chain(p.bounds.hi())
+                .map(|v| v.to_bits())
+                .collect(),
         }
     }
 }

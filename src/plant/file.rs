@@ -34,7 +34,7 @@ use super::expr::{suggest, Expr};
 use super::model::{Dynamics, Model};
 use super::PlantDefaults;
 use crate::error::{Error, Result};
-use crate::problem::{Cost, CostSpec, Noise, MAX_HORIZON, MAX_HORIZON_ND};
+use crate::problem::{Bounds, Cost, CostSpec, Noise, MAX_HORIZON, MAX_HORIZON_ND};
 use crate::vector::{State, MAX_CONTROLS, MAX_STATES};
 
 /// The most initial states a plant may list (each is a Monte-Carlo case).
@@ -43,7 +43,7 @@ const MAX_X0: usize = 1000;
 const MAX_SUBSTEPS: usize = 10_000;
 
 /// Keys of the scalar form.
-const SCALAR_KEYS: [&str; 10] = [
+const SCALAR_KEYS: [&str; 11] = [
     "name",
     "description",
     "f0",
@@ -54,10 +54,11 @@ const SCALAR_KEYS: [&str; 10] = [
     "horizon",
     "steps",
     "static",
+    "bounds",
 ];
 
 /// Keys of the n-dimensional form.
-const VECTOR_KEYS: [&str; 19] = [
+const VECTOR_KEYS: [&str; 20] = [
     "name",
     "description",
     "states",
@@ -77,6 +78,7 @@ const VECTOR_KEYS: [&str; 19] = [
     "u_ref",
     "horizon",
     "steps",
+    "bounds",
 ];
 
 /// The dynamics a plant file defines.
@@ -102,6 +104,8 @@ pub(super) struct PlantDef {
     pub defaults: PlantDefaults,
     pub cost: Cost,
     pub static_ranges: Vec<(f64, f64, f64)>,
+    /// The controls' bounds of `[bounds]`, if any.
+    pub bounds: Option<Bounds>,
 }
 
 /// Parses the text of a plant file; `what` names it in errors ("plant file
@@ -204,11 +208,13 @@ pub(super) fn parse(text: &str, what: &str) -> Result<PlantDef> {
         }
     }
     let static_ranges = static_ranges(&table).map_err(err)?;
+    let controls = vec!["u".to_string()];
+    let bounds = bounds(&table, &controls).map_err(err)?;
     Ok(PlantDef {
         name,
         description,
         states: vec!["x".into()],
-        controls: vec!["u".into()],
+        controls,
         map: DefMap::Affine(f0),
         parameters: Vec::new(),
         levels,
@@ -216,6 +222,7 @@ pub(super) fn parse(text: &str, what: &str) -> Result<PlantDef> {
         cost: Cost::scalar(defaults.a.unwrap_or(2.0), defaults.c.unwrap_or(0.0)),
         defaults,
         static_ranges,
+        bounds,
     })
 }
 
@@ -348,6 +355,7 @@ fn parse_vector(
         Error::Invalid { why, .. } => why,
         other => other.to_string(),
     })?;
+    let bounds = bounds(t, &controls)?;
     Ok(PlantDef {
         name,
         description,
@@ -365,6 +373,7 @@ fn parse_vector(
         },
         cost,
         static_ranges: Vec::new(),
+        bounds,
     })
 }
 
@@ -870,4 +879,75 @@ fn static_ranges(t: &Table) -> std::result::Result<Vec<(f64, f64, f64)>, String>
         return Err("key `static.ranges` lists a sigma twice".into());
     }
     Ok(out)
+}
+
+/// `[bounds]`: `u = [[lo, hi], ...]`, one pair per control in their order,
+/// or `<control> = [lo, hi]` per named control (`inf`, `-inf` for an open
+/// side). None where the file has no `[bounds]`.
+fn bounds(t: &Table, controls: &[String]) -> std::result::Result<Option<Bounds>, String> {
+    let Some(v) = t.get("bounds") else {
+        return Ok(None);
+    };
+    let Value::Table(b) = v else {
+        return Err(format!(
+            "key `bounds` must be a table ([bounds] with `u = [[lo, hi], ...]` or              `<control> = [lo, hi]` lines), not {}",
+            type_name(v)
+        ));
+    };
+    let m = controls.len();
+    let (mut lo, mut hi) = (vec![f64::NEG_INFINITY; m], vec![f64::INFINITY; m]);
+    let pair = |v: &Value, at: &str| -> std::result::Result<(f64, f64), String> {
+        let nums = match v {
+            Value::Array(items) if items.len() == 2 => items
+                .iter()
+                .map(as_number)
+                .collect::<Option<Vec<f64>>>(),
+            _ => None,
+        };
+        match nums.as_deref() {
+            Some([l, h]) => Ok((*l, *h)),
+            _ => Err(format!(
+                "{at} must be a pair [lo, hi] of numbers (inf or -inf for no bound), not {}",
+                match v {
+                    Value::Array(items) => format!("a list of {} entries", items.len()),
+                    other => type_name(other).to_string(),
+                }
+            )),
+        }
+    };
+    let all_form = |v: &Value| matches!(v, Value::Array(items) if items.iter().all(|i| i.is_array()));
+    for (key, v) in b {
+        if key == "u" && all_form(v) {
+            let Value::Array(items) = v else { unreachable!() };
+            if items.len() != m {
+                return Err(format!(
+                    "[bounds] u has {} pairs for {m} control{} ({}): one [lo, hi] per control",
+                    items.len(),
+                    if m == 1 { "" } else { "s" },
+                    controls.join(", ")
+                ));
+            }
+            for (i, item) in items.iter().enumerate() {
+                (lo[i], hi[i]) = pair(item, &format!("[bounds] u, entry {}", i + 1))?;
+            }
+            continue;
+        }
+        let Some(i) = controls.iter().position(|c| c == key) else {
+            let names: Vec<&str> = controls.iter().map(String::as_str).collect();
+            let hint = suggest(key, &names)
+                .map(|known| format!(" (did you mean `{known}`?)"))
+                .unwrap_or_default();
+            return Err(format!(
+                "[bounds]: `{key}` is not a control{hint}; the controls are {} (or `u = [[lo, hi], ...]` for all)",
+                controls.join(", ")
+            ));
+        };
+        (lo[i], hi[i]) = pair(v, &format!("[bounds] {key}"))?;
+    }
+    Bounds::new(&lo, &hi, controls)
+        .map(Some)
+        .map_err(|e| match e {
+            Error::Invalid { why, .. } => format!("[bounds]: {why}"),
+            other => other.to_string(),
+        })
 }

@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
 use crate::error::{Error, Result};
-use crate::problem::{Cost, Noise};
+use crate::problem::{Bounds, Cost, Noise};
 use crate::vector::State;
 pub use expr::{DomainIssue, Expr, ExprError};
 pub use model::{Dynamics, Model};
@@ -106,6 +106,7 @@ struct Spec {
     cost: Cost,
     /// `(sigma, lo, hi)` sorted by sigma; empty: the static range rule.
     static_ranges: Vec<(f64, f64, f64)>,
+    bounds: Option<Bounds>,
     origin: Origin,
     noise_id: u64,
     identity: u64,
@@ -351,6 +352,7 @@ impl Plant {
             defaults: PlantDefaults::default(),
             cost: Cost::default(),
             static_ranges: Vec::new(),
+            bounds: None,
         };
         Ok(Plant::from_user_def(def, Origin::Inline))
     }
@@ -418,6 +420,12 @@ impl Plant {
                 hi.to_bits()
             ));
         }
+        if let Some(b) = &def.bounds {
+            key.push_str("\nbounds ");
+            for v in b.lo().iter().chain(b.hi()) {
+                key.push_str(&format!("{:016x} ", v.to_bits()));
+            }
+        }
         let identity = stable_hash(&[key.as_bytes()]);
         let (sources, map, generic) = match def.map {
             file::DefMap::Affine(e) => {
@@ -458,6 +466,7 @@ impl Plant {
             defaults: def.defaults,
             cost: def.cost,
             static_ranges: def.static_ranges,
+            bounds: def.bounds,
             origin,
             noise_id,
             identity,
@@ -585,6 +594,11 @@ impl Plant {
     /// Defaults for a, c and N the plant gives, if any.
     pub fn defaults(&self) -> PlantDefaults {
         self.0.defaults
+    }
+
+    /// The controls' bounds the plant's file gives (`[bounds]`), else none.
+    pub fn bounds(&self) -> Bounds {
+        self.0.bounds.unwrap_or_else(|| Bounds::none(self.controls()))
     }
 
     /// State ranges for the `static` table given by the plant, `(sigma, lo,

@@ -8,6 +8,7 @@
 //! ([`Problem::new`], [`Problem::thesis`]); every number the thesis'
 //! controllers compute for it is what it was before the core became vector.
 
+mod bounds;
 mod cost;
 mod noise;
 
@@ -16,6 +17,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 
 pub use crate::plant::Plant;
+pub use bounds::Bounds;
 pub use cost::{Cost, CostSpec};
 pub use noise::Noise;
 
@@ -39,6 +41,9 @@ pub struct Problem {
     pub noise: Noise,
     /// Horizon `N` of the model predictive controller.
     pub horizon: usize,
+    /// Hard bounds on the controls at every stage (none: every side infinite).
+    #[serde(skip_serializing_if = "Bounds::is_none")]
+    pub bounds: Bounds,
 }
 
 impl Problem {
@@ -64,7 +69,8 @@ impl Problem {
 
     /// The problem of any plant: the noise, the cost and the plant must agree
     /// in their dimensions; `1 <= horizon <=` [`MAX_HORIZON`] for a plant of
-    /// the thesis' form, [`MAX_HORIZON_ND`] otherwise.
+    /// the thesis' form, [`MAX_HORIZON_ND`] otherwise. The controls' bounds
+    /// are the plant's ([`Plant::bounds`]; [`Problem::with_bounds`] sets others).
     pub fn with_noise(plant: Plant, noise: Noise, horizon: usize, cost: Cost) -> Result<Problem> {
         let (n, m) = (plant.states(), plant.controls());
         if noise.dims() != n {
@@ -101,11 +107,36 @@ impl Problem {
             ));
         }
         Ok(Problem {
+            bounds: plant.bounds(),
             plant,
             cost,
             noise,
             horizon,
         })
+    }
+
+    /// The same problem with the controls' bounds `bounds` (one interval per control).
+    pub fn with_bounds(mut self, bounds: Bounds) -> Result<Problem> {
+        let m = self.controls();
+        if bounds.controls() != m {
+            return Err(Error::invalid(
+                "bounds",
+                format!(
+                    "bounds for {} controls, but plant '{}' has {m} ({})",
+                    bounds.controls(),
+                    self.plant.name(),
+                    self.plant.control_names().join(", ")
+                ),
+            ));
+        }
+        self.bounds = bounds;
+        Ok(self)
+    }
+
+    /// Whether the controls have a finite bound.
+    #[inline]
+    pub fn is_bounded(&self) -> bool {
+        !self.bounds.is_none()
     }
 
     /// The thesis' setting for `plant` at noise level `sigma`: a = 2, c = 0, N = 5.
