@@ -17,7 +17,7 @@ use mpclab::controller::{Controller, ControllerKind};
 use mpclab::math::gauss::gauss_hermite;
 use mpclab::math::riccati::scalar_gains;
 use mpclab::math::spline::CubicSpline;
-use mpclab::problem::{Cost, Plant, Problem};
+use mpclab::problem::{Bounds, Cost, Plant, Problem};
 use mpclab::sim::noise;
 
 fn thesis_cases() -> Vec<Problem> {
@@ -234,7 +234,8 @@ fn linear_plant_reproduces_the_riccati_solution() {
         let mut j: Vec<f64> = xs.iter().map(|&x| cost.terminal1(x)).collect();
         let mut constant = 0.0;
         for k in (0..n_steps).rev() {
-            let stage = dp_stage(&grid, &kernel, &j, |x| slope * x, &cost).unwrap();
+            let stage =
+                dp_stage(&grid, &kernel, &j, |x| slope * x, &cost, &Bounds::none(1)).unwrap();
             assert_eq!(stage.clamped, 0, "A={slope} stage {k}");
             constant += sigma * sigma * ks[k + 1];
             for (i, &x) in xs.iter().enumerate() {

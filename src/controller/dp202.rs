@@ -186,6 +186,7 @@ impl Workspace {
             &problem.plant,
             problem.sigma(),
         );
+        let bounded = problem.is_bounded();
         let mut h = stage_points(grid, n, &mut self.next_pts);
         for (v, &x) in self.next_val.iter_mut().zip(&self.next_pts) {
             *v = cost.terminal1(x);
@@ -255,10 +256,22 @@ impl Workspace {
             for (i, &xi) in states.iter().enumerate() {
                 let drift = plant.f0(xi);
                 if k > 0 && !self.exhaustive {
-                    let (best_v, _) = hull.minimum(drift, &mut hint, |t| {
+                    let (mut best_v, u) = hull.minimum(drift, &mut hint, |t| {
                         let u = succ[t] - drift;
                         (cost.stage1(xi, u) + expect[t], u)
                     });
+                    if bounded && !problem.bounds.contains(&[u]) {
+                        best_v = within_bounds(
+                            problem,
+                            xi,
+                            drift,
+                            succ,
+                            expect,
+                            &self.next_pts,
+                            &self.next_val,
+                        )
+                        .0;
+                    }
                     if !best_v.is_finite() {
                         return None;
                     }
@@ -289,6 +302,22 @@ impl Workspace {
                         }
                     }
                 }
+                let (best_v, best_u) = if bounded && !problem.bounds.contains(&[best_u]) {
+                    within_bounds(
+                        problem,
+                        xi,
+                        drift,
+                        succ,
+                        expect,
+                        &self.next_pts,
+                        &self.next_val,
+                    )
+                } else {
+                    (best_v, best_u)
+                };
+                if !best_v.is_finite() {
+                    return None;
+                }
                 if k == 0 {
                     return Some((best_u, best_v));
                 }
@@ -299,6 +328,41 @@ impl Workspace {
         }
         None
     }
+}
+
+/// The minimum over the candidate successors `succ` (with `E[J_{k+1}]` in
+/// `expect`) whose control lies in the problem's bounds, by the scan's rule:
+/// `(value, u)`. Where none does, the bound nearest to the candidates, with
+/// `E[J_{k+1}]` at its successor from the stage-(k+1) points `pts` and
+/// values `vals` (the same cell masses).
+fn within_bounds(
+    problem: &Problem,
+    xi: f64,
+    drift: f64,
+    succ: &[f64],
+    expect: &[f64],
+    pts: &[f64],
+    vals: &[f64],
+) -> (f64, f64) {
+    let (cost, bounds) = (&problem.cost, &problem.bounds);
+    let mut best = (f64::INFINITY, f64::NAN);
+    for (&s, &e) in succ.iter().zip(expect) {
+        let u = s - drift;
+        if bounds.contains(&[u]) {
+            let v = cost.stage1(xi, u) + e;
+            if better(v, u, best.0, best.1) || best.1.is_nan() {
+                best = (v, u);
+            }
+        }
+    }
+    if best.1.is_nan() {
+        let u = bounds.clamp_one(0, succ[0] - drift);
+        let mut masses = [0.0; POINTS];
+        gauss::cell_masses(pts, drift + u, problem.sigma(), &mut masses[..pts.len()]);
+        let e: f64 = masses.iter().zip(vals).map(|(m, v)| m * v).sum();
+        best = (cost.stage1(xi, u) + e, u);
+    }
+    best
 }
 
 /// Outputs per block of [`convolve`]: eight accumulator registers of two

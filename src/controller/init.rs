@@ -122,6 +122,9 @@ pub struct InitStats {
     /// Calls where the adaptive continuation gave up and the fixed scheme
     /// ran from gamma = 0.
     pub fixed_restarts: u64,
+    /// Calls of a problem with bounds whose unbounded solution left the box
+    /// and that were solved again with them ([`crate::controller::nd::InitNd`]).
+    pub bounded_solves: u64,
 }
 
 /// The `init` controller and its workspace.
@@ -142,6 +145,9 @@ pub struct Init {
     /// residual evaluation of a call starts there, so it is computed once).
     d0: (f64, f64, f64),
     d0_at: f64,
+    /// For a problem with bounds: the projected continuation in n
+    /// dimensions, which solves the calls whose path leaves the box.
+    bounded: Option<Box<super::nd::InitNd>>,
 }
 
 /// Calls `$f::<N>(args)` with the problem's horizon as a compile-time constant.
@@ -200,6 +206,9 @@ impl Init {
             stats: InitStats::default(),
             d0: (f64::NAN, f64::NAN, f64::NAN),
             d0_at: f64::NAN,
+            bounded: problem
+                .is_bounded()
+                .then(|| Box::new(super::nd::InitNd::new(problem))),
         }
     }
 
@@ -214,6 +223,9 @@ impl Init {
     }
 
     /// The control sequence `U` from the measured state `x0` (at gamma = 1).
+    /// With bounds: the unbounded path's end where it lies in the box (a
+    /// stationary point of the bounded problem too), else the solution of
+    /// the projected continuation (docs/ALGORITHMS.md#bounds).
     pub fn solve(&mut self, x0: f64) -> &[f64] {
         self.stats.calls += 1;
         if !self.continuation(x0) {
@@ -222,6 +234,15 @@ impl Init {
         }
         let (value, _) = self.at_solution(x0);
         self.value = value;
+        if let Some(nd) = self.bounded.as_deref_mut() {
+            let n = self.problem.horizon;
+            if !self.problem.bounds.contains(&self.u[..n]) {
+                self.stats.bounded_solves += 1;
+                let plan = nd.solve(&[x0]);
+                self.u[..n].copy_from_slice(plan);
+                self.value = nd.value();
+            }
+        }
         self.controls()
     }
 
@@ -919,12 +940,16 @@ impl Controller for Init {
     }
 
     fn fallbacks(&self) -> Fallbacks {
-        Fallbacks {
+        let mut f = Fallbacks {
             halved_steps: self.stats.halved_steps,
             global: self.stats.global_fallbacks,
             dp_to_init: 0,
             out_of_range: 0,
+        };
+        if let Some(nd) = &self.bounded {
+            f.global += nd.fallbacks().global;
         }
+        f
     }
 }
 

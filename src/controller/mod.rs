@@ -5,6 +5,7 @@
 //! the measured state and returns the first control). Each holds its own
 //! workspace, so a call allocates nothing after the first.
 
+pub mod bounded;
 mod cache;
 mod dp11;
 mod dp202;
@@ -389,15 +390,35 @@ impl ControllerKind {
                 Box::new(OnGrid::with_continuation(problem, Dp202::default(), scheme))
             }
             ControllerKind::Static => Box::new(StaticDp::new(problem)),
-            ControllerKind::Tree => Box::new(Tree::new(problem, options)),
-            ControllerKind::Saa => Box::new(Saa::new(problem, options)),
-            ControllerKind::Moments => Box::new(Moments::new(problem, options)),
+            ControllerKind::Tree | ControllerKind::Saa | ControllerKind::Moments
+                if problem.is_bounded() =>
+            {
+                let scalar = self.build_scalar_modern(problem, options);
+                let nd = self.build_nd(problem, options);
+                Box::new(bounded::WithinBounds::new(scalar, nd))
+            }
+            ControllerKind::Tree | ControllerKind::Saa | ControllerKind::Moments => {
+                self.build_scalar_modern(problem, options)
+            }
             ControllerKind::Opt => Box::new(opt::Opt::new(problem)),
         }
     }
 }
 
 impl ControllerKind {
+    /// The scalar kernel of tree, saa or moments.
+    fn build_scalar_modern(
+        self,
+        problem: &Problem,
+        options: &ControllerOptions,
+    ) -> Box<dyn Controller> {
+        match self {
+            ControllerKind::Tree => Box::new(Tree::new(problem, options)),
+            ControllerKind::Saa => Box::new(Saa::new(problem, options)),
+            _ => Box::new(Moments::new(problem, options)),
+        }
+    }
+
     /// The n-dimensional kernel of init, tree, saa, moments or opt for any
     /// problem, also one of the thesis' form (where
     /// [`ControllerKind::build_with`] takes the scalar kernel): the tests

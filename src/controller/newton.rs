@@ -173,6 +173,50 @@ pub fn levenberg(
     ok
 }
 
+/// Projects `u` (m entries per stage) onto the box `lo <= u <= hi` (m each).
+pub fn box_project(u: &mut [f64], lo: &[f64], hi: &[f64]) {
+    let m = lo.len();
+    for (k, v) in u.iter_mut().enumerate() {
+        *v = v.clamp(lo[k % m], hi[k % m]);
+    }
+}
+
+/// The active set of a projected Newton iteration at `u` with gradient `g`
+/// into `held` — a control on its bound with the gradient pushing outward
+/// is held there — and the largest entry of the projected gradient (the
+/// free entries'); NaN propagates.
+pub fn box_residual(u: &[f64], g: &[f64], lo: &[f64], hi: &[f64], held: &mut [bool]) -> f64 {
+    let m = lo.len();
+    let mut r = 0.0_f64;
+    for k in 0..g.len() {
+        let (v, gk, i) = (u[k], g[k], k % m);
+        if gk.is_nan() {
+            return f64::NAN;
+        }
+        held[k] = (v <= lo[i] && gk > 0.0) || (v >= hi[i] && gk < 0.0);
+        if !held[k] {
+            r = r.max(gk.abs());
+        }
+    }
+    r
+}
+
+/// Holds every free control on a bound whose step `du` leaves the box;
+/// whether there was one (the step is then taken again without it).
+pub fn box_hold_leaving(u: &[f64], du: &[f64], lo: &[f64], hi: &[f64], held: &mut [bool]) -> bool {
+    let m = lo.len();
+    let mut any = false;
+    for k in 0..du.len() {
+        let i = k % m;
+        let leaving = (u[k] <= lo[i] && du[k] < 0.0) || (u[k] >= hi[i] && du[k] > 0.0);
+        if !held[k] && leaving {
+            held[k] = true;
+            any = true;
+        }
+    }
+    any
+}
+
 /// `max_i |g_i|`; NaN propagates (a NaN gradient is never converged).
 pub fn max_abs(g: &[f64]) -> f64 {
     let mut m = 0.0_f64;

@@ -179,8 +179,29 @@ impl Workspace {
             let st = &mut self.stages[k];
             for &xi in states {
                 let drift = plant.f0(xi);
-                let (s_star, w_star) = self.efit.minimum_with_parabola(cost.a(), drift, s_lo, s_hi);
-                let (ustar, vstar) = (s_star - drift, cost.stage1(xi, 0.0) + w_star);
+                let (mut s_star, mut w_star) =
+                    self.efit.minimum_with_parabola(cost.a(), drift, s_lo, s_hi);
+                let bounds = &problem.bounds;
+                if problem.is_bounded() && !bounds.contains(&[s_star - drift]) {
+                    // The minimum over the successors the bounds reach; where
+                    // none of the span is, the bound nearest to it.
+                    let (f_lo, f_hi) = (drift + bounds.lo()[0], drift + bounds.hi()[0]);
+                    let (a, b) = (s_lo.max(f_lo), s_hi.min(f_hi));
+                    let (a, b) = if a <= b {
+                        (a, b)
+                    } else if f_hi < s_lo {
+                        (f_hi, f_hi)
+                    } else {
+                        (f_lo, f_lo)
+                    };
+                    (s_star, w_star) = self.efit.minimum_with_parabola(cost.a(), drift, a, b);
+                }
+                let mut ustar = s_star - drift;
+                if problem.is_bounded() {
+                    // drift + bound - drift may round past the bound.
+                    ustar = bounds.clamp_one(0, ustar);
+                }
+                let vstar = cost.stage1(xi, 0.0) + w_star;
                 if !(ustar.is_finite() && vstar.is_finite()) {
                     return None;
                 }

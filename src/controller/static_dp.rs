@@ -134,9 +134,35 @@ impl StaticTable {
                         arg = t;
                     }
                 }
+                let mut u_best = us[arg];
+                if !problem.bounds.contains(&[u_best]) {
+                    // With bounds: the first minimum over the grid's controls
+                    // in the bounds and the bounds themselves.
+                    (best, u_best) = (f64::INFINITY, f64::NAN);
+                    let b = &problem.bounds;
+                    let edges = [b.lo()[0], b.hi()[0]].map(|u| u.clamp(ulo, uhi));
+                    let at = |u: f64| {
+                        let pos = ((plant.f0(x) + u - lo) / dx).round();
+                        cost.stage1(x, u) + expect[pos.clamp(0.0, (STATES - 1) as f64) as usize]
+                    };
+                    for (&u, &n) in us.iter().zip(row) {
+                        if b.contains(&[u]) {
+                            let v = cost.stage1(x, u) + expect[n as usize];
+                            if v < best {
+                                (best, u_best) = (v, u);
+                            }
+                        }
+                    }
+                    for u in edges.map(|u| b.clamp_one(0, u)) {
+                        let v = at(u);
+                        if v < best || u_best.is_nan() {
+                            (best, u_best) = (v, u);
+                        }
+                    }
+                }
                 j_cur[i] = best;
                 if k == 0 {
-                    controls[i] = us[arg];
+                    controls[i] = u_best;
                 }
             }
             std::mem::swap(&mut j_cur, &mut j_next);

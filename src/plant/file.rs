@@ -898,10 +898,9 @@ fn bounds(t: &Table, controls: &[String]) -> std::result::Result<Option<Bounds>,
     let (mut lo, mut hi) = (vec![f64::NEG_INFINITY; m], vec![f64::INFINITY; m]);
     let pair = |v: &Value, at: &str| -> std::result::Result<(f64, f64), String> {
         let nums = match v {
-            Value::Array(items) if items.len() == 2 => items
-                .iter()
-                .map(as_number)
-                .collect::<Option<Vec<f64>>>(),
+            Value::Array(items) if items.len() == 2 => {
+                items.iter().map(as_number).collect::<Option<Vec<f64>>>()
+            }
             _ => None,
         };
         match nums.as_deref() {
@@ -915,10 +914,13 @@ fn bounds(t: &Table, controls: &[String]) -> std::result::Result<Option<Bounds>,
             )),
         }
     };
-    let all_form = |v: &Value| matches!(v, Value::Array(items) if items.iter().all(|i| i.is_array()));
+    let all_form =
+        |v: &Value| matches!(v, Value::Array(items) if items.iter().all(|i| i.is_array()));
     for (key, v) in b {
         if key == "u" && all_form(v) {
-            let Value::Array(items) = v else { unreachable!() };
+            let Value::Array(items) = v else {
+                unreachable!()
+            };
             if items.len() != m {
                 return Err(format!(
                     "[bounds] u has {} pairs for {m} control{} ({}): one [lo, hi] per control",

@@ -598,7 +598,9 @@ impl Plant {
 
     /// The controls' bounds the plant's file gives (`[bounds]`), else none.
     pub fn bounds(&self) -> Bounds {
-        self.0.bounds.unwrap_or_else(|| Bounds::none(self.controls()))
+        self.0
+            .bounds
+            .unwrap_or_else(|| Bounds::none(self.controls()))
     }
 
     /// State ranges for the `static` table given by the plant, `(sigma, lo,

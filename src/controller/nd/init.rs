@@ -95,7 +95,7 @@ impl InitNd {
     pub fn new(problem: &Problem) -> InitNd {
         let (n, horizon) = (problem.states(), problem.horizon);
         let stages = Homotopy::new(problem);
-        let chain = TreeNewton::new(stages, Shape::chain(horizon, n));
+        let chain = TreeNewton::new(stages, Shape::chain(horizon, n)).with_bounds(&problem.bounds);
         let u_ref: Vec<f64> = (0..horizon)
             .flat_map(|_| problem.cost.u_ref().iter().copied())
             .collect();

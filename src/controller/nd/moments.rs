@@ -356,7 +356,8 @@ impl MomentsNd {
         MomentsNd {
             problem: problem.clone(),
             init: InitNd::new(problem),
-            newton: TreeNewton::new(stages, Shape::chain(problem.horizon, nz)),
+            newton: TreeNewton::new(stages, Shape::chain(problem.horizon, nz))
+                .with_bounds(&problem.bounds),
             stats: NewtonStats::default(),
             starts: options.starts.list(),
             start: vec![0.0; p],

@@ -22,7 +22,8 @@ use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs};
 use crate::controller::modern::{standard_samples, ControllerOptions};
 use crate::controller::newton::{
-    max_abs, minimise, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
+    box_hold_leaving, box_project, box_residual, max_abs, minimise, LineSearch, NewtonStats,
+    Surrogate, MAX_NEWTON,
 };
 use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
@@ -52,6 +53,14 @@ pub struct SaaNd {
     stats: NewtonStats,
     starts: Vec<Start>,
     best_u: Vec<f64>,
+    /// The controls' box (m each) and whether it has a finite side; the
+    /// held entries of a projected Newton iteration and the Hessian with
+    /// their rows and columns taken out (docs/ALGORITHMS.md#bounds).
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    bounded: bool,
+    held: Vec<bool>,
+    reduced: Vec<f64>,
 }
 
 /// Per-sample temporaries of the derivatives.
@@ -116,6 +125,15 @@ impl SaaNd {
             stats: NewtonStats::default(),
             starts: options.starts.list(),
             best_u: vec![0.0; p],
+            lo: problem.bounds.lo().to_vec(),
+            hi: problem.bounds.hi().to_vec(),
+            bounded: problem.is_bounded(),
+            held: vec![false; p],
+            reduced: if problem.is_bounded() {
+                vec![0.0; p * p]
+            } else {
+                Vec::new()
+            },
         }
     }
 
@@ -284,8 +302,52 @@ impl SaaNd {
     }
 }
 
+impl SaaNd {
+    /// The Hessian to factor: the full one, or with the held entries' rows
+    /// and columns replaced by R's diagonal.
+    fn hessian(&mut self) -> &[f64] {
+        if !self.bounded {
+            return &self.hess;
+        }
+        let p = self.u.len();
+        let (m, r) = (self.problem.controls(), self.problem.cost.r());
+        self.reduced.copy_from_slice(&self.hess);
+        for k in (0..p).filter(|&k| self.held[k]) {
+            for j in 0..p {
+                self.reduced[k * p + j] = 0.0;
+                self.reduced[j * p + k] = 0.0;
+            }
+            self.reduced[k * p + k] = r[(k % m) * m + k % m];
+        }
+        &self.reduced
+    }
+
+    /// The modified-Cholesky Newton step into `du` (held entries zero) and
+    /// whether a pivot was modified; `None` where the factor is not finite.
+    fn newton_step(&mut self) -> Option<usize> {
+        let p = self.u.len();
+        let floor = self.floor();
+        let mut chol = std::mem::take(&mut self.chol);
+        let modified = modified_cholesky(self.hessian(), floor, p, &mut chol);
+        self.chol = chol;
+        let modified = modified?;
+        for i in 0..p {
+            self.du[i] = if self.bounded && self.held[i] {
+                0.0
+            } else {
+                -self.grad[i]
+            };
+        }
+        cholesky_solve(&self.chol, p, &mut self.du);
+        Some(modified)
+    }
+}
+
 impl Surrogate for SaaNd {
     fn start(&mut self) -> f64 {
+        if self.bounded {
+            box_project(&mut self.u, &self.lo, &self.hi);
+        }
         let mut x = std::mem::take(&mut self.x);
         let j = self.forward(&self.u, &mut x);
         self.x = x;
@@ -294,24 +356,35 @@ impl Surrogate for SaaNd {
 
     fn gradient(&mut self) -> f64 {
         self.derivatives();
+        if self.bounded {
+            return box_residual(&self.u, &self.grad, &self.lo, &self.hi, &mut self.held);
+        }
         max_abs(&self.grad)
     }
 
     fn is_minimum(&mut self) -> bool {
         let p = self.u.len();
-        modified_cholesky(&self.hess, self.floor(), p, &mut self.chol) == Some(0)
+        let floor = self.floor();
+        let mut chol = std::mem::take(&mut self.chol);
+        let pd = modified_cholesky(self.hessian(), floor, p, &mut chol) == Some(0);
+        self.chol = chol;
+        pd
     }
 
     fn direction(&mut self, _mu: &mut f64, stats: &mut NewtonStats) -> Option<f64> {
         let p = self.u.len();
-        match modified_cholesky(&self.hess, self.floor(), p, &mut self.chol)? {
-            0 => {}
-            _ => stats.shifted += 1,
+        let mut modified = self.newton_step()?;
+        if self.bounded {
+            for _ in 0..p {
+                if !box_hold_leaving(&self.u, &self.du, &self.lo, &self.hi, &mut self.held) {
+                    break;
+                }
+                modified = self.newton_step()?;
+            }
         }
-        for i in 0..p {
-            self.du[i] = -self.grad[i];
+        if modified > 0 {
+            stats.shifted += 1;
         }
-        cholesky_solve(&self.chol, p, &mut self.du);
         Some((0..p).map(|i| self.grad[i] * self.du[i]).sum())
     }
 
@@ -320,6 +393,13 @@ impl Surrogate for SaaNd {
         for i in 0..self.u.len() {
             let j = i % m;
             self.du[i] = -self.grad[i] / r[j * m + j];
+            if self.bounded
+                && (self.held[i]
+                    || (self.u[i] <= self.lo[j] && self.du[i] < 0.0)
+                    || (self.u[i] >= self.hi[j] && self.du[i] > 0.0))
+            {
+                self.du[i] = 0.0;
+            }
         }
         (0..self.u.len()).map(|i| self.grad[i] * self.du[i]).sum()
     }
@@ -327,6 +407,9 @@ impl Surrogate for SaaNd {
     fn trial(&mut self, t: f64) -> f64 {
         for i in 0..self.u.len() {
             self.ut[i] = self.u[i] + t * self.du[i];
+        }
+        if self.bounded {
+            box_project(&mut self.ut, &self.lo, &self.hi);
         }
         let mut xt = std::mem::take(&mut self.xt);
         let j = self.forward(&self.ut, &mut xt);

@@ -151,7 +151,8 @@ impl TreeNd {
                     problem: problem.clone(),
                 },
                 shape,
-            ),
+            )
+            .with_bounds(&problem.bounds),
             robust: options.tree_robust_horizon,
             stats: NewtonStats::default(),
             residual: f64::NAN,

@@ -22,7 +22,9 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 use super::stages::Stages;
-use crate::controller::newton::{levenberg, max_abs, NewtonStats, Surrogate};
+use crate::controller::newton::{
+    box_hold_leaving, box_project, box_residual, levenberg, max_abs, NewtonStats, Surrogate,
+};
 use crate::controller::Decision;
 use crate::math::dense;
 use crate::vector::Control;
@@ -164,6 +166,15 @@ pub struct TreeNewton<S: Stages> {
     kff: Vec<f64>,
     dz: Vec<f64>,
     curvature: Vec<f64>,
+    /// The controls' box (m each; infinite where open) and whether it has a
+    /// finite side: without one every bound test below is skipped, and the
+    /// iteration is the unconstrained one, number for number.
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    bounded: bool,
+    /// Per control entry: on a bound with the gradient pushing outward, so
+    /// held there by this iteration (the active set of a projected Newton).
+    fixed: Vec<bool>,
     scratch: Scratch,
 }
 
@@ -214,6 +225,10 @@ impl<S: Stages> TreeNewton<S> {
             kff: vec![0.0; controls * m],
             dz: vec![0.0; nodes * nz],
             curvature,
+            lo: vec![f64::NEG_INFINITY; m],
+            hi: vec![f64::INFINITY; m],
+            bounded: false,
+            fixed: vec![false; controls * m],
             scratch: Scratch {
                 vb: vec![0.0; nz * nz],
                 sb: vec![0.0; nz],
@@ -229,6 +244,20 @@ impl<S: Stages> TreeNewton<S> {
             stages,
             shape,
         }
+    }
+
+    /// The same surrogate with every control held in `bounds` (m intervals):
+    /// a projected Newton iteration (docs/ALGORITHMS.md#bounds).
+    pub fn with_bounds(mut self, bounds: &crate::problem::Bounds) -> TreeNewton<S> {
+        self.lo.copy_from_slice(bounds.lo());
+        self.hi.copy_from_slice(bounds.hi());
+        self.bounded = !bounds.is_none();
+        self
+    }
+
+    /// Projects `u` (m per node) onto the box.
+    fn project(&self, u: &mut [f64]) {
+        box_project(u, &self.lo, &self.hi);
     }
 
     /// After Newton from one start returned `j` (a strict minimum, or
@@ -280,6 +309,11 @@ impl<S: Stages> TreeNewton<S> {
             for n in self.shape.stage_start[k]..self.shape.stage_start[k + 1] {
                 self.u[n * m..(n + 1) * m].copy_from_slice(&plan[k * m..(k + 1) * m]);
             }
+        }
+        if self.bounded {
+            let mut u = std::mem::take(&mut self.u);
+            self.project(&mut u);
+            self.u = u;
         }
     }
 
@@ -400,6 +434,18 @@ impl<S: Stages> TreeNewton<S> {
                     }
                     sc.quu[i * m + i] += mu * p * self.curvature[i];
                 }
+                if self.bounded {
+                    // A held control leaves the subproblem: its row and column
+                    // become the identity's, its step is zero (below), and the
+                    // value function is that of the free controls.
+                    for i in (0..m).filter(|&i| self.fixed[n * m + i]) {
+                        for j in 0..m {
+                            sc.quu[i * m + j] = 0.0;
+                            sc.quu[j * m + i] = 0.0;
+                        }
+                        sc.quu[i * m + i] = p * self.curvature[i];
+                    }
+                }
                 if dense::cholesky(&sc.quu, m, &mut sc.l).is_none() {
                     // Gershgorin: this shift makes every row dominant by p D_ii.
                     let mut shift = 0.0_f64;
@@ -422,6 +468,9 @@ impl<S: Stages> TreeNewton<S> {
                         } else {
                             -sc.qv[nz + i]
                         };
+                        if self.bounded && self.fixed[n * m + i] {
+                            sc.rhs[i] = 0.0;
+                        }
                     }
                     dense::cholesky_solve(&sc.l, m, &mut sc.rhs[..m]);
                     for i in 0..m {
@@ -471,6 +520,13 @@ impl<S: Stages> TreeNewton<S> {
 
 impl<S: Stages> Surrogate for TreeNewton<S> {
     fn start(&mut self) -> f64 {
+        if self.bounded {
+            // Every iterate lies in the box, the first too (a predictor or a
+            // start may lie outside).
+            let mut u = std::mem::take(&mut self.u);
+            self.project(&mut u);
+            self.u = u;
+        }
         self.objective()
     }
 
@@ -529,6 +585,9 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
                 }
             }
         }
+        if self.bounded {
+            return self.projected_residual();
+        }
         max_abs(&self.grad)
     }
 
@@ -540,6 +599,78 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
         if !levenberg(mu, stats, |mu| self.riccati(mu)) {
             return None;
         }
+        let mut slope = self.newton_step();
+        if self.bounded {
+            // A free control on its bound whose step leaves the box joins the
+            // held ones, and the step is taken again without it (the reduced
+            // Hessian stays positive definite: a principal submatrix).
+            for _ in 0..self.fixed.len() {
+                if !self.hold_leaving() {
+                    break;
+                }
+                if self.riccati(*mu).is_err() {
+                    return None;
+                }
+                slope = self.newton_step();
+            }
+        }
+        Some(slope)
+    }
+
+    fn steepest(&mut self) -> f64 {
+        let m = self.m;
+        let mut slope = 0.0;
+        for n in 0..self.shape.controls {
+            for i in 0..m {
+                let k = n * m + i;
+                let mut du = -self.grad[k] / (self.shape.p[n] * self.curvature[i]);
+                if self.bounded
+                    && (self.fixed[k]
+                        || (self.u[k] <= self.lo[i] && du < 0.0)
+                        || (self.u[k] >= self.hi[i] && du > 0.0))
+                {
+                    du = 0.0;
+                }
+                self.du[k] = du;
+                slope += self.grad[k] * du;
+            }
+        }
+        slope
+    }
+
+    fn trial(&mut self, t: f64) -> f64 {
+        for i in 0..self.u.len() {
+            self.ut[i] = self.u[i] + t * self.du[i];
+        }
+        if self.bounded {
+            let mut ut = std::mem::take(&mut self.ut);
+            self.project(&mut ut);
+            self.ut = ut;
+        }
+        let mut zt = std::mem::take(&mut self.zt);
+        let j = self.forward(&self.ut, &mut zt);
+        self.zt = zt;
+        j
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(&mut self.u, &mut self.ut);
+        std::mem::swap(&mut self.z, &mut self.zt);
+    }
+}
+
+impl<S: Stages> TreeNewton<S> {
+    fn projected_residual(&mut self) -> f64 {
+        box_residual(&self.u, &self.grad, &self.lo, &self.hi, &mut self.fixed)
+    }
+
+    fn hold_leaving(&mut self) -> bool {
+        box_hold_leaving(&self.u, &self.du, &self.lo, &self.hi, &mut self.fixed)
+    }
+
+    /// The Newton step from the feedback law of the last recursion, into
+    /// `du`; its directional derivative.
+    fn newton_step(&mut self) -> f64 {
         let (nz, m) = (self.nz, self.m);
         let d = nz + m;
         let sh = &self.shape;
@@ -572,34 +703,6 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
                 self.dz[c * nz..(c + 1) * nz].copy_from_slice(&next[..nz]);
             }
         }
-        Some(slope)
-    }
-
-    fn steepest(&mut self) -> f64 {
-        let m = self.m;
-        let mut slope = 0.0;
-        for n in 0..self.shape.controls {
-            for i in 0..m {
-                let du = -self.grad[n * m + i] / (self.shape.p[n] * self.curvature[i]);
-                self.du[n * m + i] = du;
-                slope += self.grad[n * m + i] * du;
-            }
-        }
         slope
-    }
-
-    fn trial(&mut self, t: f64) -> f64 {
-        for i in 0..self.u.len() {
-            self.ut[i] = self.u[i] + t * self.du[i];
-        }
-        let mut zt = std::mem::take(&mut self.zt);
-        let j = self.forward(&self.ut, &mut zt);
-        self.zt = zt;
-        j
-    }
-
-    fn accept(&mut self) {
-        std::mem::swap(&mut self.u, &mut self.ut);
-        std::mem::swap(&mut self.z, &mut self.zt);
     }
 }

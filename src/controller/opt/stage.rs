@@ -5,7 +5,7 @@
 use super::{Expectation, StateGrid, HINTS};
 use crate::error::{Error, Result};
 use crate::math::spline::CubicSpline;
-use crate::problem::Cost;
+use crate::problem::{Bounds, Cost};
 
 /// Half-width, in pieces, of the run-time search window around a hint.
 const WINDOW: usize = 2;
@@ -145,6 +145,60 @@ impl SuccessorCost {
         best
     }
 
+    /// Exact minimum of `V` over the successors `[s_a, s_b]` (the successors
+    /// a control within its bounds reaches) inside the successor range:
+    /// `(s, V(s))`, the left end winning ties. Where the interval misses the
+    /// range, its end nearest to it, with Q's end piece extended.
+    pub fn minimise_between(&self, e: f64, s_a: f64, s_b: f64) -> (f64, f64) {
+        let ha = 0.5 * self.a;
+        let at = |s: f64| {
+            let d = s - e;
+            ha * d * d + self.spline.eval(s)
+        };
+        let (r_lo, r_hi) = self.range();
+        let (a, b) = (s_a.max(r_lo), s_b.min(r_hi));
+        if !(a <= b) {
+            let s = if s_b < r_lo { s_b } else { s_a };
+            return (s, at(s));
+        }
+        let breaks = self.spline.breaks();
+        let pieces = self.values.len() - 1;
+        let piece = |s: f64| (((s - self.s0) / self.h).floor().max(0.0) as usize).min(pieces - 1);
+        let mut best = (a, at(a));
+        let end = at(b);
+        if end < best.1 {
+            best = (b, end);
+        }
+        for p in piece(a)..=piece(b) {
+            let c = &self.spline.coefs()[p];
+            let base = breaks[p];
+            let d = base - e;
+            let v = [c[0] + ha * d * d, c[1] + self.a * d, c[2] + ha, c[3]];
+            let poly = |t: f64| ((v[3] * t + v[2]) * t + v[1]) * t + v[0];
+            let (t_lo, t_hi) = (a.max(base) - base, b.min(breaks[p + 1]) - base);
+            for t in [t_lo, t_hi] {
+                let val = poly(t);
+                if val < best.1 {
+                    best = (base + t, val);
+                }
+            }
+            let (qa, qb, qc) = (3.0 * v[3], 2.0 * v[2], v[1]);
+            let disc = qb * qb - 4.0 * qa * qc;
+            if disc >= 0.0 {
+                let q = -0.5 * (qb + disc.sqrt().copysign(qb));
+                for t in [q / qa, qc / q] {
+                    if t > t_lo && t < t_hi {
+                        let val = poly(t);
+                        if val < best.1 {
+                            best = (base + t, val);
+                        }
+                    }
+                }
+            }
+        }
+        best
+    }
+
     /// Exact minimum of `V` over pieces `lo ..= hi`.
     #[inline]
     fn window_min(&self, lo: usize, hi: usize, e: f64) -> (f64, f64) {
@@ -261,6 +315,7 @@ pub fn dp_stage(
     j_next: &[f64],
     f0: impl Fn(f64) -> f64,
     cost: &Cost,
+    bounds: &Bounds,
 ) -> Result<Stage> {
     if j_next.len() != grid.n || expectation.n != grid.n || expectation.radius != grid.radius {
         return Err(Error::invalid(
@@ -282,7 +337,12 @@ pub fn dp_stage(
     let mut clamped = 0;
     for &x in &xs {
         let mut m = Minima::new();
-        let (s, v) = successor.minimise_into(f0(x), &mut m);
+        let e = f0(x);
+        let (mut s, mut v) = successor.minimise_into(e, &mut m);
+        if !bounds.contains(&[s - e]) {
+            // The minimum within the bounds: over the successors they reach.
+            (s, v) = successor.minimise_between(e, e + bounds.lo()[0], e + bounds.hi()[0]);
+        }
         if !v.is_finite() {
             return Err(Error::Numerical(format!(
                 "opt: non-finite stage value at x = {x} (range [{s_lo}, {s_hi}])"

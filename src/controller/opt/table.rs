@@ -13,6 +13,9 @@ use crate::problem::Problem;
 #[derive(Clone, Debug)]
 pub struct OptTable {
     problem: Problem,
+    /// Whether the problem has bounds (kept apart so the unbounded decision
+    /// tests one flag).
+    bounded: bool,
     config: OptConfig,
     grid: StateGrid,
     expectation: Expectation,
@@ -52,7 +55,14 @@ impl OptTable {
         let mut clamped = vec![0; horizon];
         let mut hints = Vec::new();
         for k in (0..horizon).rev() {
-            let stage = dp_stage(&grid, &expectation, &values[k + 1], |x| plant.f0(x), &cost)?;
+            let stage = dp_stage(
+                &grid,
+                &expectation,
+                &values[k + 1],
+                |x| plant.f0(x),
+                &cost,
+                &problem.bounds,
+            )?;
             values[k] = stage.values;
             clamped[k] = stage.clamped;
             successors.push(stage.successor);
@@ -65,6 +75,7 @@ impl OptTable {
         argmins.reverse();
         Ok(OptTable {
             problem: problem.clone(),
+            bounded: problem.is_bounded(),
             config: *config,
             grid,
             expectation,
@@ -128,8 +139,31 @@ impl OptTable {
     /// `(u, J_k(x))` of the optimal N-step policy at time `k`.
     pub fn decide_stage(&self, k: usize, x: f64) -> (f64, f64) {
         let e = self.problem.plant.f0(x);
-        let (s, v) = self.successors[k].minimise(e);
-        (s - e, self.problem.cost.terminal1(x) + v)
+        let (s, v) = self.within_bounds(k, e, self.successors[k].minimise(e));
+        (self.control(s, e), self.problem.cost.terminal1(x) + v)
+    }
+
+    /// `(s, V(s))` of a minimisation at stage `k` with drift `e`, or where
+    /// its control leaves the bounds, the minimum over the successors they
+    /// reach.
+    #[inline]
+    fn within_bounds(&self, k: usize, e: f64, found: (f64, f64)) -> (f64, f64) {
+        let b = &self.problem.bounds;
+        if !self.bounded || b.contains(&[found.0 - e]) {
+            return found;
+        }
+        self.successors[k].minimise_between(e, e + b.lo()[0], e + b.hi()[0])
+    }
+
+    /// The control that reaches successor mean `s` from drift `e`, within
+    /// the bounds (`e + bound - e` may round past the bound).
+    #[inline]
+    fn control(&self, s: f64, e: f64) -> f64 {
+        if self.bounded {
+            self.problem.bounds.clamp_one(0, s - e)
+        } else {
+            s - e
+        }
     }
 
     /// Stage 0 at the measured state `x`: `(u, J_0(x), s*)`, searched near the
@@ -149,7 +183,8 @@ impl OptTable {
         } else {
             q1.minimise(e)
         };
-        (s - e, self.problem.cost.terminal1(x) + v, s)
+        let (s, v) = self.within_bounds(0, e, (s, v));
+        (self.control(s, e), self.problem.cost.terminal1(x) + v, s)
     }
 
     /// Stage 0 at the measured state `x`: `(u, J_0(x))`.

@@ -8,7 +8,7 @@
 
 use super::grid::Frame;
 use super::spline::TensorSpline;
-use crate::problem::{Cost, Plant};
+use crate::problem::{Bounds, Cost, Plant};
 
 /// Scan points of one control (m = 1): at least, at most.
 pub const SCAN_1D: (usize, usize) = (16, 400);
@@ -60,6 +60,8 @@ pub struct Objective<'a> {
     pub q: &'a TensorSpline,
     pub n: usize,
     pub m: usize,
+    /// The controls' box: the minimum is taken over it.
+    pub bounds: &'a Bounds,
 }
 
 /// Value, gradient and Hessian of V in u.
@@ -162,8 +164,34 @@ impl Objective<'_> {
     }
 
     /// The global minimum of V over the u range of the rule (module docs),
-    /// found from `candidates` (controls whose V bounds the minimum).
+    /// found from `candidates` (controls whose V bounds the minimum), within
+    /// the controls' bounds: where the minimum without them lies inside the
+    /// box it is the minimum over the box; else the minimisation is
+    /// repeated over the box, from the candidates projected onto it.
     pub fn minimise(&self, x: &[f64], candidates: &[[f64; 2]], scan: &mut Scan) -> Outcome {
+        let out = self.minimise_in(x, candidates, scan, false);
+        if self.bounds.is_none() || self.bounds.contains(&out.u[..self.m]) {
+            return out;
+        }
+        let mut inside = [[0.0; 2]; 8];
+        let nc = candidates.len().min(inside.len());
+        for (c, u) in inside.iter_mut().zip(candidates) {
+            *c = *u;
+            self.bounds.clamp(&mut c[..self.m]);
+        }
+        let mut boxed = self.minimise_in(x, &inside[..nc], scan, true);
+        boxed.evaluations += out.evaluations;
+        boxed
+    }
+
+    /// [`Objective::minimise`] without (`boxed` false) or within the bounds.
+    fn minimise_in(
+        &self,
+        x: &[f64],
+        candidates: &[[f64; 2]],
+        scan: &mut Scan,
+        boxed: bool,
+    ) -> Outcome {
         let m = self.m;
         let ur = self.cost.u_ref();
         let mut evaluations = 0u32;
@@ -199,7 +227,7 @@ impl Objective<'_> {
         let mut result = None;
         for _ in 0..=WIDENINGS {
             let (out, edge) =
-                self.scan_and_polish(x, &center, &half, &counts, scan, &mut evaluations);
+                self.scan_and_polish(x, &center, &half, &counts, scan, &mut evaluations, boxed);
             result = Some((out, edge));
             if !edge.iter().any(|&e| e) {
                 break;
@@ -261,17 +289,29 @@ impl Objective<'_> {
         counts: &[usize; 2],
         scan: &mut Scan,
         evaluations: &mut u32,
+        boxed: bool,
     ) -> (([f64; 2], f64), [bool; 2]) {
         let m = self.m;
         let mut lo = [0.0; 2];
+        let mut hi = [center[0] + half[0], center[1] + half[1]];
         let mut step = [0.0; 2];
+        // Which ends of the scanned interval are the box's (a minimiser
+        // there is no reason to widen the range).
+        let mut box_end = [[false; 2]; 2];
         for j in 0..m {
             lo[j] = center[j] - half[j];
             step[j] = 2.0 * half[j] / (counts[j] - 1) as f64;
+            if boxed {
+                let (bl, bh) = (self.bounds.lo()[j], self.bounds.hi()[j]);
+                box_end[j] = [lo[j] <= bl, hi[j] >= bh];
+                lo[j] = lo[j].max(bl);
+                hi[j] = hi[j].min(bh).max(lo[j]);
+                step[j] = (hi[j] - lo[j]) / (counts[j] - 1) as f64;
+            }
         }
         let at = |j: usize, k: usize| {
             if k + 1 == counts[j] {
-                center[j] + half[j]
+                hi[j]
             } else {
                 lo[j] + k as f64 * step[j]
             }
@@ -325,7 +365,6 @@ impl Objective<'_> {
             }
         }
         let mut best = ([f64::NAN; 2], f64::INFINITY);
-        let hi = [center[0] + half[0], center[1] + half[1]];
         for &(idx, _) in minima.iter().filter(|(i, _)| *i != usize::MAX) {
             let (k0, k1) = (idx / c1, idx % c1);
             let found = if m == 1 {
@@ -344,7 +383,8 @@ impl Objective<'_> {
         let mut edge = [false; 2];
         for j in 0..m {
             let tol = 1e-9 * (hi[j] - lo[j]);
-            edge[j] = best.0[j] <= lo[j] + tol || best.0[j] >= hi[j] - tol;
+            edge[j] = (best.0[j] <= lo[j] + tol && !box_end[j][0])
+                || (best.0[j] >= hi[j] - tol && !box_end[j][1]);
         }
         (best, edge)
     }

@@ -310,6 +310,7 @@ impl Solved {
                 q: &q,
                 n,
                 m,
+                bounds: &problem.bounds,
             };
             let mut st = StageStats {
                 stage: k,
@@ -390,6 +391,7 @@ impl Solved {
             q: &self.q1,
             n,
             m,
+            bounds: &problem.bounds,
         };
         let out = obj.minimise(&x[..n], &cands[..nc], scan);
         let mut u = Control::zeros(m);
