@@ -158,7 +158,8 @@ pub enum Command {
 }
 
 const SWEEP_ABOUT: &str = "\
-Parameter sweep: the cartesian product of --plant x --sigma x --a x --c x --horizon, each
+Parameter sweep: the cartesian product of --plant x --sigma x --a x --c x --horizon
+(x --u-min x --u-max, bounds of a one-control plant's control), each
 cell one `mpclab bench` case (the selected controllers, --runs M per initial state, the same
 numbers bench gives for that case), written to DIR/cells/<cell-id>.json when complete. The
 cell id is a hash of the cell's whole configuration (the plant by content, not by path).
@@ -206,6 +207,13 @@ pub struct SweepArgs {
     /// Horizons N (1..=12) [default: the plant's, else 5].
     #[arg(long, value_name = "LIST")]
     pub horizon: Option<String>,
+    /// Lower bounds of the control of a one-control plant, an axis like
+    /// --sigma (`-inf`: none) [default: the plant's [bounds], else none].
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
+    pub u_min: Option<String>,
+    /// Upper bounds of the control, an axis (`inf`: none) [default: the plant's, else none].
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
+    pub u_max: Option<String>,
     /// Controllers of every cell: a comma-separated list or `all`.
     #[arg(long, default_value = "all")]
     pub controllers: String,
@@ -287,6 +295,16 @@ impl SweepArgs {
             a: list("a", &self.a)?,
             c: list("c", &self.c)?,
             horizons: self.horizon.as_deref().map(parse_horizons).transpose()?,
+            u_min: self
+                .u_min
+                .as_deref()
+                .map(|l| mpclab::sweep::parse_bound_list("u-min", l))
+                .transpose()?,
+            u_max: self
+                .u_max
+                .as_deref()
+                .map(|l| mpclab::sweep::parse_bound_list("u-max", l))
+                .transpose()?,
             controllers: parse_controllers(&self.controllers)?,
             all_controllers: self.controllers.trim() == "all",
             runs: self.runs,

@@ -70,6 +70,10 @@ pub struct ControlReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cost: Option<Cost>,
     pub horizon: usize,
+    /// The controls' bounds, `[[lo, hi], ...]` (an open side null), when
+    /// the problem has any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<crate::problem::Bounds>,
     pub controller: &'static str,
     /// The measured state (a number for the thesis' scalar problem, else a list).
     pub x: Point<MAX_STATES>,
@@ -159,6 +163,7 @@ pub fn control(
         c: thesis_cost.then(|| problem.cost.c()),
         cost: (!thesis_cost).then_some(problem.cost),
         horizon: problem.horizon,
+        bounds: problem.is_bounded().then_some(problem.bounds),
         controller: kind.name(),
         x: Point {
             value: State::from_slice(x),
@@ -210,6 +215,10 @@ impl ControlReport {
             }
         };
         s.push_str(&format!("  u       = {}\n", fmt(&self.u, 12)));
+        if let Some(b) = &self.bounds {
+            let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
+            s.push_str(&format!("  bounds  = {}\n", boxes.join(" x ")));
+        }
         if let Some(v) = self.value {
             let what = if kind == Some(ControllerKind::Init) {
                 "approximate value (4.6)"

@@ -47,6 +47,10 @@ pub struct ControllerReport {
     pub gap_to_opt_pct: Option<Vec<f64>>,
     /// Standard error of that gap (paired, on the common noise).
     pub gap_to_opt_stderr_pct: Option<Vec<f64>>,
+    /// With bounds on the controls: per x0, the share of closed-loop steps
+    /// whose applied control was on a bound.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bound_active_share: Option<Vec<f64>>,
 }
 
 /// The per-(plant, sigma) report.
@@ -79,6 +83,10 @@ pub struct Report {
     /// The initial states (numbers for the thesis' scalar problem, lists of
     /// n otherwise).
     pub x0: Points<{ crate::vector::MAX_STATES }>,
+    /// The controls' bounds, `[[lo, hi], ...]` per control (an open side
+    /// null), when the problem has any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<crate::problem::Bounds>,
     pub controllers: Vec<ControllerReport>,
     /// Worker threads used.
     pub threads: usize,
@@ -160,6 +168,10 @@ impl Report {
                     runs: c.runs,
                     gap_to_opt_pct: gap,
                     gap_to_opt_stderr_pct: gap_se,
+                    bound_active_share: config
+                        .problem
+                        .is_bounded()
+                        .then(|| c.counts.iter().map(|n| n.active_share()).collect()),
                 }
             })
             .collect();
@@ -185,6 +197,7 @@ impl Report {
                 values: config.x0.clone(),
                 flat: problem.plant.is_scalar_affine(),
             },
+            bounds: problem.is_bounded().then_some(problem.bounds),
             controllers,
             threads: config.threads,
             elapsed_s: result.elapsed,
@@ -284,7 +297,8 @@ impl Report {
             _ => ("sigma".to_string(), "x0".to_string(), "u0".to_string()),
         };
         let mut out = format!(
-            "plant,plant_f0,{sigma_h},controller,{x0_h},runs,mean_cost,stderr,{u0_h},gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks,out_of_range\n",
+            "plant,plant_f0,{sigma_h},controller,{x0_h},runs,mean_cost,stderr,{u0_h},gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks,out_of_range{}\n",
+            if self.bounds.is_some() { ",bound_active_share" } else { "" }
         );
         let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
         let join = |v: &[f64]| {
@@ -299,8 +313,12 @@ impl Report {
         }
         for c in &self.controllers {
             for (i, x0) in self.x0.iter().enumerate() {
+                let active = c
+                    .bound_active_share
+                    .as_ref()
+                    .map_or(String::new(), |v| format!(",{}", v[i]));
                 out.push_str(&format!(
-                    "{},\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                    "{},\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{}{active}\n",
                     self.plant,
                     self.plant_f0,
                     sigma,
@@ -393,6 +411,25 @@ impl Report {
                 f(c.thesis_relative_time, 2),
                 f(gap, 2),
                 c.fallbacks
+            ));
+        }
+        if let Some(b) = &self.bounds {
+            let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
+            let shares: Vec<String> = self
+                .controllers
+                .iter()
+                .filter_map(|c| {
+                    let v = c.bound_active_share.as_ref()?;
+                    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+                    Some(format!("{} {:.1} %", c.name, 100.0 * mean))
+                })
+                .collect();
+            s.push_str(&format!(
+                "
+bounds u in {}; steps with a control on a bound (mean over x0): {}
+",
+                boxes.join(" x "),
+                shares.join(", ")
             ));
         }
         let beyond: Vec<String> = self

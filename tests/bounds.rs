@@ -62,8 +62,14 @@ fn one_step_lq_with_a_bound_gives_the_clipped_control_for_every_controller() {
             let clipped = exact.clamp(-0.3, 0.2);
             let uf = f.decide(&[x]).u[0];
             let ub = b.decide(&[x]).u[0];
-            assert!((uf - exact).abs() <= tol, "{kind} x = {x}: free {uf} vs {exact}");
-            assert!((-0.3..=0.2).contains(&ub), "{kind} x = {x}: {ub} outside the bounds");
+            assert!(
+                (uf - exact).abs() <= tol,
+                "{kind} x = {x}: free {uf} vs {exact}"
+            );
+            assert!(
+                (-0.3..=0.2).contains(&ub),
+                "{kind} x = {x}: {ub} outside the bounds"
+            );
             assert!(
                 (ub - clipped).abs() <= tol,
                 "{kind} x = {x}: bounded {ub} vs clipped {clipped}"
@@ -141,7 +147,10 @@ impl Controller for Probe<'_> {
     fn decide(&mut self, x: &[f64]) -> mpclab::controller::Decision {
         let d = self.inner.decide(x);
         let name = self.inner.name();
-        for u in [self.inner.plan(), self.inner.solution()].into_iter().flatten() {
+        for u in [self.inner.plan(), self.inner.solution()]
+            .into_iter()
+            .flatten()
+        {
             assert!(self.bounds.contains(u), "{name} at {x:?}: {u:?}");
         }
         if self.bounds.is_active(&d.u) {
@@ -166,7 +175,10 @@ fn every_control_of_bounded_closed_loops_on_sine_is_inside_the_bounds() {
         // chooses among its grid's successors, and is on a bound only where
         // none of them is inside.
         if kind != ControllerKind::Dp202 {
-            assert!(share > 0.01, "{kind}: a bound active in {share} of the steps");
+            assert!(
+                share > 0.01,
+                "{kind}: a bound active in {share} of the steps"
+            );
         }
     }
 }
@@ -186,14 +198,20 @@ fn every_control_of_bounded_closed_loops_on_the_pendulum_is_inside_the_bounds() 
         ControllerKind::Opt,
     ] {
         let share = check_inside(&problem, kind, 1, 20);
-        assert!(share > 0.05, "{kind}: a bound active in {share} of the steps");
+        assert!(
+            share > 0.05,
+            "{kind}: a bound active in {share} of the steps"
+        );
     }
 }
 
 #[test]
 fn bounds_that_are_never_active_change_no_number() {
     let free = Problem::thesis(Plant::shifted_sine(), 3.0).unwrap();
-    let wide = free.clone().with_bounds(scalar_bounds(-40.0, 40.0)).unwrap();
+    let wide = free
+        .clone()
+        .with_bounds(scalar_bounds(-40.0, 40.0))
+        .unwrap();
     let options = ControllerOptions::default();
     for kind in ControllerKind::ALL {
         let mut a = kind.build_with(&free, &options);
@@ -275,4 +293,3 @@ fn a_problem_rejects_bounds_of_the_wrong_dimension() {
     assert!(e.contains("2 controls"), "{e}");
     let _ = Noise::scalar(0.1);
 }
-

@@ -555,3 +555,56 @@ fn switched_off_rows_keep_the_time_table_columns() {
         }
     }
 }
+
+/// The dashboard of `problem` after `steps` steps, every controller on.
+fn app_of(problem: Problem, steps: usize) -> App {
+    let opts = TuiOptions {
+        x0: problem.plant.x0_grid()[0],
+        problem,
+        seed: 1,
+        controllers: ControllerKind::ALL.to_vec(),
+        steps: 10,
+        controller_options: Default::default(),
+    };
+    let mut app = App::new(&opts);
+    let mut sim = Simulation::new(app.sim_config());
+    let mut out = Vec::new();
+    sim.build_enabled(&mut out);
+    for _ in 0..steps {
+        sim.step(&mut out);
+    }
+    for r in out {
+        app.on_report(deterministic(r));
+    }
+    app
+}
+
+#[test]
+fn live_view_with_bounds_scales_u_to_the_box_and_counts_steps_on_it() {
+    let bounds = mpclab::problem::Bounds::new(&[-0.5], &[0.5], &["u"]).unwrap();
+    let problem = Problem::thesis(Plant::sine(), 0.2)
+        .unwrap()
+        .with_bounds(bounds)
+        .unwrap();
+    let mut app = app_of(problem, 6);
+    let screen = render(&app, 80, 24);
+    assert!(screen.contains("u∈[-0.5, 0.5]"), "{screen}");
+    assert!(screen.contains("bound"), "{screen}");
+    // From x0 = -1 init's first control is on the upper bound.
+    assert!(app.rows[0].at_bound > 0 && app.rows[0].steps_seen == 6);
+    insta::assert_snapshot!(screen);
+    keys(&mut app, &[KeyCode::Char('b')]);
+    assert!(!app.problem.is_bounded());
+    assert_eq!(app.message.as_deref(), Some("bounds off"));
+    keys(&mut app, &[KeyCode::Char('b')]);
+    assert_eq!(app.problem.bounds, bounds);
+}
+
+#[test]
+fn the_bounds_key_says_why_when_there_are_none() {
+    let mut app = app_of(Problem::thesis(Plant::sine(), 0.2).unwrap(), 1);
+    keys(&mut app, &[KeyCode::Char('b')]);
+    assert!(!app.problem.is_bounded());
+    let msg = app.message.clone().unwrap_or_default();
+    assert!(msg.contains("no bounds"), "{msg}");
+}

@@ -23,7 +23,7 @@ use std::time::Instant;
 use crossbeam::channel;
 
 use super::noise;
-use super::stats::{TimeHistogram, Welford};
+use super::stats::{StepCounts, TimeHistogram, Welford};
 use super::FirstStep;
 use crate::controller::{Controller, ControllerKind, ControllerOptions, Fallbacks, StageView};
 use crate::error::{Error, Result};
@@ -207,6 +207,8 @@ pub struct ControllerResult {
     pub fallbacks: Fallbacks,
     /// Runs done per x0.
     pub runs: usize,
+    /// Steps with events per x0, over all runs.
+    pub counts: Vec<StepCounts>,
 }
 
 /// Paired differences `cost(a) - cost(b)` on the common noise, per x0.
@@ -258,6 +260,8 @@ impl McResult {
 struct ItemResult {
     item: usize,
     costs: Vec<f64>,
+    /// Per controller: its steps with events.
+    counts: Vec<StepCounts>,
     recorded: Option<Recorded>,
 }
 
@@ -322,7 +326,13 @@ pub fn run(
     })
     .map_err(|_| Error::Numerical("a worker thread panicked".into()))??;
 
-    let controllers = controller_results(config, collector.cost, &worker_out, &runs_of);
+    let controllers = controller_results(
+        config,
+        collector.cost,
+        collector.counts,
+        &worker_out,
+        &runs_of,
+    );
     for c in &controllers {
         let mean: Vec<f64> = c.cost.iter().map(|w| w.mean()).collect();
         let stderr: Vec<f64> = c.cost.iter().map(|w| w.stderr()).collect();
@@ -346,15 +356,16 @@ pub fn run(
 fn controller_results(
     config: &McConfig,
     cost: Vec<Vec<Welford>>,
+    counts: Vec<Vec<StepCounts>>,
     worker_out: &[WorkerStats],
     runs_of: &[usize],
 ) -> Vec<ControllerResult> {
     config
         .controllers
         .iter()
-        .zip(cost)
+        .zip(cost.into_iter().zip(counts))
         .enumerate()
-        .map(|(a, (&kind, cost))| {
+        .map(|(a, (&kind, (cost, counts)))| {
             let mut step_times = TimeHistogram::default();
             let mut fallbacks = Fallbacks::default();
             for w in worker_out {
@@ -368,6 +379,7 @@ fn controller_results(
                 step_times,
                 fallbacks,
                 runs: runs_of[a],
+                counts,
             }
         })
         .collect()
@@ -380,9 +392,11 @@ struct Collector<'c> {
     config: &'c McConfig,
     /// Cost statistics per controller and x0.
     cost: Vec<Vec<Welford>>,
+    /// Step events per controller and x0.
+    counts: Vec<Vec<StepCounts>>,
     /// Every unordered pair, a before b in the configured order.
     pairs: Vec<PairResult>,
-    pending: BTreeMap<usize, (Vec<f64>, Option<Recorded>)>,
+    pending: BTreeMap<usize, (Vec<f64>, Vec<StepCounts>, Option<Recorded>)>,
     /// Items reduced so far; the next one to reduce.
     done: usize,
 }
@@ -404,6 +418,7 @@ impl<'c> Collector<'c> {
         Collector {
             config,
             cost: vec![vec![Welford::default(); nx]; nc],
+            counts: vec![vec![StepCounts::default(); nx]; nc],
             pairs,
             pending: BTreeMap::new(),
             done: 0,
@@ -422,8 +437,8 @@ impl<'c> Collector<'c> {
         let nx = config.x0.len();
         let nc = config.controllers.len();
         let total = config.runs * nx;
-        self.pending.insert(r.item, (r.costs, r.recorded));
-        while let Some((costs, recorded)) = self.pending.remove(&self.done) {
+        self.pending.insert(r.item, (r.costs, r.counts, r.recorded));
+        while let Some((costs, counts, recorded)) = self.pending.remove(&self.done) {
             let i = self.done % nx;
             if let Some(rec) = recorded {
                 let m = (self.done / nx) as u64;
@@ -441,6 +456,7 @@ impl<'c> Collector<'c> {
             }
             let mut p = 0;
             for a in 0..nc {
+                self.counts[a][i].add(&counts[a]);
                 if costs[a].is_finite() {
                     self.cost[a][i].push(costs[a]);
                 }
@@ -502,6 +518,7 @@ fn worker(
             &mut noise_buf,
         );
         let mut costs = vec![f64::NAN; ctrls.len()];
+        let mut counts = vec![StepCounts::default(); ctrls.len()];
         let mut recorded = (m < config.record_runs).then(Recorded::default);
         let mut result = Ok(());
         for (a, c) in ctrls.iter_mut().enumerate() {
@@ -535,7 +552,13 @@ fn worker(
             };
             let h = &mut hists[a];
             let mut steps = recorded.as_mut().map(|r| &mut r.steps);
+            let count = &mut counts[a];
+            let bounded = problem.is_bounded();
             let on_step = |step: super::Step| {
+                count.steps += 1;
+                if bounded && problem.bounds.is_active(&step.u) {
+                    count.bound_active += 1;
+                }
                 // Only calls actually made enter the time histogram.
                 if step.k > 0 || shared.is_none() {
                     h.push(step.seconds);
@@ -564,6 +587,7 @@ fn worker(
         let msg = result.map(|()| ItemResult {
             item,
             costs,
+            counts,
             recorded,
         });
         if tx.send(msg).is_err() {

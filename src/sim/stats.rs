@@ -194,3 +194,61 @@ mod tests {
         assert!(median(&[]).is_nan());
     }
 }
+
+/// Counts of closed-loop steps with an event: a bound on a control active
+/// (the applied control on a finite bound). Integers, so sums over runs do
+/// not depend on their order or the thread count.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct StepCounts {
+    /// Closed-loop steps.
+    pub steps: u64,
+    /// Steps whose applied control was on a finite bound.
+    pub bound_active: u64,
+}
+
+impl StepCounts {
+    /// Adds another count to this one.
+    pub fn add(&mut self, o: &StepCounts) {
+        self.steps += o.steps;
+        self.bound_active += o.bound_active;
+    }
+
+    /// The share of steps with a bound active (0 without steps).
+    pub fn active_share(&self) -> f64 {
+        if self.steps == 0 {
+            0.0
+        } else {
+            self.bound_active as f64 / self.steps as f64
+        }
+    }
+}
+
+/// The Wilson score interval at 95 % of a frequency `k / n` (0 to 1 without
+/// trials): honest at 0 and 1, where the normal approximation is not.
+pub fn wilson95(k: u64, n: u64) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let z = 1.959963984540054_f64;
+    let (n, p) = (n as f64, k as f64 / n as f64);
+    let denom = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / denom;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+#[cfg(test)]
+mod count_tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_contains_the_frequency_and_is_honest_at_zero() {
+        let (lo, hi) = wilson95(5, 100);
+        assert!(lo < 0.05 && 0.05 < hi, "({lo}, {hi})");
+        // The textbook values for 5 of 100: 0.0215 and 0.1118.
+        assert!((lo - 0.0215).abs() < 1e-3 && (hi - 0.1118).abs() < 1e-3);
+        let (lo, hi) = wilson95(0, 100);
+        assert_eq!(lo, 0.0);
+        assert!(hi > 0.03 && hi < 0.04, "{hi}");
+    }
+}

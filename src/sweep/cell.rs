@@ -19,7 +19,7 @@ use crate::sink::NullSink;
 /// The columns of the tidy table, in order. Every column whose value is a
 /// measured time (machine-dependent) has `time` in its name; every other
 /// column is a function of the cell's configuration alone.
-pub const COLUMNS: [&str; 25] = [
+pub const COLUMNS: [&str; 28] = [
     "cell_id",
     "plant",
     "plant_f0",
@@ -27,6 +27,8 @@ pub const COLUMNS: [&str; 25] = [
     "a",
     "c",
     "horizon",
+    "u_min",
+    "u_max",
     "steps",
     "runs",
     "seed",
@@ -41,6 +43,7 @@ pub const COLUMNS: [&str; 25] = [
     "fallbacks",
     "halved_steps",
     "out_of_range",
+    "bound_active_share",
     "step_time_median_us",
     "step_time_p90_us",
     "relative_time",
@@ -78,6 +81,10 @@ pub fn rows(cell: &Cell, report: &Report, wall_time_s: f64) -> Vec<Vec<String>> 
     // A vector in one column: its entries separated by spaces.
     let vec = |v: &[f64]| v.iter().map(|&x| num(x)).collect::<Vec<_>>().join(" ");
     let mut out = Vec::new();
+    let (u_min, u_max) = match &report.bounds {
+        Some(b) => (vec(b.lo()), vec(b.hi())),
+        None => (String::new(), String::new()),
+    };
     for c in &report.controllers {
         for (i, x0) in report.x0.iter().enumerate() {
             out.push(vec![
@@ -88,6 +95,8 @@ pub fn rows(cell: &Cell, report: &Report, wall_time_s: f64) -> Vec<Vec<String>> 
                 opt(report.a),
                 opt(report.c),
                 report.horizon.to_string(),
+                u_min.clone(),
+                u_max.clone(),
                 report.steps.to_string(),
                 report.runs.to_string(),
                 report.seed.to_string(),
@@ -102,6 +111,7 @@ pub fn rows(cell: &Cell, report: &Report, wall_time_s: f64) -> Vec<Vec<String>> 
                 c.fallbacks.to_string(),
                 c.halved_steps.to_string(),
                 c.out_of_range.to_string(),
+                opt(c.bound_active_share.as_ref().map(|v| v[i])),
                 opt(c.step_time_s.map(|t| t.median * 1e6)),
                 opt(c.step_time_s.map(|t| t.p90 * 1e6)),
                 opt(c.relative_time),

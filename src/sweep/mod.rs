@@ -59,6 +59,10 @@ pub struct SweepSpec {
     pub c: Option<Vec<f64>>,
     /// Horizons; `None`: the plant's default, else 5.
     pub horizons: Option<Vec<usize>>,
+    /// Lower and upper bounds of a one-control plant's control (infinite:
+    /// none), each list an axis; `None`: the plant's own bounds.
+    pub u_min: Option<Vec<f64>>,
+    pub u_max: Option<Vec<f64>>,
     pub controllers: Vec<ControllerKind>,
     /// `--controllers all`: in each cell, the controllers that run on its plant.
     pub all_controllers: bool,
@@ -98,6 +102,9 @@ pub struct ManifestCell {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub c: Option<f64>,
     pub horizon: usize,
+    /// The controls' bounds, `[lo, hi]` per control, when the cell has any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<String>,
     pub canonical: String,
 }
 
@@ -114,12 +121,16 @@ impl ManifestCell {
             ),
             None => self.sigma.to_string(),
         };
+        let bounds = self
+            .bounds
+            .as_ref()
+            .map_or(String::new(), |b| format!(" u in {b}"));
         match (self.a, self.c) {
             (Some(a), Some(c)) => format!(
-                "{} sigma={sigma} a={a} c={c} N={}",
+                "{} sigma={sigma} a={a} c={c} N={}{bounds}",
                 self.plant, self.horizon
             ),
-            _ => format!("{} sigma={sigma} N={}", self.plant, self.horizon),
+            _ => format!("{} sigma={sigma} N={}{bounds}", self.plant, self.horizon),
         }
     }
 }
@@ -202,10 +213,42 @@ impl Sweep {
                 .clone()
                 .unwrap_or_else(|| vec![d.horizon.unwrap_or(5)]);
             let x0 = spec.x0.clone().unwrap_or_else(|| plant.x0_grid());
+            let own = plant.bounds();
+            if (spec.u_min.is_some() || spec.u_max.is_some()) && plant.controls() != 1 {
+                return Err(Error::invalid(
+                    if spec.u_min.is_some() {
+                        "u-min"
+                    } else {
+                        "u-max"
+                    },
+                    format!(
+                        "sweeps bound one control; plant '{}' has {} ({}): give its bounds in \
+                         its file's [bounds]",
+                        plant.name(),
+                        plant.controls(),
+                        plant.control_names().join(", ")
+                    ),
+                ));
+            }
+            let lo_list = spec.u_min.clone().unwrap_or_else(|| vec![own.lo()[0]]);
+            let hi_list = spec.u_max.clone().unwrap_or_else(|| vec![own.hi()[0]]);
+            let mut boxes = Vec::new();
+            for &lo in &lo_list {
+                for &hi in &hi_list {
+                    boxes.push(if plant.controls() == 1 {
+                        crate::problem::Bounds::new(&[lo], &[hi], &plant.control_names())?
+                    } else {
+                        own
+                    });
+                }
+            }
             for noise in &levels {
                 for &a in &a_list {
                     for &c in &c_list {
-                        for &n in &n_list {
+                        for (&n, bounds) in n_list
+                            .iter()
+                            .flat_map(|n| boxes.iter().map(move |b| (n, b)))
+                        {
                             if cells.len() >= MAX_CELLS {
                                 return Err(Error::invalid(
                                     "sweep",
@@ -216,7 +259,8 @@ impl Sweep {
                                 Problem::new(plant.clone(), noise.sigma(), n, Cost::scalar(a, c))?
                             } else {
                                 Problem::with_noise(plant.clone(), *noise, n, plant.default_cost())?
-                            };
+                            }
+                            .with_bounds(*bounds)?;
                             let controllers = if spec.all_controllers {
                                 spec.controllers
                                     .iter()
@@ -261,6 +305,27 @@ impl Sweep {
     }
 }
 
+/// `[lo, hi]` per control, space-separated.
+pub fn bounds_label(b: &crate::problem::Bounds) -> String {
+    (0..b.controls())
+        .map(|i| b.label(i))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// A list of bounds: numbers as [`parse_list`] takes them, or `inf`, `-inf`.
+pub fn parse_bound_list(what: &'static str, list: &str) -> Result<Vec<f64>> {
+    let mut out = Vec::new();
+    for item in list.split(',') {
+        match item.trim() {
+            "inf" | "+inf" => out.push(f64::INFINITY),
+            "-inf" => out.push(f64::NEG_INFINITY),
+            other => out.extend(parse_list(what, other)?),
+        }
+    }
+    Ok(out)
+}
+
 /// `3fd3333333333333 (0.3)`: exact bits, and the number for a reader.
 fn exact(x: f64) -> String {
     format!("{:016x} ({x})", x.to_bits())
@@ -288,6 +353,7 @@ impl Cell {
             a: thesis.then(|| p.cost.a()),
             c: thesis.then(|| p.cost.c()),
             horizon: p.horizon,
+            bounds: p.is_bounded().then(|| bounds_label(&p.bounds)),
             canonical: self.canonical.clone(),
         }
     }
@@ -330,6 +396,16 @@ pub fn canonical(config: &McConfig) -> String {
         let _ = writeln!(s, "cost {}", all.join(" "));
     }
     let _ = writeln!(s, "horizon {}", p.horizon);
+    if p.is_bounded() {
+        let b: Vec<String> = p
+            .bounds
+            .lo()
+            .iter()
+            .zip(p.bounds.hi())
+            .map(|(&l, &h)| format!("{} {}", exact(l), exact(h)))
+            .collect();
+        let _ = writeln!(s, "bounds {}", b.join(" "));
+    }
     let names: Vec<&str> = config.controllers.iter().map(|k| k.name()).collect();
     let _ = writeln!(s, "controllers {}", names.join(","));
     let _ = writeln!(s, "runs {}", config.runs);

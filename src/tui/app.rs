@@ -143,6 +143,9 @@ pub struct ControllerRow {
     /// Recent `decide` wall times, seconds.
     pub times: VecDeque<f64>,
     pub fallbacks: u64,
+    /// Steps since the last reset, and those whose control was on a bound.
+    pub steps_seen: u64,
+    pub at_bound: u64,
 }
 
 impl ControllerRow {
@@ -163,7 +166,14 @@ impl ControllerRow {
             mc: RunningMean::default(),
             times: VecDeque::with_capacity(TIMING_WINDOW),
             fallbacks: 0,
+            steps_seen: 0,
+            at_bound: 0,
         }
+    }
+
+    /// The share of steps with a control on a bound, once there are steps.
+    pub fn bound_share(&self) -> Option<f64> {
+        (self.steps_seen > 0).then(|| self.at_bound as f64 / self.steps_seen as f64)
     }
 
     pub fn status(&self) -> Status {
@@ -200,7 +210,18 @@ impl ControllerRow {
         Some(stats::median(&times))
     }
 
-    fn apply(&mut self, episode: u64, r: StepResult, steps: usize, cost: &Cost) {
+    fn apply(
+        &mut self,
+        episode: u64,
+        r: StepResult,
+        steps: usize,
+        cost: &Cost,
+        bounds: &crate::problem::Bounds,
+    ) {
+        self.steps_seen += 1;
+        if !bounds.is_none() && bounds.is_active(&r.u) {
+            self.at_bound += 1;
+        }
         if self.episode != episode || r.k == 0 || r.k > self.u.len() {
             self.episode = episode;
             self.x.clear();
@@ -285,6 +306,10 @@ pub struct App {
     /// What `p` cycles through: the built-in plants, then the one given on
     /// the command line if it is not one of them.
     pub plants: Vec<Plant>,
+    /// The controls' bounds `b` switches on (the command line's or the
+    /// plant's), and whether they are on.
+    pub bounds: crate::problem::Bounds,
+    pub bounds_on: bool,
 }
 
 /// The built-in plants, and `given` after them unless it is one.
@@ -313,6 +338,8 @@ impl App {
             })
             .collect();
         App {
+            bounds: opts.problem.bounds,
+            bounds_on: opts.problem.is_bounded(),
             plants: plant_menu(&opts.problem.plant),
             problem: opts.problem.clone(),
             x0: opts.x0,
@@ -525,10 +552,10 @@ impl App {
                     self.episode = episode;
                     self.k = k + 1;
                 }
-                let (steps, cost) = (self.steps, self.problem.cost);
+                let (steps, cost, bounds) = (self.steps, self.problem.cost, self.problem.bounds);
                 for r in results {
                     if let Some(row) = self.row_mut(r.kind) {
-                        row.apply(episode, r, steps, &cost);
+                        row.apply(episode, r, steps, &cost, &bounds);
                     }
                 }
             }

@@ -8,7 +8,7 @@ use super::app::{App, SIGMAS};
 use super::editor::{F0Editor, Verdict};
 use crate::controller::check_plant;
 use crate::plant::Origin;
-use crate::problem::{Cost, Noise, Plant, Problem, MAX_HORIZON, MAX_HORIZON_ND};
+use crate::problem::{Bounds, Cost, Noise, Plant, Problem, MAX_HORIZON, MAX_HORIZON_ND};
 use crate::vector::State;
 
 impl App {
@@ -58,6 +58,7 @@ impl App {
             KeyCode::Char('I') => self.cycle_shown(true, false),
             KeyCode::Char('u') => self.cycle_shown(false, true),
             KeyCode::Char('U') => self.cycle_shown(false, false),
+            KeyCode::Char('b') => self.toggle_bounds(),
             KeyCode::Char('n') => self.step_horizon(false),
             KeyCode::Char('N') => self.step_horizon(true),
             KeyCode::Char('-') | KeyCode::Char('_') => self.set_speed(self.speed.saturating_sub(1)),
@@ -169,14 +170,54 @@ impl App {
     /// Replaces the problem if it is valid, restarting (with the
     /// controllers it supports, [`App::replace_problem`]); else says why not.
     fn set_problem(&mut self, plant: Plant, noise: Noise, horizon: usize, cost: Cost) {
+        let bounds = self.bounds_for(&plant);
         let problem = if plant.is_scalar_affine() {
             Problem::new(plant, noise.sigma(), horizon, cost)
         } else {
             Problem::with_noise(plant, noise, horizon, cost)
-        };
+        }
+        .and_then(|p| p.with_bounds(bounds));
         match problem {
             Ok(p) => self.replace_problem(p),
             Err(e) => self.say(e.to_string()),
+        }
+    }
+
+    /// The bounds a problem of `plant` gets: none while they are off; else
+    /// the chosen ones where they fit its controls, or the plant's own.
+    fn bounds_for(&self, plant: &Plant) -> Bounds {
+        if !self.bounds_on {
+            return Bounds::none(plant.controls());
+        }
+        if self.bounds.controls() == plant.controls() && !self.bounds.is_none() {
+            self.bounds
+        } else {
+            plant.bounds()
+        }
+    }
+
+    /// `b`: the controls' bounds on or off.
+    fn toggle_bounds(&mut self) {
+        let plant = self.problem.plant.clone();
+        let chosen = self.bounds.controls() == plant.controls() && !self.bounds.is_none();
+        if !chosen && plant.bounds().is_none() {
+            self.say(format!(
+                "plant {plant} has no bounds: give --u-min/--u-max, or [bounds] in its file"
+            ));
+            return;
+        }
+        self.bounds_on = !self.bounds_on;
+        let bounds = self.bounds_for(&plant);
+        match self.problem.clone().with_bounds(bounds) {
+            Ok(p) => self.replace_problem(p),
+            Err(e) => return self.say(e.to_string()),
+        }
+        if self.bounds_on {
+            let b = self.problem.bounds;
+            let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
+            self.say(format!("bounds on: u in {}", boxes.join(" x ")));
+        } else {
+            self.say("bounds off".to_string());
         }
     }
 
@@ -207,6 +248,11 @@ impl App {
                 .max(1);
             (plant.defaults().horizon.unwrap_or(5), plant.default_cost())
         };
+        if !plant.bounds().is_none() {
+            // A plant's own actuator limits come on with it.
+            self.bounds = plant.bounds();
+            self.bounds_on = true;
+        }
         self.set_problem(plant.clone(), noise, horizon, cost);
         let mut msg = format!(
             "plant {plant}: sigma {}, x0 {}",

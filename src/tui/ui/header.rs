@@ -93,6 +93,14 @@ fn params(app: &App, with_seed: bool) -> Vec<Span<'static>> {
             Span::styled(fmt_param(p.cost.c()), THEME.value),
         ]);
     }
+    if p.is_bounded() {
+        let b = &p.bounds;
+        let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
+        spans.extend([
+            Span::styled(" u∈", THEME.header),
+            Span::styled(boxes.join("×"), THEME.value),
+        ]);
+    }
     spans.extend([
         Span::styled(" x0=", THEME.header),
         Span::styled(fmt_vector(&app.x0), THEME.value),

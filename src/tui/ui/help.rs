@@ -68,9 +68,12 @@ pub const KEYS: [(&str, &str); 19] = [
     ("a  A", "control weight a halve / double; resets"),
     ("c  C", "target state c down / up; resets"),
     ("n  N", "horizon N down / up (1..12); resets"),
+    ("b", "the controls' bounds on / off; resets"),
     ("-  +", "slower / faster (1 step/s .. max)"),
-    ("r", "reset: episode 1, statistics cleared"),
-    ("e", "new seed (fresh noise), reset"),
+    (
+        "r  e",
+        "reset: episode 1, statistics cleared / and a new seed",
+    ),
     ("←  →  [  ]", "value view: previous / next controller"),
     (
         "mouse",

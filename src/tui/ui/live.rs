@@ -336,8 +336,21 @@ impl Scales {
         let x = (0..app.problem.states())
             .map(|i| range(running.iter().flat_map(|r| r.x.iter().map(move |x| &x[i]))))
             .collect();
+        let b = &app.problem.bounds;
         let u = (0..app.problem.controls())
-            .map(|j| range(running.iter().flat_map(|r| r.u.iter().map(move |u| &u[j]))))
+            .map(|j| {
+                let data = range(running.iter().flat_map(|r| r.u.iter().map(move |u| &u[j])));
+                // With bounds the control's scale is the box (where finite):
+                // a full bar is the upper bound, an empty one the lower.
+                let (lo, hi) = (b.lo()[j], b.hi()[j]);
+                match data {
+                    Some((dl, dh)) if !b.is_none() => Some((
+                        if lo.is_finite() { lo } else { dl },
+                        if hi.is_finite() { hi } else { dh },
+                    )),
+                    other => other,
+                }
+            })
             .collect();
         let g = range(running.iter().flat_map(|r| r.g.iter())).map(|(_, hi)| (0.0, hi));
         Scales { x, u, g }
@@ -444,9 +457,14 @@ fn scales_note(app: &App, scales: &Scales, stacked: bool) -> String {
         let (lo, hi) = Scales::lo_hi(r);
         format!("{name} {lo} … {hi}")
     };
+    let boxed = if app.problem.is_bounded() {
+        " (the bounds)"
+    } else {
+        ""
+    };
     if !app.is_vector() {
         return format!(
-            " scales shared: {} · {} ",
+            " scales shared: {} · {}{boxed} ",
             range(xn[0], scales.x[0]),
             range(un[0], scales.u[0])
         );
@@ -609,7 +627,14 @@ fn stats_row(app: &App, i: usize, init: Option<f64>, best: Option<f64>) -> Row<'
         right(fmt_time(median)),
         right(ratio),
         thesis,
-        right(fmt_time(r.built)),
+        if app.problem.is_bounded() {
+            right(
+                r.bound_share()
+                    .map_or_else(|| "—".to_string(), |f| format!("{:.0}%", 100.0 * f)),
+            )
+        } else {
+            right(fmt_time(r.built))
+        },
     ])
 }
 
@@ -619,7 +644,18 @@ fn render_stats(app: &App, area: Rect, buf: &mut Buffer) {
     let header = Row::new(
         std::iter::once(Cell::from("controller")).chain(
             [
-                "n", "mean", "±se", "gap", "step", "×init", "thesis", "build",
+                "n",
+                "mean",
+                "±se",
+                "gap",
+                "step",
+                "×init",
+                "thesis",
+                if app.problem.is_bounded() {
+                    "bound"
+                } else {
+                    "build"
+                },
             ]
             .into_iter()
             .map(header_right),
@@ -646,6 +682,8 @@ fn render_stats(app: &App, area: Rect, buf: &mut Buffer) {
             " {not_here} controllers do not run on plant {} (their keys say why) ",
             app.problem.plant
         )
+    } else if app.problem.is_bounded() {
+        " bound: steps with a control on its bound · b: bounds off ".to_string()
     } else {
         " step: median decide() time · thesis: MATLAB 7.1, sine, its init literal ".to_string()
     };
@@ -727,19 +765,42 @@ fn render_series_chart(app: &App, area: Rect, buf: &mut Buffer, series: Series) 
             (i, pts)
         })
         .collect();
-    let yb = padded(range(data.iter().flat_map(|(_, p)| p.iter().map(|q| &q.1))));
+    // A control's finite bounds, drawn as lines across the chart.
+    let bound_lines: Vec<Vec<(f64, f64)>> = match series {
+        Series::Control(c) if app.problem.is_bounded() => {
+            let b = &app.problem.bounds;
+            [b.lo()[c], b.hi()[c]]
+                .into_iter()
+                .filter(|v| v.is_finite())
+                .map(|v| vec![(0.0, v), (app.steps as f64, v)])
+                .collect()
+        }
+        _ => Vec::new(),
+    };
+    let yb = padded(range(
+        data.iter()
+            .flat_map(|(_, p)| p.iter().map(|q| &q.1))
+            .chain(bound_lines.iter().flat_map(|l| l.iter().map(|q| &q.1))),
+    ));
     let (xlabels, xb) = stage_labels(app.steps);
-    let datasets = data
+    let mut datasets: Vec<Dataset> = bound_lines
         .iter()
-        .map(|(i, pts)| {
+        .map(|pts| {
             Dataset::default()
-                .name(app.rows[*i].kind.name())
-                .marker(Marker::Braille)
+                .marker(Marker::Dot)
                 .graph_type(GraphType::Line)
-                .style(Style::new().fg(THEME.controller(*i)))
+                .style(THEME.dim)
                 .data(pts)
         })
         .collect();
+    datasets.extend(data.iter().map(|(i, pts)| {
+        Dataset::default()
+            .name(app.rows[*i].kind.name())
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::new().fg(THEME.controller(*i)))
+            .data(pts)
+    }));
     let plant = &app.problem.plant;
     let (title, y) = match series {
         Series::State(s) => {
