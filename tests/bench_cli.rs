@@ -235,6 +235,16 @@ fn bad_bench_arguments_exit_2_without_output() {
         (base(&["--horizon", "0"]), "horizon"),
         (base(&["--horizon", "13"]), "horizon"),
         (base(&["--a", "0"]), "a"),
+        (
+            base(&["--u-min", "1", "--u-max", "0"]),
+            "lower bound 1 is above",
+        ),
+        (base(&["--u-min", "nan"]), "u-min"),
+        (base(&["--u-max", "1,2"]), "1 control"),
+        (
+            base(&["--plant", "reactor", "--u-min", "200"]),
+            "lower bound 200 is above upper bound 100",
+        ),
     ];
     for (args, needle) in &cases {
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -306,4 +316,82 @@ fn reproduce_rejects_an_unusable_output_directory() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "x");
+}
+
+/// A plant file with `body` after a valid scalar head.
+fn plant_with(dir: &Path, name: &str, body: &str) -> String {
+    let path = dir.join(name);
+    let text = format!("name = \"b\"\nf0 = \"sin(x)\"\nsigma = [0.2]\nx0 = [-1, 1]\n{body}");
+    std::fs::write(&path, text).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+#[test]
+fn bad_bounds_in_a_plant_file_exit_2_naming_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.json");
+    let o = out.to_str().unwrap().to_string();
+    let cases = [
+        (
+            "[bounds]\nu = [[1.0, -1.0]]\n",
+            "lower bound 1 is above upper bound -1",
+        ),
+        ("[bounds]\nv = [-1.0, 1.0]\n", "`v` is not a control"),
+        (
+            "[bounds]\nu = [[-1.0, 1.0], [0.0, 1.0]]\n",
+            "2 pairs for 1 control",
+        ),
+        ("[bounds]\nu = [-1.0]\n", "pair [lo, hi]"),
+        ("[bounds]\nu = [\"a\", 1.0]\n", "pair [lo, hi]"),
+        ("[bounds]\nu = [nan, 1.0]\n", "NaN"),
+        ("bounds = 3\n", "must be a table"),
+    ];
+    for (i, (body, needle)) in cases.iter().enumerate() {
+        let file = plant_with(dir.path(), &format!("p{i}.toml"), body);
+        assert_usage_error(
+            &[
+                "bench", "--plant", &file, "--runs", "4", "--quiet", "--out", &o,
+            ],
+            needle,
+        );
+        assert!(!out.exists(), "{body}: left output behind");
+    }
+    let good = plant_with(dir.path(), "good.toml", "[bounds]\nu = [-inf, 0.5]\n");
+    let r = mpclab(&["control", "--plant", &good, "--x=-1", "--json"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: Value = serde_json::from_slice(&r.stdout).unwrap();
+    assert_eq!(v["bounds"], serde_json::json!([[null, 0.5]]));
+    assert!(v["u"].as_f64().unwrap() <= 0.5);
+}
+
+#[test]
+fn a_bounded_bench_reports_the_share_of_steps_on_a_bound() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = bench_json(
+        dir.path(),
+        "b.json",
+        &[
+            "--u-min=-0.5",
+            "--u-max",
+            "0.5",
+            "--controllers",
+            "init,dp11,opt",
+        ],
+    );
+    assert_eq!(v["bounds"], serde_json::json!([[-0.5, 0.5]]));
+    for c in v["controllers"].as_array().unwrap() {
+        let share = c["bound_active_share"].as_array().unwrap();
+        assert_eq!(share.len(), 3);
+        assert!(share
+            .iter()
+            .all(|s| (0.0..=1.0).contains(&s.as_f64().unwrap())));
+        // From x0 = -1 at sigma 0.3 the bound is active in the transient
+        // (dp11 picks among its seven candidates, here one inside).
+        if c["name"] != "dp11" {
+            assert!(share[0].as_f64().unwrap() > 0.0, "{c}");
+        }
+    }
+    let free = bench_json(dir.path(), "f.json", &["--controllers", "init"]);
+    assert!(free.get("bounds").is_none());
+    assert!(free["controllers"][0].get("bound_active_share").is_none());
 }

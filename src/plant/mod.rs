@@ -130,7 +130,7 @@ pub struct Plant(Arc<Spec>);
 type Builtin = (&'static str, &'static str, Option<fn() -> Drift>);
 
 /// The plants compiled into mpclab.
-const BUILTINS: [Builtin; 9] = [
+const BUILTINS: [Builtin; 10] = [
     (
         "sine",
         include_str!("../../assets/plants/sine.toml"),
@@ -172,12 +172,22 @@ const BUILTINS: [Builtin; 9] = [
         include_str!("../../assets/plants/sine-chain.toml"),
         None,
     ),
+    (
+        "sine-bounded",
+        include_str!("../../assets/plants/sine-bounded.toml"),
+        Some(|| Drift::Sine),
+    ),
 ];
 
 /// The noise stream ids of the thesis' plants before plants became data; kept,
 /// so that their common random numbers (and every recorded result) are the
 /// same as they always were. Every other plant hashes its name and expression.
-const LEGACY_NOISE_IDS: [(&str, u64); 2] = [("sine", 1), ("shifted-sine", 2)];
+const LEGACY_NOISE_IDS: [(&str, u64); 3] = [
+    ("sine", 1),
+    ("shifted-sine", 2),
+    // The thesis' sine with an actuator limit: sine's noise, for comparison.
+    ("sine-bounded", 1),
+];
 
 /// Samples of [`Plant::f0_range`].
 pub const RANGE_SAMPLES: usize = 4097;

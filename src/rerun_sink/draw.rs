@@ -32,7 +32,7 @@ pub(super) fn problem_markdown(p: &Problem) -> String {
     if !p.is_thesis_form() {
         return problem_markdown_nd(p);
     }
-    format!(
+    let mut out = format!(
         "# Problem\n\n| | |\n|---|---|\n| plant | {} |\n| f0(x) | `{}` |\n| sigma | {} |\n| horizon N | {} |\n| a | {} |\n| c | {} |\n",
         p.plant.name(),
         p.plant.f0_source(),
@@ -40,7 +40,20 @@ pub(super) fn problem_markdown(p: &Problem) -> String {
         p.horizon,
         p.cost.a(),
         p.cost.c()
-    )
+    );
+    if p.is_bounded() {
+        out.push_str(&format!("| bounds | u in {} |\n", bounds_text(p)));
+    }
+    out
+}
+
+/// `[10, 100] x [-inf, 0]`.
+fn bounds_text(p: &Problem) -> String {
+    let b = &p.bounds;
+    (0..b.controls())
+        .map(|i| b.label(i))
+        .collect::<Vec<_>>()
+        .join(" x ")
 }
 
 fn problem_markdown_nd(p: &Problem) -> String {
@@ -69,6 +82,9 @@ fn problem_markdown_nd(p: &Problem) -> String {
     rows.push(("P", matrix(cost.p(), n)));
     rows.push(("x_ref", vector(cost.x_ref())));
     rows.push(("u_ref", vector(cost.u_ref())));
+    if p.is_bounded() {
+        rows.push(("bounds", format!("u in {}", bounds_text(p))));
+    }
     let mut out = String::from("# Problem\n\n| | |\n|---|---|\n");
     for (k, v) in rows {
         // A `|` would end the table's cell.

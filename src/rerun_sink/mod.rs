@@ -22,6 +22,7 @@
 //! | `/control/<name>/x0_<i>` | `Scalars` u_k |
 //! | `/state/<name>/x0_<i>/<state>` | on a plant of several states or controls: `Scalars` of each state, named as the plant names it (and no series on `/state/<name>/x0_<i>` itself) |
 //! | `/control/<name>/x0_<i>/<control>` | the same for each control |
+//! | `/control/bounds/<control>/lo`, `.../hi` | with bounds on the controls: `Scalars`, each finite bound at every step (a grey line in the control view) |
 //! | `/phase_plane/<name>/x0_<i>` | with two states or more: `LineStrips2D`, the episode's (x1_k, x2_k) so far, re-logged every step |
 //! | `/phase_plane/x_ref` | `Points2D`: the cost's target (x1, x2), static |
 //! | `/stage_cost/<name>/x0_<i>` | `Scalars` g(x_k, u_k) |
@@ -184,6 +185,19 @@ pub struct RerunSink {
     names: (Vec<String>, Vec<String>),
     /// The phase-plane strip of each controller and x0.
     phase: HashMap<(ControllerKind, usize), PhaseStrip>,
+    /// The finite bounds of the latest problem's controls: `(entity, value)`.
+    bound_lines: Vec<(String, f64)>,
+}
+
+/// `u lo bound`, ... for the entities `/control/bounds/u/lo`, ...
+fn bound_names(lines: &[(String, f64)]) -> Vec<String> {
+    lines
+        .iter()
+        .map(|(path, _)| {
+            let parts: Vec<&str> = path.rsplitn(3, '/').collect();
+            format!("{} {} bound", parts.get(1).unwrap_or(&""), parts[0])
+        })
+        .collect()
 }
 
 /// A phase-plane strip: the episode it belongs to and its (x1, x2) so far.
@@ -223,6 +237,7 @@ impl RerunSink {
             stage_count: HashMap::new(),
             blueprint: None,
             names: (Vec::new(), Vec::new()),
+            bound_lines: Vec::new(),
             phase: HashMap::new(),
         }
     }
@@ -514,12 +529,35 @@ impl Sink for RerunSink {
         let plant = &problem.plant;
         let owned = |v: Vec<&str>| v.into_iter().map(str::to_string).collect::<Vec<_>>();
         self.names = (owned(plant.state_names()), owned(plant.control_names()));
+        // Bounds as grey lines in the control view: a series per finite side.
+        let b = &problem.bounds;
+        self.bound_lines = self
+            .names
+            .1
+            .iter()
+            .enumerate()
+            .flat_map(|(i, name)| {
+                [("lo", b.lo()[i]), ("hi", b.hi()[i])]
+                    .into_iter()
+                    .filter(|(_, v)| v.is_finite())
+                    .map(move |(side, v)| (format!("/control/bounds/{name}/{side}"), v))
+            })
+            .collect();
         let phase =
             (problem.states() >= 2).then(|| [self.names.0[0].clone(), self.names.0[1].clone()]);
         self.ensure_blueprint(phase.clone());
         let Some(rec) = self.live() else { return };
         let text = TextDocument::from_markdown(problem_markdown(problem));
         let _ = rec.log_static("/problem", &text);
+        let lines = self.bound_lines.clone();
+        let Some(rec) = self.rec.as_ref() else { return };
+        for ((path, _), name) in lines.iter().zip(bound_names(&lines)) {
+            let style = SeriesLines::new()
+                .with_colors([Color::from_rgb(150, 150, 150)])
+                .with_names([name])
+                .with_widths([1.0]);
+            let _ = rec.log_static(path.clone(), &style);
+        }
         if phase.is_some() {
             let x_ref = problem.cost.x_ref();
             let _ = rec.log_static(
@@ -578,6 +616,11 @@ impl Sink for RerunSink {
             self.style_series(&path, &label, kind);
             if let Some(rec) = self.live() {
                 let _ = rec.log(path, &Scalars::single(value));
+            }
+        }
+        if let Some(rec) = self.rec.as_ref() {
+            for (path, v) in &self.bound_lines {
+                let _ = rec.log(path.as_str(), &Scalars::single(*v));
             }
         }
         if ev.x.len() >= 2 {
