@@ -371,14 +371,14 @@ fn a_bounded_bench_reports_the_share_of_steps_on_a_bound() {
         dir.path(),
         "b.json",
         &[
-            "--u-min=-0.5",
+            "--u-min=-0.3",
             "--u-max",
-            "0.5",
+            "0.3",
             "--controllers",
             "init,dp11,opt",
         ],
     );
-    assert_eq!(v["bounds"], serde_json::json!([[-0.5, 0.5]]));
+    assert_eq!(v["bounds"], serde_json::json!([[-0.3, 0.3]]));
     for c in v["controllers"].as_array().unwrap() {
         let share = c["bound_active_share"].as_array().unwrap();
         assert_eq!(share.len(), 3);
