@@ -453,6 +453,41 @@ pub struct ProblemArgs {
     /// Upper bound on the control, as --u-min; `inf` for none.
     #[arg(long, value_name = "HI", allow_hyphen_values = true)]
     pub u_max: Option<String>,
+    /// The risk of every state constraint of the plant, P[h(x) <= 0] >= 1 - epsilon,
+    /// 0 < epsilon < 1 [default: the plant's, else 0.05].
+    #[arg(long, allow_hyphen_values = true)]
+    pub epsilon: Option<f64>,
+    /// The weight of every state constraint's soft form, penalty * max(0, h(x))
+    /// added to the stage cost, >= 0 [default: the plant's].
+    #[arg(long, allow_hyphen_values = true)]
+    pub penalty: Option<f64>,
+}
+
+/// `problem` with `--epsilon`/`--penalty` applied to its constraints.
+fn with_constraint_flags(
+    mut problem: Problem,
+    epsilon: Option<f64>,
+    penalty: Option<f64>,
+) -> Result<Problem, Error> {
+    if epsilon.is_none() && penalty.is_none() {
+        return Ok(problem);
+    }
+    if problem.constraints.is_empty() {
+        let flag = if epsilon.is_some() {
+            "epsilon"
+        } else {
+            "penalty"
+        };
+        return Err(Error::invalid(
+            flag,
+            format!(
+                "plant '{}' has no state constraints ([constraints] in its file) for --{flag} to apply to",
+                problem.plant.name()
+            ),
+        ));
+    }
+    problem.constraints = problem.constraints.with(epsilon, penalty)?;
+    Ok(problem)
 }
 
 /// Bounds from `--u-min`/`--u-max` over `plant`'s own: one number per
@@ -576,7 +611,8 @@ impl ProblemArgs {
             }
             let cost = plant.default_cost();
             let bounds = bounds_of(&plant, self.u_min.as_deref(), self.u_max.as_deref())?;
-            return Problem::with_noise(plant, noise, horizon, cost)?.with_bounds(bounds);
+            let problem = Problem::with_noise(plant, noise, horizon, cost)?.with_bounds(bounds)?;
+            return with_constraint_flags(problem, self.epsilon, self.penalty);
         }
         let defaults = plant.default_cost();
         let horizon = self.horizon.or(d.horizon).unwrap_or(5);
@@ -597,6 +633,7 @@ impl ProblemArgs {
             ),
         )?
         .with_bounds(bounds)
+        .and_then(|p| with_constraint_flags(p, self.epsilon, self.penalty))
     }
 }
 

@@ -13,7 +13,7 @@ use crate::controller::{ControllerKind, ControllerOptions};
 use crate::error::{Error, Result};
 use crate::problem::{Cost, Noise};
 use crate::sim::montecarlo::{McConfig, McResult};
-use crate::sim::stats::StepTime;
+use crate::sim::stats::{wilson95, StepCounts, StepTime};
 use crate::vector::Points;
 
 /// One controller's line of the report.
@@ -51,6 +51,59 @@ pub struct ControllerReport {
     /// whose applied control was on a bound.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bound_active_share: Option<Vec<f64>>,
+    /// With state constraints: per constraint, how often the closed loops
+    /// violated it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub violations: Option<Vec<Violations>>,
+}
+
+/// How often one state constraint was violated: per x0, the share of
+/// closed-loop steps whose successor state has `h(x) > 0`, with the Wilson
+/// 95 % interval of that frequency, beside the constraint's target `epsilon`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Violations {
+    pub constraint: String,
+    pub epsilon: f64,
+    pub frequency: Vec<f64>,
+    pub ci95: Vec<[f64; 2]>,
+    /// Steps counted per x0 (runs x steps), and of those the violations.
+    pub steps: Vec<u64>,
+    pub violated: Vec<u64>,
+}
+
+impl Violations {
+    /// Constraint `j`'s violations from the counts per x0.
+    pub fn of(c: &crate::problem::Constraint, j: usize, counts: &[StepCounts]) -> Violations {
+        Violations {
+            constraint: c.name().to_string(),
+            epsilon: c.epsilon,
+            frequency: counts.iter().map(|n| n.violation_frequency(j)).collect(),
+            ci95: counts
+                .iter()
+                .map(|n| {
+                    let (lo, hi) = wilson95(n.violations[j], n.steps);
+                    [lo, hi]
+                })
+                .collect(),
+            steps: counts.iter().map(|n| n.steps).collect(),
+            violated: counts.iter().map(|n| n.violations[j]).collect(),
+        }
+    }
+
+    /// Over all x0: the pooled frequency with its interval.
+    pub fn pooled(&self) -> (f64, [f64; 2]) {
+        let steps: u64 = self.steps.iter().sum();
+        let k: u64 = self.violated.iter().sum();
+        let (lo, hi) = wilson95(k, steps);
+        (
+            if steps == 0 {
+                0.0
+            } else {
+                k as f64 / steps as f64
+            },
+            [lo, hi],
+        )
+    }
 }
 
 /// The per-(plant, sigma) report.
@@ -87,6 +140,9 @@ pub struct Report {
     /// null), when the problem has any.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bounds: Option<crate::problem::Bounds>,
+    /// The state constraints, when the problem has any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constraints: Option<crate::problem::Constraints>,
     pub controllers: Vec<ControllerReport>,
     /// Worker threads used.
     pub threads: usize,
@@ -172,6 +228,15 @@ impl Report {
                         .problem
                         .is_bounded()
                         .then(|| c.counts.iter().map(|n| n.active_share()).collect()),
+                    violations: (!config.problem.constraints.is_empty()).then(|| {
+                        config
+                            .problem
+                            .constraints
+                            .iter()
+                            .enumerate()
+                            .map(|(j, k)| Violations::of(k, j, &c.counts))
+                            .collect()
+                    }),
                 }
             })
             .collect();
@@ -198,6 +263,7 @@ impl Report {
                 flat: problem.plant.is_scalar_affine(),
             },
             bounds: problem.is_bounded().then_some(problem.bounds),
+            constraints: (!problem.constraints.is_empty()).then(|| problem.constraints.clone()),
             controllers,
             threads: config.threads,
             elapsed_s: result.elapsed,
@@ -296,9 +362,19 @@ impl Report {
             }
             _ => ("sigma".to_string(), "x0".to_string(), "u0".to_string()),
         };
+        let mut extra = String::new();
+        if self.bounds.is_some() {
+            extra.push_str(",bound_active_share");
+        }
+        if let Some(cs) = &self.constraints {
+            for name in cs.names() {
+                extra.push_str(&format!(
+                    ",viol_{name},viol_{name}_ci95_lo,viol_{name}_ci95_hi"
+                ));
+            }
+        }
         let mut out = format!(
-            "plant,plant_f0,{sigma_h},controller,{x0_h},runs,mean_cost,stderr,{u0_h},gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks,out_of_range{}\n",
-            if self.bounds.is_some() { ",bound_active_share" } else { "" }
+            "plant,plant_f0,{sigma_h},controller,{x0_h},runs,mean_cost,stderr,{u0_h},gap_to_opt_pct,gap_to_opt_stderr_pct,step_time_median_s,step_time_p90_s,relative_time,fallbacks,out_of_range{extra}\n",
         );
         let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
         let join = |v: &[f64]| {
@@ -313,10 +389,16 @@ impl Report {
         }
         for c in &self.controllers {
             for (i, x0) in self.x0.iter().enumerate() {
-                let active = c
+                let mut active = c
                     .bound_active_share
                     .as_ref()
                     .map_or(String::new(), |v| format!(",{}", v[i]));
+                for v in c.violations.iter().flatten() {
+                    active.push_str(&format!(
+                        ",{},{},{}",
+                        v.frequency[i], v.ci95[i][0], v.ci95[i][1]
+                    ));
+                }
                 out.push_str(&format!(
                     "{},\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{}{active}\n",
                     self.plant,
@@ -431,6 +513,32 @@ bounds u in {}; steps with a control on a bound (mean over x0): {}
                 boxes.join(" x "),
                 shares.join(", ")
             ));
+        }
+        if let Some(cs) = &self.constraints {
+            for (j, k) in cs.iter().enumerate() {
+                let cells: Vec<String> = self
+                    .controllers
+                    .iter()
+                    .filter_map(|c| {
+                        let v = &c.violations.as_ref()?[j];
+                        let (f, [lo, hi]) = v.pooled();
+                        Some(format!(
+                            "{} {:.2} % [{:.2}, {:.2}]",
+                            c.name,
+                            100.0 * f,
+                            100.0 * lo,
+                            100.0 * hi
+                        ))
+                    })
+                    .collect();
+                s.push_str(&format!(
+                    "\nconstraint {} ({} <= 0, target P[violation] <= {:.0} %): violated in {} of the steps (95 % interval)\n",
+                    k.name(),
+                    k.source(),
+                    100.0 * k.epsilon,
+                    cells.join(", ")
+                ));
+            }
         }
         let beyond: Vec<String> = self
             .controllers

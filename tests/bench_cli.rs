@@ -395,3 +395,115 @@ fn a_bounded_bench_reports_the_share_of_steps_on_a_bound() {
     assert!(free.get("bounds").is_none());
     assert!(free["controllers"][0].get("bound_active_share").is_none());
 }
+
+#[test]
+fn bad_constraints_exit_2_naming_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.json");
+    let o = out.to_str().unwrap().to_string();
+    let cases = [
+        ("[constraints]\nc = \"y - 1\"\n", "unknown"),
+        ("[constraints]\nc = \"u - 1\"\n", "expression in the states"),
+        (
+            "[constraints]\nc = { h = \"x - 1\", epsilon = 0 }\n",
+            "0 < epsilon < 1",
+        ),
+        (
+            "[constraints]\nc = { h = \"x - 1\", epsilon = 1.5 }\n",
+            "0 < epsilon < 1",
+        ),
+        (
+            "[constraints]\nc = { h = \"x - 1\", penalty = -1 }\n",
+            "penalty weight",
+        ),
+        (
+            "[constraints]\nc = { h = \"x - 1\", weight = 3 }\n",
+            "unknown key `weight`",
+        ),
+        ("[constraints]\nc = { epsilon = 0.1 }\n", "needs `h"),
+        ("[constraints]\nc = 3\n", "expression in quotes"),
+        ("[constraints]\nepsilon = 2\nc = \"x\"\n", "0 < epsilon < 1"),
+        ("constraints = \"x\"\n", "must be a table"),
+    ];
+    for (i, (body, needle)) in cases.iter().enumerate() {
+        let file = plant_with(dir.path(), &format!("c{i}.toml"), body);
+        assert_usage_error(
+            &[
+                "bench", "--plant", &file, "--runs", "4", "--quiet", "--out", &o,
+            ],
+            needle,
+        );
+        assert!(!out.exists(), "{body}: left output behind");
+    }
+    let good = plant_with(dir.path(), "good.toml", "[constraints]\nc = \"x - 1\"\n");
+    for (flag, value, needle) in [
+        ("--epsilon", "0", "0 < epsilon < 1"),
+        ("--epsilon", "1", "0 < epsilon < 1"),
+        ("--penalty", "-2", "penalty weight"),
+        ("--penalty", "nan", "penalty weight"),
+    ] {
+        assert_usage_error(
+            &[
+                "bench", "--plant", &good, flag, value, "--runs", "4", "--quiet", "--out", &o,
+            ],
+            needle,
+        );
+    }
+    assert_usage_error(
+        &[
+            "bench",
+            "--epsilon",
+            "0.1",
+            "--runs",
+            "4",
+            "--quiet",
+            "--out",
+            &o,
+        ],
+        "no state constraints",
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn violation_frequency_of_a_known_constraint_lies_in_its_interval() {
+    // x+ = 0 x + u + w: the optimal control is 0, so x_{k+1} = w ~ N(0, 0.2^2)
+    // and P[x > 0.2] = 1 - Phi(1) = 0.158655.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("white.toml");
+    std::fs::write(
+        &path,
+        "name = \"white\"\nf0 = \"0*x\"\nsigma = [0.2]\nx0 = [0]\n\
+         [constraints]\nabove = \"x - 0.2\"\n",
+    )
+    .unwrap();
+    let out = dir.path().join("r.json");
+    let o = mpclab(&[
+        "bench",
+        "--plant",
+        path.to_str().unwrap(),
+        "--runs",
+        "600",
+        "--controllers",
+        "init,opt",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["constraints"][0]["name"], "above");
+    assert_eq!(v["constraints"][0]["epsilon"], 0.05);
+    for c in v["controllers"].as_array().unwrap() {
+        let viol = &c["violations"][0];
+        assert_eq!(viol["constraint"], "above");
+        assert_eq!(viol["steps"][0], 6000);
+        let f = viol["frequency"][0].as_f64().unwrap();
+        let (lo, hi) = (
+            viol["ci95"][0][0].as_f64().unwrap(),
+            viol["ci95"][0][1].as_f64().unwrap(),
+        );
+        assert!(lo < f && f < hi, "{viol}");
+        assert!(lo < 0.158655 && 0.158655 < hi, "{}: {viol}", c["name"]);
+    }
+}

@@ -15,6 +15,7 @@ struct ProblemKey {
     cost: Vec<u64>,
     horizon: usize,
     bounds: Vec<u64>,
+    constraints: Vec<u64>,
 }
 
 impl From<&Problem> for ProblemKey {
@@ -46,6 +47,7 @@ impl From<&Problem> for ProblemKey {
                 .chain(p.bounds.hi())
                 .map(|v| v.to_bits())
                 .collect(),
+            constraints: p.constraints.key_bits(),
         }
     }
 }

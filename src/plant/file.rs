@@ -34,7 +34,10 @@ use super::expr::{suggest, Expr};
 use super::model::{Dynamics, Model};
 use super::PlantDefaults;
 use crate::error::{Error, Result};
-use crate::problem::{Bounds, Cost, CostSpec, Noise, MAX_HORIZON, MAX_HORIZON_ND};
+use crate::problem::{
+    Bounds, Constraint, Constraints, Cost, CostSpec, Noise, DEFAULT_EPSILON, MAX_HORIZON,
+    MAX_HORIZON_ND,
+};
 use crate::vector::{State, MAX_CONTROLS, MAX_STATES};
 
 /// The most initial states a plant may list (each is a Monte-Carlo case).
@@ -43,7 +46,7 @@ const MAX_X0: usize = 1000;
 const MAX_SUBSTEPS: usize = 10_000;
 
 /// Keys of the scalar form.
-const SCALAR_KEYS: [&str; 11] = [
+const SCALAR_KEYS: [&str; 12] = [
     "name",
     "description",
     "f0",
@@ -55,10 +58,11 @@ const SCALAR_KEYS: [&str; 11] = [
     "steps",
     "static",
     "bounds",
+    "constraints",
 ];
 
 /// Keys of the n-dimensional form.
-const VECTOR_KEYS: [&str; 20] = [
+const VECTOR_KEYS: [&str; 21] = [
     "name",
     "description",
     "states",
@@ -79,6 +83,7 @@ const VECTOR_KEYS: [&str; 20] = [
     "horizon",
     "steps",
     "bounds",
+    "constraints",
 ];
 
 /// The dynamics a plant file defines.
@@ -106,6 +111,8 @@ pub(super) struct PlantDef {
     pub static_ranges: Vec<(f64, f64, f64)>,
     /// The controls' bounds of `[bounds]`, if any.
     pub bounds: Option<Bounds>,
+    /// The state constraints of `[constraints]`.
+    pub constraints: Constraints,
 }
 
 /// Parses the text of a plant file; `what` names it in errors ("plant file
@@ -210,6 +217,7 @@ pub(super) fn parse(text: &str, what: &str) -> Result<PlantDef> {
     let static_ranges = static_ranges(&table).map_err(err)?;
     let controls = vec!["u".to_string()];
     let bounds = bounds(&table, &controls).map_err(err)?;
+    let constraints = constraints(&table, &["x".to_string()], &[]).map_err(err)?;
     Ok(PlantDef {
         name,
         description,
@@ -223,6 +231,7 @@ pub(super) fn parse(text: &str, what: &str) -> Result<PlantDef> {
         defaults,
         static_ranges,
         bounds,
+        constraints,
     })
 }
 
@@ -356,6 +365,7 @@ fn parse_vector(
         other => other.to_string(),
     })?;
     let bounds = bounds(t, &controls)?;
+    let constraints = constraints(t, &states, &parameters)?;
     Ok(PlantDef {
         name,
         description,
@@ -374,6 +384,7 @@ fn parse_vector(
         cost,
         static_ranges: Vec::new(),
         bounds,
+        constraints,
     })
 }
 
@@ -952,4 +963,116 @@ fn bounds(t: &Table, controls: &[String]) -> std::result::Result<Option<Bounds>,
             Error::Invalid { why, .. } => format!("[bounds]: {why}"),
             other => other.to_string(),
         })
+}
+
+/// `[constraints]`: `name = "h(x)"` (the chance constraint `P[h <= 0] >=
+/// 1 - epsilon`, epsilon 0.05), or `name = { h = "..", epsilon = .., penalty
+/// = .. }`; `epsilon = ..` and `penalty = ..` as numbers set every
+/// constraint's that does not give its own. `h` is an expression in the
+/// states (and parameters).
+fn constraints(
+    t: &Table,
+    states: &[String],
+    parameters: &[(String, f64)],
+) -> std::result::Result<Constraints, String> {
+    let Some(v) = t.get("constraints") else {
+        return Ok(Constraints::default());
+    };
+    let Value::Table(table) = v else {
+        return Err(format!(
+            "key `constraints` must be a table ([constraints] with name = \"h(x)\" lines, \
+             meaning h(x) <= 0), not {}",
+            type_name(v)
+        ));
+    };
+    let number = |key: &str| -> std::result::Result<Option<f64>, String> {
+        match table.get(key) {
+            Some(v) if !v.is_str() && !v.is_table() => as_number(v).map(Some).ok_or_else(|| {
+                format!("[constraints] {key} must be a number, not {}", type_name(v))
+            }),
+            _ => Ok(None),
+        }
+    };
+    let epsilon_all = number("epsilon")?;
+    let penalty_all = number("penalty")?;
+    let mut names: Vec<&str> = states.iter().map(String::as_str).collect();
+    names.extend(parameters.iter().map(|(p, _)| p.as_str()));
+    let values: Vec<f64> = parameters.iter().map(|(_, v)| *v).collect();
+    let invalid = |e: Error| match e {
+        Error::Invalid { why, .. } => format!("[constraints] {why}"),
+        other => other.to_string(),
+    };
+    let mut list = Vec::new();
+    for (key, v) in table {
+        let (text, epsilon, penalty) = match v {
+            Value::String(text) => (text.clone(), epsilon_all, penalty_all),
+            Value::Table(c) => {
+                if let Some(k) = c
+                    .keys()
+                    .find(|k| !["h", "epsilon", "penalty"].contains(&k.as_str()))
+                {
+                    return Err(format!(
+                        "[constraints] {key}: unknown key `{k}`; a constraint has `h` (the expression, \
+                         h <= 0), `epsilon` and `penalty`"
+                    ));
+                }
+                let text =
+                    match c.get("h") {
+                        Some(Value::String(s)) => s.clone(),
+                        _ => return Err(format!(
+                            "[constraints] {key} needs `h = \"..\"`, an expression in the states"
+                        )),
+                    };
+                let num = |k: &str| -> std::result::Result<Option<f64>, String> {
+                    c.get(k)
+                        .map(|v| {
+                            as_number(v).ok_or_else(|| {
+                                format!(
+                                    "[constraints] {key}: `{k}` must be a number, not {}",
+                                    type_name(v)
+                                )
+                            })
+                        })
+                        .transpose()
+                };
+                (
+                    text,
+                    num("epsilon")?.or(epsilon_all),
+                    num("penalty")?.or(penalty_all),
+                )
+            }
+            _ if key == "epsilon" || key == "penalty" => continue,
+            other => {
+                return Err(format!(
+                    "[constraints] {key} must be an expression in quotes (h(x) <= 0) or a table \
+                     {{ h = \"..\", epsilon = .., penalty = .. }}, not {}",
+                    type_name(other)
+                ))
+            }
+        };
+        let tape = Tape::parse(&text, &names, states.len(), &values).map_err(|e| {
+            format!(
+                "[constraints] {key}: {} (a constraint is an expression in the states: {})",
+                e.render(&text),
+                states.join(", ")
+            )
+        })?;
+        let c = Constraint::new(key, tape, epsilon.unwrap_or(DEFAULT_EPSILON), penalty)
+            .map_err(invalid)?;
+        list.push(c);
+    }
+    if list.len() > crate::problem::MAX_CONSTRAINTS {
+        return Err(format!(
+            "[constraints] has {} constraints; at most {}",
+            list.len(),
+            crate::problem::MAX_CONSTRAINTS
+        ));
+    }
+    if let Some(e) = epsilon_all {
+        crate::problem::check_epsilon("(all)", e).map_err(invalid)?;
+    }
+    if let Some(p) = penalty_all {
+        crate::problem::check_penalty("(all)", p).map_err(invalid)?;
+    }
+    Ok(Constraints::new(list))
 }

@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
 use crate::error::{Error, Result};
-use crate::problem::{Bounds, Cost, Noise};
+use crate::problem::{Bounds, Constraints, Cost, Noise};
 use crate::vector::State;
 pub use expr::{DomainIssue, Expr, ExprError};
 pub use model::{Dynamics, Model};
@@ -107,6 +107,7 @@ struct Spec {
     /// `(sigma, lo, hi)` sorted by sigma; empty: the static range rule.
     static_ranges: Vec<(f64, f64, f64)>,
     bounds: Option<Bounds>,
+    constraints: Constraints,
     origin: Origin,
     noise_id: u64,
     identity: u64,
@@ -363,6 +364,7 @@ impl Plant {
             cost: Cost::default(),
             static_ranges: Vec::new(),
             bounds: None,
+            constraints: Default::default(),
         };
         Ok(Plant::from_user_def(def, Origin::Inline))
     }
@@ -430,6 +432,16 @@ impl Plant {
                 hi.to_bits()
             ));
         }
+        for c in def.constraints.iter() {
+            key.push_str(&format!(
+                "\nconstraint {} {} {:016x} {}",
+                c.name(),
+                c.source(),
+                c.epsilon.to_bits(),
+                c.penalty
+                    .map_or(String::new(), |p| format!("{:016x}", p.to_bits()))
+            ));
+        }
         if let Some(b) = &def.bounds {
             key.push_str("\nbounds ");
             for v in b.lo().iter().chain(b.hi()) {
@@ -477,6 +489,7 @@ impl Plant {
             cost: def.cost,
             static_ranges: def.static_ranges,
             bounds: def.bounds,
+            constraints: def.constraints,
             origin,
             noise_id,
             identity,
@@ -604,6 +617,11 @@ impl Plant {
     /// Defaults for a, c and N the plant gives, if any.
     pub fn defaults(&self) -> PlantDefaults {
         self.0.defaults
+    }
+
+    /// The state constraints the plant's file gives (`[constraints]`).
+    pub fn constraints(&self) -> &Constraints {
+        &self.0.constraints
     }
 
     /// The controls' bounds the plant's file gives (`[bounds]`), else none.

@@ -9,6 +9,7 @@
 //! controllers compute for it is what it was before the core became vector.
 
 mod bounds;
+mod constraints;
 mod cost;
 mod noise;
 
@@ -18,6 +19,9 @@ use crate::error::{Error, Result};
 
 pub use crate::plant::Plant;
 pub use bounds::Bounds;
+pub use constraints::{
+    check_epsilon, check_penalty, Constraint, Constraints, DEFAULT_EPSILON, MAX_CONSTRAINTS,
+};
 pub use cost::{Cost, CostSpec};
 pub use noise::Noise;
 
@@ -44,6 +48,9 @@ pub struct Problem {
     /// Hard bounds on the controls at every stage (none: every side infinite).
     #[serde(skip_serializing_if = "Bounds::is_none")]
     pub bounds: Bounds,
+    /// State constraints `h(x) <= 0` (the plant's, by default).
+    #[serde(skip_serializing_if = "Constraints::is_empty")]
+    pub constraints: Constraints,
 }
 
 impl Problem {
@@ -108,6 +115,7 @@ impl Problem {
         }
         Ok(Problem {
             bounds: plant.bounds(),
+            constraints: plant.constraints().clone(),
             plant,
             cost,
             noise,

@@ -559,6 +559,11 @@ fn worker(
                 if bounded && problem.bounds.is_active(&step.u) {
                     count.bound_active += 1;
                 }
+                for (j, c) in problem.constraints.iter().enumerate() {
+                    if c.violated(&step.x_next) {
+                        count.violations[j] += 1;
+                    }
+                }
                 // Only calls actually made enter the time histogram.
                 if step.k > 0 || shared.is_none() {
                     h.push(step.seconds);

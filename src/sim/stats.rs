@@ -196,14 +196,17 @@ mod tests {
 }
 
 /// Counts of closed-loop steps with an event: a bound on a control active
-/// (the applied control on a finite bound). Integers, so sums over runs do
-/// not depend on their order or the thread count.
+/// (the applied control on a finite bound), a state constraint violated by
+/// the state the step leads to. Integers, so sums over runs do not depend
+/// on their order or the thread count.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct StepCounts {
     /// Closed-loop steps.
     pub steps: u64,
     /// Steps whose applied control was on a finite bound.
     pub bound_active: u64,
+    /// Per state constraint: steps whose successor `x_{k+1}` violates it.
+    pub violations: [u64; crate::problem::MAX_CONSTRAINTS],
 }
 
 impl StepCounts {
@@ -211,6 +214,18 @@ impl StepCounts {
     pub fn add(&mut self, o: &StepCounts) {
         self.steps += o.steps;
         self.bound_active += o.bound_active;
+        for (v, w) in self.violations.iter_mut().zip(&o.violations) {
+            *v += w;
+        }
+    }
+
+    /// The violation frequency of constraint `j` (0 without steps).
+    pub fn violation_frequency(&self, j: usize) -> f64 {
+        if self.steps == 0 {
+            0.0
+        } else {
+            self.violations[j] as f64 / self.steps as f64
+        }
     }
 
     /// The share of steps with a bound active (0 without steps).

@@ -13,13 +13,13 @@ use serde::{Deserialize, Serialize};
 use super::progress::Progress;
 use super::{Cell, Manifest, ManifestCell, Shard, Sweep, FORMAT};
 use crate::error::{Error, Result};
-use crate::report::Report;
+use crate::report::{Report, Violations};
 use crate::sink::NullSink;
 
 /// The columns of the tidy table, in order. Every column whose value is a
 /// measured time (machine-dependent) has `time` in its name; every other
 /// column is a function of the cell's configuration alone.
-pub const COLUMNS: [&str; 28] = [
+pub const COLUMNS: [&str; 32] = [
     "cell_id",
     "plant",
     "plant_f0",
@@ -44,6 +44,10 @@ pub const COLUMNS: [&str; 28] = [
     "halved_steps",
     "out_of_range",
     "bound_active_share",
+    "constraints",
+    "violation_freq",
+    "violation_ci95_lo",
+    "violation_ci95_hi",
     "step_time_median_us",
     "step_time_p90_us",
     "relative_time",
@@ -86,6 +90,15 @@ pub fn rows(cell: &Cell, report: &Report, wall_time_s: f64) -> Vec<Vec<String>> 
         None => (String::new(), String::new()),
     };
     for c in &report.controllers {
+        // One number per constraint, space-separated (empty without any).
+        let per_constraint = |f: &dyn Fn(&Violations) -> f64| {
+            c.violations
+                .iter()
+                .flatten()
+                .map(|v| num(f(v)))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
         for (i, x0) in report.x0.iter().enumerate() {
             out.push(vec![
                 cell.id.clone(),
@@ -112,6 +125,13 @@ pub fn rows(cell: &Cell, report: &Report, wall_time_s: f64) -> Vec<Vec<String>> 
                 c.halved_steps.to_string(),
                 c.out_of_range.to_string(),
                 opt(c.bound_active_share.as_ref().map(|v| v[i])),
+                report
+                    .constraints
+                    .as_ref()
+                    .map_or(String::new(), |cs| cs.names().join(" ")),
+                per_constraint(&|v: &Violations| v.frequency[i]),
+                per_constraint(&|v: &Violations| v.ci95[i][0]),
+                per_constraint(&|v: &Violations| v.ci95[i][1]),
                 opt(c.step_time_s.map(|t| t.median * 1e6)),
                 opt(c.step_time_s.map(|t| t.p90 * 1e6)),
                 opt(c.relative_time),

@@ -143,9 +143,11 @@ pub struct ControllerRow {
     /// Recent `decide` wall times, seconds.
     pub times: VecDeque<f64>,
     pub fallbacks: u64,
-    /// Steps since the last reset, and those whose control was on a bound.
+    /// Steps since the last reset, those whose control was on a bound, and
+    /// per state constraint those whose successor violated it.
     pub steps_seen: u64,
     pub at_bound: u64,
+    pub violated: [u64; crate::problem::MAX_CONSTRAINTS],
 }
 
 impl ControllerRow {
@@ -168,7 +170,13 @@ impl ControllerRow {
             fallbacks: 0,
             steps_seen: 0,
             at_bound: 0,
+            violated: [0; crate::problem::MAX_CONSTRAINTS],
         }
+    }
+
+    /// The share of steps that violated constraint `j`, once there are steps.
+    pub fn violation_share(&self, j: usize) -> Option<f64> {
+        (self.steps_seen > 0).then(|| self.violated[j] as f64 / self.steps_seen as f64)
     }
 
     /// The share of steps with a control on a bound, once there are steps.
@@ -210,17 +218,15 @@ impl ControllerRow {
         Some(stats::median(&times))
     }
 
-    fn apply(
-        &mut self,
-        episode: u64,
-        r: StepResult,
-        steps: usize,
-        cost: &Cost,
-        bounds: &crate::problem::Bounds,
-    ) {
+    fn apply(&mut self, episode: u64, r: StepResult, steps: usize, cost: &Cost, problem: &Problem) {
         self.steps_seen += 1;
-        if !bounds.is_none() && bounds.is_active(&r.u) {
+        if problem.is_bounded() && problem.bounds.is_active(&r.u) {
             self.at_bound += 1;
+        }
+        for (j, c) in problem.constraints.iter().enumerate() {
+            if c.violated(&r.x_next) {
+                self.violated[j] += 1;
+            }
         }
         if self.episode != episode || r.k == 0 || r.k > self.u.len() {
             self.episode = episode;
@@ -552,10 +558,11 @@ impl App {
                     self.episode = episode;
                     self.k = k + 1;
                 }
-                let (steps, cost, bounds) = (self.steps, self.problem.cost, self.problem.bounds);
+                let (steps, cost) = (self.steps, self.problem.cost);
+                let problem = self.problem.clone();
                 for r in results {
                     if let Some(row) = self.row_mut(r.kind) {
-                        row.apply(episode, r, steps, &cost, &bounds);
+                        row.apply(episode, r, steps, &cost, &problem);
                     }
                 }
             }

@@ -638,6 +638,26 @@ fn stats_row(app: &App, i: usize, init: Option<f64>, best: Option<f64>) -> Row<'
     ])
 }
 
+/// What the statistics table's last column shows: the first state
+/// constraint's violations, else the share of steps on a bound, else the
+/// build time.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum LastColumn {
+    Violations,
+    Bound,
+    Build,
+}
+
+fn last_column(app: &App) -> LastColumn {
+    if !app.problem.constraints.is_empty() {
+        LastColumn::Violations
+    } else if app.problem.is_bounded() {
+        LastColumn::Bound
+    } else {
+        LastColumn::Build
+    }
+}
+
 fn render_stats(app: &App, area: Rect, buf: &mut Buffer) {
     let init = app.init_median();
     let best = app.best_mean();
@@ -651,10 +671,10 @@ fn render_stats(app: &App, area: Rect, buf: &mut Buffer) {
                 "step",
                 "×init",
                 "thesis",
-                if app.problem.is_bounded() {
-                    "bound"
-                } else {
-                    "build"
+                match last_column(app) {
+                    LastColumn::Violations => "viol",
+                    LastColumn::Bound => "bound",
+                    LastColumn::Build => "build",
                 },
             ]
             .into_iter()
@@ -682,6 +702,14 @@ fn render_stats(app: &App, area: Rect, buf: &mut Buffer) {
             " {not_here} controllers do not run on plant {} (their keys say why) ",
             app.problem.plant
         )
+    } else if last_column(app) == LastColumn::Violations {
+        let c = app
+            .problem
+            .constraints
+            .iter()
+            .next()
+            .map_or(String::new(), |c| format!("{} <= 0", c.source()));
+        format!(" viol: steps whose state breaks {c} ")
     } else if app.problem.is_bounded() {
         " bound: steps with a control on its bound · b: bounds off ".to_string()
     } else {
