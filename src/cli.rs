@@ -406,7 +406,7 @@ pub struct ReproduceArgs {
 #[derive(Debug, Args, Clone)]
 pub struct ProblemArgs {
     /// Plant: a built-in (sine, shifted-sine, bistable, hump, nearly-linear, reactor,
-    /// pendulum, sine-pair, sine-chain, sine-bounded) or a
+    /// pendulum, sine-pair, sine-chain, sine-bounded, cstr) or a
     /// TOML plant file (see the README) [default: sine].
     #[arg(long, value_name = "NAME|FILE")]
     pub plant: Option<String>,

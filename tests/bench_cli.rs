@@ -507,3 +507,29 @@ fn violation_frequency_of_a_known_constraint_lies_in_its_interval() {
         assert!(lo < 0.158655 && 0.158655 < hi, "{}: {viol}", c["name"]);
     }
 }
+
+#[test]
+fn every_controller_stays_in_the_bounds_over_a_bounded_monte_carlo_run() {
+    // The closed loop refuses a control outside the bounds (an error, exit
+    // 1): a run that completes had every control of every state it visited
+    // inside them.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("all.json");
+    let o = mpclab(&[
+        "bench",
+        "--plant",
+        "sine-bounded",
+        "--x0=-1,-0.6,0,0.6,1",
+        "--runs",
+        "100",
+        "--controllers",
+        "all",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["controllers"].as_array().unwrap().len(), 11);
+    assert_eq!(v["bounds"], serde_json::json!([[-0.5, 0.5]]));
+}

@@ -1016,13 +1016,14 @@ fn constraints(
                          h <= 0), `epsilon` and `penalty`"
                     ));
                 }
-                let text =
-                    match c.get("h") {
-                        Some(Value::String(s)) => s.clone(),
-                        _ => return Err(format!(
+                let text = match c.get("h") {
+                    Some(Value::String(s)) => s.clone(),
+                    _ => {
+                        return Err(format!(
                             "[constraints] {key} needs `h = \"..\"`, an expression in the states"
-                        )),
-                    };
+                        ))
+                    }
+                };
                 let num = |k: &str| -> std::result::Result<Option<f64>, String> {
                     c.get(k)
                         .map(|v| {

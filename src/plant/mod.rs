@@ -131,7 +131,7 @@ pub struct Plant(Arc<Spec>);
 type Builtin = (&'static str, &'static str, Option<fn() -> Drift>);
 
 /// The plants compiled into mpclab.
-const BUILTINS: [Builtin; 10] = [
+const BUILTINS: [Builtin; 11] = [
     (
         "sine",
         include_str!("../../assets/plants/sine.toml"),
@@ -178,6 +178,7 @@ const BUILTINS: [Builtin; 10] = [
         include_str!("../../assets/plants/sine-bounded.toml"),
         Some(|| Drift::Sine),
     ),
+    ("cstr", include_str!("../../assets/plants/cstr.toml"), None),
 ];
 
 /// The noise stream ids of the thesis' plants before plants became data; kept,

@@ -122,6 +122,19 @@ fn apply(
             x,
         ));
     }
+    if problem.is_bounded() && !problem.bounds.contains(&d.u) {
+        // Every controller solves within the bounds; a control outside them
+        // is a bug, and stops the run rather than reach the plant.
+        let b = &problem.bounds;
+        let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
+        return Err(Error::Numerical(format!(
+            "controller {} returned u = {} outside its bounds {} at step {k}, x = {}",
+            controller.name(),
+            d.u,
+            boxes.join(" x "),
+            State::from_slice(x)
+        )));
+    }
     let stage_cost = problem.cost.stage(x, &d.u);
     let mut x_next = State::zeros(x.len());
     problem.plant.step(x, &d.u, &mut x_next);
