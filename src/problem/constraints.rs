@@ -64,7 +64,8 @@ impl Constraint {
     /// Whether `x` violates it (`h(x) > 0`; a NaN counts as a violation).
     #[inline]
     pub fn violated(&self, x: &[f64]) -> bool {
-        !(self.h(x) <= 0.0)
+        let h = self.h(x);
+        h > 0.0 || h.is_nan()
     }
 }
 

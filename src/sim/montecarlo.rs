@@ -255,6 +255,9 @@ impl McResult {
     }
 }
 
+/// A finished item waiting for its turn: costs, step counts, recording.
+type Pending = (Vec<f64>, Vec<StepCounts>, Option<Recorded>);
+
 /// One finished work item: the run cost of each controller (NaN where the
 /// controller does not do this run), and for recorded runs what the sink sees.
 struct ItemResult {
@@ -396,7 +399,7 @@ struct Collector<'c> {
     counts: Vec<Vec<StepCounts>>,
     /// Every unordered pair, a before b in the configured order.
     pairs: Vec<PairResult>,
-    pending: BTreeMap<usize, (Vec<f64>, Vec<StepCounts>, Option<Recorded>)>,
+    pending: BTreeMap<usize, Pending>,
     /// Items reduced so far; the next one to reduce.
     done: usize,
 }

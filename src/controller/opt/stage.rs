@@ -157,7 +157,7 @@ impl SuccessorCost {
         };
         let (r_lo, r_hi) = self.range();
         let (a, b) = (s_a.max(r_lo), s_b.min(r_hi));
-        if !(a <= b) {
+        if a > b || a.is_nan() || b.is_nan() {
             let s = if s_b < r_lo { s_b } else { s_a };
             return (s, at(s));
         }

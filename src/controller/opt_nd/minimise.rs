@@ -227,7 +227,7 @@ impl Objective<'_> {
         let mut result = None;
         for _ in 0..=WIDENINGS {
             let (out, edge) =
-                self.scan_and_polish(x, &center, &half, &counts, scan, &mut evaluations, boxed);
+                self.scan_and_polish(x, (&center, &half, boxed), &counts, scan, &mut evaluations);
             result = Some((out, edge));
             if !edge.iter().any(|&e| e) {
                 break;
@@ -279,17 +279,16 @@ impl Objective<'_> {
         counts
     }
 
-    /// One scan of the box `center +- half` and the polish of its best
+    /// One scan of the box `center +- half` (within the bounds where
+    /// `boxed`) and the polish of its best
     /// discrete local minima: `((u, V), on_edge per control)`.
     fn scan_and_polish(
         &self,
         x: &[f64],
-        center: &[f64; 2],
-        half: &[f64; 2],
+        (center, half, boxed): (&[f64; 2], &[f64; 2], bool),
         counts: &[usize; 2],
         scan: &mut Scan,
         evaluations: &mut u32,
-        boxed: bool,
     ) -> (([f64; 2], f64), [bool; 2]) {
         let m = self.m;
         let mut lo = [0.0; 2];
