@@ -216,8 +216,7 @@ impl ControlReport {
         };
         s.push_str(&format!("  u       = {}\n", fmt(&self.u, 12)));
         if let Some(b) = &self.bounds {
-            let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
-            s.push_str(&format!("  bounds  = {}\n", boxes.join(" x ")));
+            s.push_str(&format!("  bounds  = {}\n", b.text(" x ")));
         }
         if let Some(v) = self.value {
             let what = if kind == Some(ControllerKind::Init) {

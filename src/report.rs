@@ -496,7 +496,6 @@ impl Report {
             ));
         }
         if let Some(b) = &self.bounds {
-            let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
             let shares: Vec<String> = self
                 .controllers
                 .iter()
@@ -510,7 +509,7 @@ impl Report {
                 "
 bounds u in {}; steps with a control on a bound (mean over x0): {}
 ",
-                boxes.join(" x "),
+                b.text(" x "),
                 shares.join(", ")
             ));
         }

@@ -17,6 +17,15 @@ fn plant_file(name: &str, text: &str) -> (tempfile::TempDir, PathBuf) {
     (dir, path)
 }
 
+/// The controllers that run in several dimensions.
+const ND: [ControllerKind; 5] = [
+    ControllerKind::Init,
+    ControllerKind::Tree,
+    ControllerKind::Saa,
+    ControllerKind::Moments,
+    ControllerKind::Opt,
+];
+
 fn scalar_bounds(lo: f64, hi: f64) -> Bounds {
     Bounds::new(&[lo], &[hi], &["u"]).unwrap()
 }
@@ -190,13 +199,7 @@ fn every_control_of_bounded_closed_loops_on_the_pendulum_is_inside_the_bounds() 
         .unwrap()
         .with_bounds(scalar_bounds(-12.0, 12.0))
         .unwrap();
-    for kind in [
-        ControllerKind::Init,
-        ControllerKind::Tree,
-        ControllerKind::Saa,
-        ControllerKind::Moments,
-        ControllerKind::Opt,
-    ] {
+    for kind in ND {
         let share = check_inside(&problem, kind, 1, 20);
         assert!(
             share > 0.05,
@@ -262,13 +265,7 @@ fn one_step_lq_in_two_dimensions_gives_the_clipped_controls() {
         ]
     };
     let states = [[1.0, -1.0], [-0.2, 0.1], [0.5, 0.8], [-1.0, -0.3]];
-    for kind in [
-        ControllerKind::Init,
-        ControllerKind::Tree,
-        ControllerKind::Saa,
-        ControllerKind::Moments,
-        ControllerKind::Opt,
-    ] {
+    for kind in ND {
         let mut c = kind.build(&problem);
         for x in &states {
             let u = c.decide(x).u;

@@ -58,15 +58,23 @@ fn deterministic(report: Report) -> Report {
 /// The dashboard after `steps` closed-loop steps of `plant` at its default
 /// sigma, seed 1, every controller but those in `off`.
 fn app_after(plant: Plant, steps: usize, off: &[ControllerKind]) -> App {
+    let problem = Problem::thesis(plant.clone(), plant.default_sigma()).unwrap();
+    let on: Vec<ControllerKind> = ControllerKind::ALL
+        .into_iter()
+        .filter(|k| !off.contains(k))
+        .collect();
+    app_running(problem, steps, on, 10)
+}
+
+/// The dashboard of `problem` from its plant's first x0 after `steps`
+/// steps, seed 1, the controllers `on`, episodes of `episode` steps.
+fn app_running(problem: Problem, steps: usize, on: Vec<ControllerKind>, episode: usize) -> App {
     let opts = TuiOptions {
-        problem: Problem::thesis(plant.clone(), plant.default_sigma()).unwrap(),
-        x0: plant.x0_grid()[0],
+        x0: problem.plant.x0_grid()[0],
+        problem,
         seed: 1,
-        controllers: ControllerKind::ALL
-            .into_iter()
-            .filter(|k| !off.contains(k))
-            .collect(),
-        steps: 10,
+        controllers: on,
+        steps: episode,
         controller_options: Default::default(),
     };
     let mut app = App::new(&opts);
@@ -327,25 +335,12 @@ fn app_after_nd(plant: Plant, steps: usize) -> App {
         .map(|n| ControllerKind::from_name(n).unwrap())
         .filter(|k| k.supports(&problem).is_ok())
         .collect();
-    let opts = TuiOptions {
+    app_running(
         problem,
-        x0: plant.x0_grid()[0],
-        seed: 1,
+        steps,
         controllers,
-        steps: plant.defaults().steps.unwrap_or(10),
-        controller_options: Default::default(),
-    };
-    let mut app = App::new(&opts);
-    let mut sim = Simulation::new(app.sim_config());
-    let mut out = Vec::new();
-    sim.build_enabled(&mut out);
-    for _ in 0..steps {
-        sim.step(&mut out);
-    }
-    for r in out {
-        app.on_report(deterministic(r));
-    }
-    app
+        plant.defaults().steps.unwrap_or(10),
+    )
 }
 
 /// The names of the controllers with a row in the trajectory table.
@@ -558,25 +553,7 @@ fn switched_off_rows_keep_the_time_table_columns() {
 
 /// The dashboard of `problem` after `steps` steps, every controller on.
 fn app_of(problem: Problem, steps: usize) -> App {
-    let opts = TuiOptions {
-        x0: problem.plant.x0_grid()[0],
-        problem,
-        seed: 1,
-        controllers: ControllerKind::ALL.to_vec(),
-        steps: 10,
-        controller_options: Default::default(),
-    };
-    let mut app = App::new(&opts);
-    let mut sim = Simulation::new(app.sim_config());
-    let mut out = Vec::new();
-    sim.build_enabled(&mut out);
-    for _ in 0..steps {
-        sim.step(&mut out);
-    }
-    for r in out {
-        app.on_report(deterministic(r));
-    }
-    app
+    app_running(problem, steps, ControllerKind::ALL.to_vec(), 10)
 }
 
 #[test]

@@ -253,6 +253,9 @@ impl Workspace {
             let hull = &self.hull;
             let vals = &mut self.vals[..succ.len()];
             let mut hint = 0;
+            let (next_pts, next_val) = (&self.next_pts, &self.next_val);
+            let in_bounds =
+                |xi, drift| within_bounds(problem, xi, drift, succ, expect, next_pts, next_val);
             for (i, &xi) in states.iter().enumerate() {
                 let drift = plant.f0(xi);
                 if k > 0 && !self.exhaustive {
@@ -261,16 +264,7 @@ impl Workspace {
                         (cost.stage1(xi, u) + expect[t], u)
                     });
                     if bounded && !problem.bounds.contains(&[u]) {
-                        best_v = within_bounds(
-                            problem,
-                            xi,
-                            drift,
-                            succ,
-                            expect,
-                            &self.next_pts,
-                            &self.next_val,
-                        )
-                        .0;
+                        best_v = in_bounds(xi, drift).0;
                     }
                     if !best_v.is_finite() {
                         return None;
@@ -303,15 +297,7 @@ impl Workspace {
                     }
                 }
                 let (best_v, best_u) = if bounded && !problem.bounds.contains(&[best_u]) {
-                    within_bounds(
-                        problem,
-                        xi,
-                        drift,
-                        succ,
-                        expect,
-                        &self.next_pts,
-                        &self.next_val,
-                    )
+                    in_bounds(xi, drift)
                 } else {
                     (best_v, best_u)
                 };

@@ -208,13 +208,19 @@ pub fn box_hold_leaving(u: &[f64], du: &[f64], lo: &[f64], hi: &[f64], held: &mu
     let mut any = false;
     for k in 0..du.len() {
         let i = k % m;
-        let leaving = (u[k] <= lo[i] && du[k] < 0.0) || (u[k] >= hi[i] && du[k] > 0.0);
-        if !held[k] && leaving {
+        if !held[k] && box_blocks(u[k], du[k], false, lo[i], hi[i]) {
             held[k] = true;
             any = true;
         }
     }
     any
+}
+
+/// Whether entry `k` of a step `du` from `u` is held at zero: held by the
+/// active set, or on a bound with the step leaving the box.
+#[inline]
+pub fn box_blocks(u: f64, du: f64, held: bool, lo: f64, hi: f64) -> bool {
+    held || (u <= lo && du < 0.0) || (u >= hi && du > 0.0)
 }
 
 /// `max_i |g_i|`; NaN propagates (a NaN gradient is never converged).

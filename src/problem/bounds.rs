@@ -133,6 +133,14 @@ impl Bounds {
     pub fn label(&self, i: usize) -> String {
         format!("[{}, {}]", self.lo[i], self.hi[i])
     }
+
+    /// Every control's interval, joined by `sep`: `[5, 100] x [-8500, 0]`.
+    pub fn text(&self, sep: &str) -> String {
+        (0..self.controls())
+            .map(|i| self.label(i))
+            .collect::<Vec<_>>()
+            .join(sep)
+    }
 }
 
 /// `[[lo, hi], ...]` per control, an infinite side as `null`.

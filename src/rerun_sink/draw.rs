@@ -49,11 +49,7 @@ pub(super) fn problem_markdown(p: &Problem) -> String {
 
 /// `[10, 100] x [-inf, 0]`.
 fn bounds_text(p: &Problem) -> String {
-    let b = &p.bounds;
-    (0..b.controls())
-        .map(|i| b.label(i))
-        .collect::<Vec<_>>()
-        .join(" x ")
+    p.bounds.text(" x ")
 }
 
 fn problem_markdown_nd(p: &Problem) -> String {

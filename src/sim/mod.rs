@@ -125,13 +125,11 @@ fn apply(
     if problem.is_bounded() && !problem.bounds.contains(&d.u) {
         // Every controller solves within the bounds; a control outside them
         // is a bug, and stops the run rather than reach the plant.
-        let b = &problem.bounds;
-        let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
         return Err(Error::Numerical(format!(
             "controller {} returned u = {} outside its bounds {} at step {k}, x = {}",
             controller.name(),
             d.u,
-            boxes.join(" x "),
+            problem.bounds.text(" x "),
             State::from_slice(x)
         )));
     }

@@ -305,14 +305,6 @@ impl Sweep {
     }
 }
 
-/// `[lo, hi]` per control, space-separated.
-pub fn bounds_label(b: &crate::problem::Bounds) -> String {
-    (0..b.controls())
-        .map(|i| b.label(i))
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
 /// A list of bounds: numbers as [`parse_list`] takes them, or `inf`, `-inf`.
 pub fn parse_bound_list(what: &'static str, list: &str) -> Result<Vec<f64>> {
     let mut out = Vec::new();
@@ -353,7 +345,7 @@ impl Cell {
             a: thesis.then(|| p.cost.a()),
             c: thesis.then(|| p.cost.c()),
             horizon: p.horizon,
-            bounds: p.is_bounded().then(|| bounds_label(&p.bounds)),
+            bounds: p.is_bounded().then(|| p.bounds.text(" ")),
             canonical: self.canonical.clone(),
         }
     }

@@ -213,9 +213,10 @@ impl App {
             Err(e) => return self.say(e.to_string()),
         }
         if self.bounds_on {
-            let b = self.problem.bounds;
-            let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
-            self.say(format!("bounds on: u in {}", boxes.join(" x ")));
+            self.say(format!(
+                "bounds on: u in {}",
+                self.problem.bounds.text(" x ")
+            ));
         } else {
             self.say("bounds off".to_string());
         }

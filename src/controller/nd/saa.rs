@@ -22,8 +22,8 @@ use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs};
 use crate::controller::modern::{standard_samples, ControllerOptions};
 use crate::controller::newton::{
-    box_hold_leaving, box_project, box_residual, max_abs, minimise, LineSearch, NewtonStats,
-    Surrogate, MAX_NEWTON,
+    box_blocks, box_hold_leaving, box_project, box_residual, max_abs, minimise, LineSearch,
+    NewtonStats, Surrogate, MAX_NEWTON,
 };
 use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
@@ -394,9 +394,7 @@ impl Surrogate for SaaNd {
             let j = i % m;
             self.du[i] = -self.grad[i] / r[j * m + j];
             if self.bounded
-                && (self.held[i]
-                    || (self.u[i] <= self.lo[j] && self.du[i] < 0.0)
-                    || (self.u[i] >= self.hi[j] && self.du[i] > 0.0))
+                && box_blocks(self.u[i], self.du[i], self.held[i], self.lo[j], self.hi[j])
             {
                 self.du[i] = 0.0;
             }

@@ -23,7 +23,8 @@
 
 use super::stages::Stages;
 use crate::controller::newton::{
-    box_hold_leaving, box_project, box_residual, levenberg, max_abs, NewtonStats, Surrogate,
+    box_blocks, box_hold_leaving, box_project, box_residual, levenberg, max_abs, NewtonStats,
+    Surrogate,
 };
 use crate::controller::Decision;
 use crate::math::dense;
@@ -624,10 +625,7 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
             for i in 0..m {
                 let k = n * m + i;
                 let mut du = -self.grad[k] / (self.shape.p[n] * self.curvature[i]);
-                if self.bounded
-                    && (self.fixed[k]
-                        || (self.u[k] <= self.lo[i] && du < 0.0)
-                        || (self.u[k] >= self.hi[i] && du > 0.0))
+                if self.bounded && box_blocks(self.u[k], du, self.fixed[k], self.lo[i], self.hi[i])
                 {
                     du = 0.0;
                 }

@@ -95,10 +95,9 @@ fn params(app: &App, with_seed: bool) -> Vec<Span<'static>> {
     }
     if p.is_bounded() {
         let b = &p.bounds;
-        let boxes: Vec<String> = (0..b.controls()).map(|i| b.label(i)).collect();
         spans.extend([
             Span::styled(" u∈", THEME.header),
-            Span::styled(boxes.join("×"), THEME.value),
+            Span::styled(b.text("×"), THEME.value),
         ]);
     }
     spans.extend([

@@ -767,6 +767,16 @@ impl Widget for PhaseView<'_> {
     }
 }
 
+/// Controller `i`'s line through `pts`, in its colour.
+fn trajectory<'a>(app: &App, i: usize, pts: &'a [(f64, f64)]) -> Dataset<'a> {
+    Dataset::default()
+        .name(app.rows[i].kind.name())
+        .marker(Marker::Braille)
+        .graph_type(GraphType::Line)
+        .style(Style::new().fg(THEME.controller(i)))
+        .data(pts)
+}
+
 #[derive(Clone, Copy)]
 enum Series {
     State(usize),
@@ -821,14 +831,7 @@ fn render_series_chart(app: &App, area: Rect, buf: &mut Buffer, series: Series) 
                 .data(pts)
         })
         .collect();
-    datasets.extend(data.iter().map(|(i, pts)| {
-        Dataset::default()
-            .name(app.rows[*i].kind.name())
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(Style::new().fg(THEME.controller(*i)))
-            .data(pts)
-    }));
+    datasets.extend(data.iter().map(|(i, pts)| trajectory(app, *i, pts)));
     let plant = &app.problem.plant;
     let (title, y) = match series {
         Series::State(s) => {
@@ -923,14 +926,7 @@ fn render_phase_chart(app: &App, area: Rect, buf: &mut Buffer, small: bool) {
     let (xb, yb) = (padded(range(xs)), padded(range(ys)));
     let mut datasets: Vec<Dataset> = data
         .iter()
-        .map(|(i, pts)| {
-            Dataset::default()
-                .name(app.rows[*i].kind.name())
-                .marker(Marker::Braille)
-                .graph_type(GraphType::Line)
-                .style(Style::new().fg(THEME.controller(*i)))
-                .data(pts)
-        })
+        .map(|(i, pts)| trajectory(app, *i, pts))
         .collect();
     datasets.push(
         Dataset::default()
