@@ -249,7 +249,19 @@ pub fn wilson95(k: u64, n: u64) -> (f64, f64) {
     let denom = 1.0 + z * z / n;
     let centre = (p + z * z / (2.0 * n)) / denom;
     let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
-    ((centre - half).max(0.0), (centre + half).min(1.0))
+    // At k = 0 (k = n) the lower (upper) end is 0 (1) exactly; the formula
+    // gives it up to rounding.
+    let lo = if k == 0 {
+        0.0
+    } else {
+        (centre - half).max(0.0)
+    };
+    let hi = if k as f64 == n {
+        1.0
+    } else {
+        (centre + half).min(1.0)
+    };
+    (lo, hi)
 }
 
 #[cfg(test)]
@@ -265,5 +277,8 @@ mod count_tests {
         let (lo, hi) = wilson95(0, 100);
         assert_eq!(lo, 0.0);
         assert!(hi > 0.03 && hi < 0.04, "{hi}");
+        let (lo, hi) = wilson95(100, 100);
+        assert_eq!(hi, 1.0);
+        assert!(lo > 0.96 && lo < 0.97, "{lo}");
     }
 }
