@@ -379,10 +379,10 @@ fn a_cell_is_the_bench_case() {
         let row = table
             .lines()
             .map(|l| l.split(',').collect::<Vec<_>>())
-            .find(|r| r[3] == "0.3" && r[10] == b[3] && r[12] == b[4])
+            .find(|r| r[3] == "0.3" && r[12] == b[3] && r[14] == b[4])
             .unwrap_or_else(|| panic!("no sweep row for {line}"));
-        assert_eq!(&row[13..16], &b[6..9], "mean cost, stderr, u0 of {line}");
-        assert_eq!(row[16], b[9], "gap of {line}");
+        assert_eq!(&row[15..18], &b[6..9], "mean cost, stderr, u0 of {line}");
+        assert_eq!(row[18], b[9], "gap of {line}");
         compared += 1;
     }
     assert_eq!(compared, 4);

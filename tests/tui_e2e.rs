@@ -323,9 +323,11 @@ fn a_two_state_plant_shows_its_states_and_phase_plane() {
     // A key of a controller that does not run here says why.
     t.send("2");
     t.wait_for("spline does not run on plant sine-chain");
-    // The next plant is the thesis' sine: no phase plane, the live view.
+    // The next plant is the thesis' sine with |u| <= 0.5: no phase plane,
+    // the live view, the bounds in the header and the share of steps on them.
     t.send("p");
-    t.wait_for("sine f0 = sin(3*pi/4*x)");
+    t.wait_for("sine-bounded f0 = sin(3*pi/4*x)");
+    t.wait_for("u∈[-0.5, 0.5]");
     t.wait_for("State x_k, this episode");
     t.send("q");
     let status = t.wait_exit();

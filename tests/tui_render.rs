@@ -419,7 +419,7 @@ fn live_view_reactor_160x48_stacks_every_state() {
     let screen = render(&app, 160, 48);
     let header = screen.lines().next().unwrap();
     assert!(
-        header.contains("σ=(0.002, 0.002) N=20 x0=(0.3, 0.01) seed=1"),
+        header.contains("σ=(0.002, 0.002) N=20 u∈[10, 100] x0=(0.3, 0.01) seed=1"),
         "{header}"
     );
     assert!(header.contains("episode 2 k 12/40"), "{header}");

@@ -336,20 +336,13 @@ impl Scales {
         let x = (0..app.problem.states())
             .map(|i| range(running.iter().flat_map(|r| r.x.iter().map(move |x| &x[i]))))
             .collect();
-        let b = &app.problem.bounds;
         let u = (0..app.problem.controls())
             .map(|j| {
                 let data = range(running.iter().flat_map(|r| r.u.iter().map(move |u| &u[j])));
-                // With bounds the control's scale is the box (where finite):
-                // a full bar is the upper bound, an empty one the lower.
-                let (lo, hi) = (b.lo()[j], b.hi()[j]);
-                match data {
-                    Some((dl, dh)) if !b.is_none() => Some((
-                        if lo.is_finite() { lo } else { dl },
-                        if hi.is_finite() { hi } else { dh },
-                    )),
-                    other => other,
-                }
+                // A bound near the controls is the scale's end: a full bar is
+                // the upper bound, an empty one the lower.
+                let (lo, hi) = near_bounds(app, j, data);
+                data.map(|(dl, dh)| (lo.unwrap_or(dl), hi.unwrap_or(dh)))
             })
             .collect();
         let g = range(running.iter().flat_map(|r| r.g.iter())).map(|(_, hi)| (0.0, hi));
@@ -362,6 +355,21 @@ impl Scales {
             fmt_num(r.map_or(f64::NAN, |r| r.1), 3),
         )
     }
+}
+
+/// The finite bounds of control `j` near its values `data` (within the
+/// values' span of them, or of their largest magnitude when they are flat):
+/// the ones a chart or sparkline shows. A bound far from every value would
+/// only squash the trajectory flat.
+fn near_bounds(app: &App, j: usize, data: Option<(f64, f64)>) -> (Option<f64>, Option<f64>) {
+    let b = &app.problem.bounds;
+    let Some((dl, dh)) = data else {
+        return (None, None);
+    };
+    let reach = (dh - dl).max(1e-3 * dl.abs().max(dh.abs())).max(1e-12);
+    let near = |v: f64| v.is_finite() && v >= dl - reach && v <= dh + reach;
+    let (lo, hi) = (b.lo()[j], b.hi()[j]);
+    (near(lo).then_some(lo), near(hi).then_some(hi))
 }
 
 /// A controller's value of entry `i` at the last decision, NaN before one.
@@ -457,11 +465,11 @@ fn scales_note(app: &App, scales: &Scales, stacked: bool) -> String {
         let (lo, hi) = Scales::lo_hi(r);
         format!("{name} {lo} … {hi}")
     };
-    let boxed = if app.problem.is_bounded() {
-        " (the bounds)"
-    } else {
-        ""
+    let shown_bound = |j: usize| {
+        let (lo, hi) = near_bounds(app, j, scales.u[j]);
+        lo.is_some() || hi.is_some()
     };
+    let boxed = if shown_bound(0) { " (the bounds)" } else { "" };
     if !app.is_vector() {
         return format!(
             " scales shared: {} · {}{boxed} ",
@@ -806,10 +814,11 @@ fn render_series_chart(app: &App, area: Rect, buf: &mut Buffer, series: Series) 
     // A control's finite bounds, drawn as lines across the chart.
     let bound_lines: Vec<Vec<(f64, f64)>> = match series {
         Series::Control(c) if app.problem.is_bounded() => {
-            let b = &app.problem.bounds;
-            [b.lo()[c], b.hi()[c]]
+            let values = range(data.iter().flat_map(|(_, p)| p.iter().map(|q| &q.1)));
+            let (lo, hi) = near_bounds(app, c, values);
+            [lo, hi]
                 .into_iter()
-                .filter(|v| v.is_finite())
+                .flatten()
                 .map(|v| vec![(0.0, v), (app.steps as f64, v)])
                 .collect()
         }
