@@ -635,13 +635,16 @@ fn stats_row(app: &App, i: usize, init: Option<f64>, best: Option<f64>) -> Row<'
         right(fmt_time(median)),
         right(ratio),
         thesis,
-        if app.problem.is_bounded() {
-            right(
+        match last_column(app) {
+            LastColumn::Violations => right(
+                r.violation_share(0)
+                    .map_or_else(|| "—".to_string(), |f| format!("{:.1}%", 100.0 * f)),
+            ),
+            LastColumn::Bound => right(
                 r.bound_share()
                     .map_or_else(|| "—".to_string(), |f| format!("{:.0}%", 100.0 * f)),
-            )
-        } else {
-            right(fmt_time(r.built))
+            ),
+            LastColumn::Build => right(fmt_time(r.built)),
         },
     ])
 }
