@@ -3,7 +3,7 @@
 //! control) lies in the box, that solution is a stationary point of the
 //! bounded problem too and is kept, number for number; else the n-D kernel,
 //! whose projected Newton iteration holds the controls in the box, solves
-//! the call again (docs/ALGORITHMS.md#bounds).
+//! the call again (docs/ALGORITHMS.md#bounds-on-the-controls).
 
 use super::{Controller, Decision, Fallbacks, StageView};
 use crate::problem::Problem;
@@ -14,8 +14,6 @@ pub struct WithinBounds {
     nd: Box<dyn Controller>,
     /// Whether the last call was solved by the n-D kernel.
     on_nd: bool,
-    /// Calls solved again with the bounds.
-    resolved: u64,
 }
 
 impl WithinBounds {
@@ -25,13 +23,7 @@ impl WithinBounds {
             scalar,
             nd,
             on_nd: false,
-            resolved: 0,
         }
-    }
-
-    /// Calls solved again with the bounds.
-    pub fn resolved(&self) -> u64 {
-        self.resolved
     }
 
     fn current(&self) -> &dyn Controller {
@@ -65,7 +57,6 @@ impl Controller for WithinBounds {
         if inside {
             return d;
         }
-        self.resolved += 1;
         self.nd.decide(x)
     }
 

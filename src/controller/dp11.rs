@@ -7,7 +7,7 @@
 //! candidates, no interpolation.
 
 use super::better;
-use super::grid::{AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
+use super::grid::{within_bounds, AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
 use crate::math::gauss;
 use crate::problem::Problem;
 
@@ -71,24 +71,8 @@ fn dynamic_programming(
                 }
             }
             if problem.is_bounded() && !problem.bounds.contains(&[best_u]) {
-                (best_v, best_u) = (f64::INFINITY, f64::NAN);
-                for j in 0..INIT_POINTS {
-                    let u = next_init[j] - drift;
-                    if problem.bounds.contains(&[u]) {
-                        let v = cost.stage1(xi, u) + e[j];
-                        if better(v, u, best_v, best_u) {
-                            (best_v, best_u) = (v, u);
-                        }
-                    }
-                }
-                if best_u.is_nan() {
-                    // No candidate in the bounds: the bound nearest to them,
-                    // its successor's expectation by the same cell masses.
-                    let u = problem.bounds.clamp_one(0, next_init[0] - drift);
-                    gauss::cell_masses(next_ext, drift + u, sigma, &mut masses);
-                    let ev: f64 = masses.iter().zip(&values[k + 1]).map(|(m, v)| m * v).sum();
-                    (best_v, best_u) = (cost.stage1(xi, u) + ev, u);
-                }
+                (best_v, best_u) =
+                    within_bounds(problem, xi, drift, &next_init, &e, next_ext, &values[k + 1]);
             }
             if !best_v.is_finite() {
                 return None;

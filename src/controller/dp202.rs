@@ -18,7 +18,7 @@
 //! normal-tail evaluations per stage instead of 40 000.
 
 use super::better;
-use super::grid::{AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
+use super::grid::{within_bounds, AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
 use crate::math::gauss;
 use crate::problem::Problem;
 
@@ -314,41 +314,6 @@ impl Workspace {
         }
         None
     }
-}
-
-/// The minimum over the candidate successors `succ` (with `E[J_{k+1}]` in
-/// `expect`) whose control lies in the problem's bounds, by the scan's rule:
-/// `(value, u)`. Where none does, the bound nearest to the candidates, with
-/// `E[J_{k+1}]` at its successor from the stage-(k+1) points `pts` and
-/// values `vals` (the same cell masses).
-fn within_bounds(
-    problem: &Problem,
-    xi: f64,
-    drift: f64,
-    succ: &[f64],
-    expect: &[f64],
-    pts: &[f64],
-    vals: &[f64],
-) -> (f64, f64) {
-    let (cost, bounds) = (&problem.cost, &problem.bounds);
-    let mut best = (f64::INFINITY, f64::NAN);
-    for (&s, &e) in succ.iter().zip(expect) {
-        let u = s - drift;
-        if bounds.contains(&[u]) {
-            let v = cost.stage1(xi, u) + e;
-            if better(v, u, best.0, best.1) || best.1.is_nan() {
-                best = (v, u);
-            }
-        }
-    }
-    if best.1.is_nan() {
-        let u = bounds.clamp_one(0, succ[0] - drift);
-        let mut masses = [0.0; POINTS];
-        gauss::cell_masses(pts, drift + u, problem.sigma(), &mut masses[..pts.len()]);
-        let e: f64 = masses.iter().zip(vals).map(|(m, v)| m * v).sum();
-        best = (cost.stage1(xi, u) + e, u);
-    }
-    best
 }
 
 /// Outputs per block of [`convolve`]: eight accumulator registers of two

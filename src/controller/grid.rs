@@ -4,9 +4,10 @@
 //! around each mean (F.1), the target substitution that makes `G_k^init`
 //! (3.54), and the buffer of four dummy points that makes `G_k^ext` (F.2).
 
+use super::better;
 use super::init::{Continuation, Init};
 use super::{Controller, Decision, Fallbacks, StageView};
-use crate::math::unscented;
+use crate::math::{gauss, unscented};
 use crate::problem::Problem;
 use crate::vector::Control;
 
@@ -134,6 +135,42 @@ impl AdaptiveGrid {
     pub fn ext(&self, k: usize) -> &[f64; EXT_POINTS] {
         &self.ext[k]
     }
+}
+
+/// The minimum over the candidate successors `succ` (with `E[J_{k+1}]` in
+/// `expect`) whose control lies in the problem's bounds, by the scan's rule:
+/// `(value, u)`. Where none does, the bound nearest to the candidates, with
+/// `E[J_{k+1}]` at its successor from the stage-(k+1) points `pts` and
+/// values `vals` (the same cell masses; at most [`super::dp202::POINTS`]). The
+/// stage minimisation of `dp11` and `dp202` with bounds.
+pub(crate) fn within_bounds(
+    problem: &Problem,
+    xi: f64,
+    drift: f64,
+    succ: &[f64],
+    expect: &[f64],
+    pts: &[f64],
+    vals: &[f64],
+) -> (f64, f64) {
+    let (cost, bounds) = (&problem.cost, &problem.bounds);
+    let mut best = (f64::INFINITY, f64::NAN);
+    for (&s, &e) in succ.iter().zip(expect) {
+        let u = s - drift;
+        if bounds.contains(&[u]) {
+            let v = cost.stage1(xi, u) + e;
+            if better(v, u, best.0, best.1) || best.1.is_nan() {
+                best = (v, u);
+            }
+        }
+    }
+    if best.1.is_nan() {
+        let u = bounds.clamp_one(0, succ[0] - drift);
+        let mut masses = [0.0; super::dp202::POINTS];
+        gauss::cell_masses(pts, drift + u, problem.sigma(), &mut masses[..pts.len()]);
+        let e: f64 = masses.iter().zip(vals).map(|(m, v)| m * v).sum();
+        best = (cost.stage1(xi, u) + e, u);
+    }
+    best
 }
 
 /// What `spline`, `dp11` and `dp202` share: `init` and its control sequence,

@@ -225,7 +225,7 @@ impl Init {
     /// The control sequence `U` from the measured state `x0` (at gamma = 1).
     /// With bounds: the unbounded path's end where it lies in the box (a
     /// stationary point of the bounded problem too), else the solution of
-    /// the projected continuation (docs/ALGORITHMS.md#bounds).
+    /// the projected continuation (docs/ALGORITHMS.md#bounds-on-the-controls).
     pub fn solve(&mut self, x0: f64) -> &[f64] {
         self.stats.calls += 1;
         if !self.continuation(x0) {

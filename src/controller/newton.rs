@@ -15,6 +15,8 @@
 //! the control flow, so each method's numbers are what they were when it
 //! had its own copy of the loop.
 
+use crate::problem::Bounds;
+
 /// Stationarity tolerance: the largest absolute entry of the surrogate's gradient.
 pub const TOL: f64 = 1e-8;
 /// Newton iterations per call before the call falls back to init.
@@ -173,54 +175,101 @@ pub fn levenberg(
     ok
 }
 
-/// Projects `u` (m entries per stage) onto the box `lo <= u <= hi` (m each).
-pub fn box_project(u: &mut [f64], lo: &[f64], hi: &[f64]) {
-    let m = lo.len();
-    for (k, v) in u.iter_mut().enumerate() {
-        *v = v.clamp(lo[k % m], hi[k % m]);
-    }
+/// The box of a projected Newton iteration and its active set: which control
+/// entries (m per node or stage) are held on their bound. Without a finite
+/// bound every method is a no-op or the unconstrained formula, so the
+/// iteration is the unconstrained one, number for number.
+#[derive(Clone, Debug)]
+pub struct ActiveSet {
+    bounds: Option<Bounds>,
+    held: Vec<bool>,
 }
 
-/// The active set of a projected Newton iteration at `u` with gradient `g`
-/// into `held` — a control on its bound with the gradient pushing outward
-/// is held there — and the largest entry of the projected gradient (the
-/// free entries'); NaN propagates.
-pub fn box_residual(u: &[f64], g: &[f64], lo: &[f64], hi: &[f64], held: &mut [bool]) -> f64 {
-    let m = lo.len();
-    let mut r = 0.0_f64;
-    for k in 0..g.len() {
-        let (v, gk, i) = (u[k], g[k], k % m);
-        if gk.is_nan() {
-            return f64::NAN;
-        }
-        held[k] = (v <= lo[i] && gk > 0.0) || (v >= hi[i] && gk < 0.0);
-        if !held[k] {
-            r = r.max(gk.abs());
+impl ActiveSet {
+    /// The box `bounds` over `entries` control entries, none held.
+    pub fn new(bounds: &Bounds, entries: usize) -> ActiveSet {
+        ActiveSet {
+            bounds: (!bounds.is_none()).then_some(*bounds),
+            held: vec![false; entries],
         }
     }
-    r
-}
 
-/// Holds every free control on a bound whose step `du` leaves the box;
-/// whether there was one (the step is then taken again without it).
-pub fn box_hold_leaving(u: &[f64], du: &[f64], lo: &[f64], hi: &[f64], held: &mut [bool]) -> bool {
-    let m = lo.len();
-    let mut any = false;
-    for k in 0..du.len() {
-        let i = k % m;
-        if !held[k] && box_blocks(u[k], du[k], false, lo[i], hi[i]) {
-            held[k] = true;
-            any = true;
+    /// Whether the box has a finite side.
+    #[inline]
+    pub fn is_bounded(&self) -> bool {
+        self.bounds.is_some()
+    }
+
+    /// Whether entry `k` is held (never without bounds).
+    #[inline]
+    pub fn is_held(&self, k: usize) -> bool {
+        self.held[k]
+    }
+
+    /// The control entries.
+    pub fn len(&self) -> usize {
+        self.held.len()
+    }
+
+    /// Whether there are no control entries.
+    pub fn is_empty(&self) -> bool {
+        self.held.is_empty()
+    }
+
+    /// Projects `u` onto the box.
+    #[inline]
+    pub fn project(&self, u: &mut [f64]) {
+        if let Some(b) = &self.bounds {
+            b.clamp(u);
         }
     }
-    any
-}
 
-/// Whether entry `k` of a step `du` from `u` is held at zero: held by the
-/// active set, or on a bound with the step leaving the box.
-#[inline]
-pub fn box_blocks(u: f64, du: f64, held: bool, lo: f64, hi: f64) -> bool {
-    held || (u <= lo && du < 0.0) || (u >= hi && du > 0.0)
+    /// The active set at `u` with gradient `g` — a control on its bound with
+    /// the gradient pushing outward is held there — and the largest entry of
+    /// the projected gradient (the free entries'); NaN propagates. Without
+    /// bounds, `max_abs(g)`.
+    pub fn residual(&mut self, u: &[f64], g: &[f64]) -> f64 {
+        let Some(b) = &self.bounds else {
+            return max_abs(g);
+        };
+        let (lo, hi, m) = (b.lo(), b.hi(), b.controls());
+        let mut r = 0.0_f64;
+        for k in 0..g.len() {
+            let (v, gk, i) = (u[k], g[k], k % m);
+            if gk.is_nan() {
+                return f64::NAN;
+            }
+            self.held[k] = (v <= lo[i] && gk > 0.0) || (v >= hi[i] && gk < 0.0);
+            if !self.held[k] {
+                r = r.max(gk.abs());
+            }
+        }
+        r
+    }
+
+    /// Whether entry `k` of a step `du` from `u` is held at zero: held by
+    /// the active set, or on a bound with the step leaving the box.
+    #[inline]
+    pub fn blocks(&self, k: usize, u: f64, du: f64) -> bool {
+        let Some(b) = &self.bounds else {
+            return false;
+        };
+        let i = k % b.controls();
+        self.held[k] || (u <= b.lo()[i] && du < 0.0) || (u >= b.hi()[i] && du > 0.0)
+    }
+
+    /// Holds every free control on a bound whose step `du` leaves the box;
+    /// whether there was one (the step is then taken again without it).
+    pub fn hold_leaving(&mut self, u: &[f64], du: &[f64]) -> bool {
+        let mut any = false;
+        for k in 0..du.len() {
+            if !self.held[k] && self.blocks(k, u[k], du[k]) {
+                self.held[k] = true;
+                any = true;
+            }
+        }
+        any
+    }
 }
 
 /// `max_i |g_i|`; NaN propagates (a NaN gradient is never converged).

@@ -189,17 +189,6 @@ pub struct RerunSink {
     bound_lines: Vec<(String, f64)>,
 }
 
-/// `u lo bound`, ... for the entities `/control/bounds/u/lo`, ...
-fn bound_names(lines: &[(String, f64)]) -> Vec<String> {
-    lines
-        .iter()
-        .map(|(path, _)| {
-            let parts: Vec<&str> = path.rsplitn(3, '/').collect();
-            format!("{} {} bound", parts.get(1).unwrap_or(&""), parts[0])
-        })
-        .collect()
-}
-
 /// A phase-plane strip: the episode it belongs to and its (x1, x2) so far.
 type PhaseStrip = (u64, Vec<[f32; 2]>);
 
@@ -531,32 +520,29 @@ impl Sink for RerunSink {
         self.names = (owned(plant.state_names()), owned(plant.control_names()));
         // Bounds as grey lines in the control view: a series per finite side.
         let b = &problem.bounds;
-        self.bound_lines = self
-            .names
-            .1
-            .iter()
-            .enumerate()
-            .flat_map(|(i, name)| {
-                [("lo", b.lo()[i]), ("hi", b.hi()[i])]
-                    .into_iter()
-                    .filter(|(_, v)| v.is_finite())
-                    .map(move |(side, v)| (format!("/control/bounds/{name}/{side}"), v))
-            })
-            .collect();
+        let (mut lines, mut styles) = (Vec::new(), Vec::new());
+        for (i, name) in self.names.1.iter().enumerate() {
+            for (side, v) in [("lo", b.lo()[i]), ("hi", b.hi()[i])] {
+                if v.is_finite() {
+                    let path = format!("/control/bounds/{name}/{side}");
+                    let style = SeriesLines::new()
+                        .with_colors([Color::from_rgb(150, 150, 150)])
+                        .with_names([format!("{name} {side} bound")])
+                        .with_widths([1.0]);
+                    styles.push((path.clone(), style));
+                    lines.push((path, v));
+                }
+            }
+        }
+        self.bound_lines = lines;
         let phase =
             (problem.states() >= 2).then(|| [self.names.0[0].clone(), self.names.0[1].clone()]);
         self.ensure_blueprint(phase.clone());
         let Some(rec) = self.live() else { return };
         let text = TextDocument::from_markdown(problem_markdown(problem));
         let _ = rec.log_static("/problem", &text);
-        let lines = self.bound_lines.clone();
-        let Some(rec) = self.rec.as_ref() else { return };
-        for ((path, _), name) in lines.iter().zip(bound_names(&lines)) {
-            let style = SeriesLines::new()
-                .with_colors([Color::from_rgb(150, 150, 150)])
-                .with_names([name])
-                .with_widths([1.0]);
-            let _ = rec.log_static(path.clone(), &style);
+        for (path, style) in styles {
+            let _ = rec.log_static(path, &style);
         }
         if phase.is_some() {
             let x_ref = problem.cost.x_ref();

@@ -13,7 +13,7 @@ pub use super::editor::{F0Editor, Verdict};
 use super::sim::{Command, Report, SimConfig, StepResult};
 use super::TuiOptions;
 use crate::controller::{ControllerKind, ControllerOptions, StageView};
-use crate::problem::{Cost, Plant, Problem};
+use crate::problem::{Plant, Problem};
 use crate::sim::stats::{self, Welford};
 
 /// Closed-loop steps per second, slow to fast; `None` is "as fast as possible".
@@ -218,7 +218,7 @@ impl ControllerRow {
         Some(stats::median(&times))
     }
 
-    fn apply(&mut self, episode: u64, r: StepResult, steps: usize, cost: &Cost, problem: &Problem) {
+    fn apply(&mut self, episode: u64, r: StepResult, steps: usize, problem: &Problem) {
         self.steps_seen += 1;
         if problem.is_bounded() && problem.bounds.is_active(&r.u) {
             self.at_bound += 1;
@@ -243,7 +243,7 @@ impl ControllerRow {
         self.g.push(r.stage_cost);
         self.cost = self.g.iter().sum::<f64>();
         if r.k + 1 == steps {
-            self.cost += cost.terminal(&r.x_next);
+            self.cost += problem.cost.terminal(&r.x_next);
         }
         self.value = r.value;
         self.stages = r.stages;
@@ -558,11 +558,10 @@ impl App {
                     self.episode = episode;
                     self.k = k + 1;
                 }
-                let (steps, cost) = (self.steps, self.problem.cost);
-                let problem = self.problem.clone();
                 for r in results {
-                    if let Some(row) = self.row_mut(r.kind) {
-                        row.apply(episode, r, steps, &cost, &problem);
+                    // The rows apart from the problem: both borrowed at once.
+                    if let Some(row) = self.rows.iter_mut().find(|row| row.kind == r.kind) {
+                        row.apply(episode, r, self.steps, &self.problem);
                     }
                 }
             }

@@ -22,8 +22,7 @@ use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs};
 use crate::controller::modern::{standard_samples, ControllerOptions};
 use crate::controller::newton::{
-    box_blocks, box_hold_leaving, box_project, box_residual, max_abs, minimise, LineSearch,
-    NewtonStats, Surrogate, MAX_NEWTON,
+    minimise, ActiveSet, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
 };
 use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
@@ -53,13 +52,10 @@ pub struct SaaNd {
     stats: NewtonStats,
     starts: Vec<Start>,
     best_u: Vec<f64>,
-    /// The controls' box (m each) and whether it has a finite side; the
-    /// held entries of a projected Newton iteration and the Hessian with
-    /// their rows and columns taken out (docs/ALGORITHMS.md#bounds).
-    lo: Vec<f64>,
-    hi: Vec<f64>,
-    bounded: bool,
-    held: Vec<bool>,
+    /// The controls' box and the entries a projected Newton iteration holds
+    /// on their bound, and the Hessian with their rows and columns taken out
+    /// (docs/ALGORITHMS.md#bounds-on-the-controls).
+    active: ActiveSet,
     reduced: Vec<f64>,
 }
 
@@ -125,10 +121,7 @@ impl SaaNd {
             stats: NewtonStats::default(),
             starts: options.starts.list(),
             best_u: vec![0.0; p],
-            lo: problem.bounds.lo().to_vec(),
-            hi: problem.bounds.hi().to_vec(),
-            bounded: problem.is_bounded(),
-            held: vec![false; p],
+            active: ActiveSet::new(&problem.bounds, p),
             reduced: if problem.is_bounded() {
                 vec![0.0; p * p]
             } else {
@@ -306,13 +299,13 @@ impl SaaNd {
     /// The Hessian to factor: the full one, or with the held entries' rows
     /// and columns replaced by R's diagonal.
     fn hessian(&mut self) -> &[f64] {
-        if !self.bounded {
+        if !self.active.is_bounded() {
             return &self.hess;
         }
         let p = self.u.len();
         let (m, r) = (self.problem.controls(), self.problem.cost.r());
         self.reduced.copy_from_slice(&self.hess);
-        for k in (0..p).filter(|&k| self.held[k]) {
+        for k in (0..p).filter(|&k| self.active.is_held(k)) {
             for j in 0..p {
                 self.reduced[k * p + j] = 0.0;
                 self.reduced[j * p + k] = 0.0;
@@ -332,7 +325,7 @@ impl SaaNd {
         self.chol = chol;
         let modified = modified?;
         for i in 0..p {
-            self.du[i] = if self.bounded && self.held[i] {
+            self.du[i] = if self.active.is_held(i) {
                 0.0
             } else {
                 -self.grad[i]
@@ -345,9 +338,7 @@ impl SaaNd {
 
 impl Surrogate for SaaNd {
     fn start(&mut self) -> f64 {
-        if self.bounded {
-            box_project(&mut self.u, &self.lo, &self.hi);
-        }
+        self.active.project(&mut self.u);
         let mut x = std::mem::take(&mut self.x);
         let j = self.forward(&self.u, &mut x);
         self.x = x;
@@ -356,10 +347,7 @@ impl Surrogate for SaaNd {
 
     fn gradient(&mut self) -> f64 {
         self.derivatives();
-        if self.bounded {
-            return box_residual(&self.u, &self.grad, &self.lo, &self.hi, &mut self.held);
-        }
-        max_abs(&self.grad)
+        self.active.residual(&self.u, &self.grad)
     }
 
     fn is_minimum(&mut self) -> bool {
@@ -374,9 +362,9 @@ impl Surrogate for SaaNd {
     fn direction(&mut self, _mu: &mut f64, stats: &mut NewtonStats) -> Option<f64> {
         let p = self.u.len();
         let mut modified = self.newton_step()?;
-        if self.bounded {
+        if self.active.is_bounded() {
             for _ in 0..p {
-                if !box_hold_leaving(&self.u, &self.du, &self.lo, &self.hi, &mut self.held) {
+                if !self.active.hold_leaving(&self.u, &self.du) {
                     break;
                 }
                 modified = self.newton_step()?;
@@ -393,9 +381,7 @@ impl Surrogate for SaaNd {
         for i in 0..self.u.len() {
             let j = i % m;
             self.du[i] = -self.grad[i] / r[j * m + j];
-            if self.bounded
-                && box_blocks(self.u[i], self.du[i], self.held[i], self.lo[j], self.hi[j])
-            {
+            if self.active.blocks(i, self.u[i], self.du[i]) {
                 self.du[i] = 0.0;
             }
         }
@@ -406,9 +392,7 @@ impl Surrogate for SaaNd {
         for i in 0..self.u.len() {
             self.ut[i] = self.u[i] + t * self.du[i];
         }
-        if self.bounded {
-            box_project(&mut self.ut, &self.lo, &self.hi);
-        }
+        self.active.project(&mut self.ut);
         let mut xt = std::mem::take(&mut self.xt);
         let j = self.forward(&self.ut, &mut xt);
         self.xt = xt;

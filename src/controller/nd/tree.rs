@@ -22,10 +22,7 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 use super::stages::Stages;
-use crate::controller::newton::{
-    box_blocks, box_hold_leaving, box_project, box_residual, levenberg, max_abs, NewtonStats,
-    Surrogate,
-};
+use crate::controller::newton::{levenberg, ActiveSet, NewtonStats, Surrogate};
 use crate::controller::Decision;
 use crate::math::dense;
 use crate::vector::Control;
@@ -167,15 +164,10 @@ pub struct TreeNewton<S: Stages> {
     kff: Vec<f64>,
     dz: Vec<f64>,
     curvature: Vec<f64>,
-    /// The controls' box (m each; infinite where open) and whether it has a
-    /// finite side: without one every bound test below is skipped, and the
-    /// iteration is the unconstrained one, number for number.
-    lo: Vec<f64>,
-    hi: Vec<f64>,
-    bounded: bool,
-    /// Per control entry: on a bound with the gradient pushing outward, so
-    /// held there by this iteration (the active set of a projected Newton).
-    fixed: Vec<bool>,
+    /// The controls' box and the entries held on their bound (the active
+    /// set of a projected Newton iteration); without bounds every bound
+    /// test below is skipped.
+    active: ActiveSet,
     scratch: Scratch,
 }
 
@@ -226,10 +218,7 @@ impl<S: Stages> TreeNewton<S> {
             kff: vec![0.0; controls * m],
             dz: vec![0.0; nodes * nz],
             curvature,
-            lo: vec![f64::NEG_INFINITY; m],
-            hi: vec![f64::INFINITY; m],
-            bounded: false,
-            fixed: vec![false; controls * m],
+            active: ActiveSet::new(&crate::problem::Bounds::none(m), controls * m),
             scratch: Scratch {
                 vb: vec![0.0; nz * nz],
                 sb: vec![0.0; nz],
@@ -248,17 +237,10 @@ impl<S: Stages> TreeNewton<S> {
     }
 
     /// The same surrogate with every control held in `bounds` (m intervals):
-    /// a projected Newton iteration (docs/ALGORITHMS.md#bounds).
+    /// a projected Newton iteration (docs/ALGORITHMS.md#bounds-on-the-controls).
     pub fn with_bounds(mut self, bounds: &crate::problem::Bounds) -> TreeNewton<S> {
-        self.lo.copy_from_slice(bounds.lo());
-        self.hi.copy_from_slice(bounds.hi());
-        self.bounded = !bounds.is_none();
+        self.active = ActiveSet::new(bounds, self.active.len());
         self
-    }
-
-    /// Projects `u` (m per node) onto the box.
-    fn project(&self, u: &mut [f64]) {
-        box_project(u, &self.lo, &self.hi);
     }
 
     /// After Newton from one start returned `j` (a strict minimum, or
@@ -311,11 +293,7 @@ impl<S: Stages> TreeNewton<S> {
                 self.u[n * m..(n + 1) * m].copy_from_slice(&plan[k * m..(k + 1) * m]);
             }
         }
-        if self.bounded {
-            let mut u = std::mem::take(&mut self.u);
-            self.project(&mut u);
-            self.u = u;
-        }
+        self.active.project(&mut self.u);
     }
 
     /// The objective at controls `u` from `z0`, the states into `z`.
@@ -435,11 +413,11 @@ impl<S: Stages> TreeNewton<S> {
                     }
                     sc.quu[i * m + i] += mu * p * self.curvature[i];
                 }
-                if self.bounded {
+                if self.active.is_bounded() {
                     // A held control leaves the subproblem: its row and column
                     // become the identity's, its step is zero (below), and the
                     // value function is that of the free controls.
-                    for i in (0..m).filter(|&i| self.fixed[n * m + i]) {
+                    for i in (0..m).filter(|&i| self.active.is_held(n * m + i)) {
                         for j in 0..m {
                             sc.quu[i * m + j] = 0.0;
                             sc.quu[j * m + i] = 0.0;
@@ -469,7 +447,7 @@ impl<S: Stages> TreeNewton<S> {
                         } else {
                             -sc.qv[nz + i]
                         };
-                        if self.bounded && self.fixed[n * m + i] {
+                        if self.active.is_held(n * m + i) {
                             sc.rhs[i] = 0.0;
                         }
                     }
@@ -521,13 +499,9 @@ impl<S: Stages> TreeNewton<S> {
 
 impl<S: Stages> Surrogate for TreeNewton<S> {
     fn start(&mut self) -> f64 {
-        if self.bounded {
-            // Every iterate lies in the box, the first too (a predictor or a
-            // start may lie outside).
-            let mut u = std::mem::take(&mut self.u);
-            self.project(&mut u);
-            self.u = u;
-        }
+        // Every iterate lies in the box, the first too (a predictor or a
+        // start may lie outside).
+        self.active.project(&mut self.u);
         self.objective()
     }
 
@@ -586,10 +560,7 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
                 }
             }
         }
-        if self.bounded {
-            return self.projected_residual();
-        }
-        max_abs(&self.grad)
+        self.active.residual(&self.u, &self.grad)
     }
 
     fn is_minimum(&mut self) -> bool {
@@ -601,12 +572,12 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
             return None;
         }
         let mut slope = self.newton_step();
-        if self.bounded {
+        if self.active.is_bounded() {
             // A free control on its bound whose step leaves the box joins the
             // held ones, and the step is taken again without it (the reduced
             // Hessian stays positive definite: a principal submatrix).
-            for _ in 0..self.fixed.len() {
-                if !self.hold_leaving() {
+            for _ in 0..self.active.len() {
+                if !self.active.hold_leaving(&self.u, &self.du) {
                     break;
                 }
                 if self.riccati(*mu).is_err() {
@@ -625,8 +596,7 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
             for i in 0..m {
                 let k = n * m + i;
                 let mut du = -self.grad[k] / (self.shape.p[n] * self.curvature[i]);
-                if self.bounded && box_blocks(self.u[k], du, self.fixed[k], self.lo[i], self.hi[i])
-                {
+                if self.active.blocks(k, self.u[k], du) {
                     du = 0.0;
                 }
                 self.du[k] = du;
@@ -640,11 +610,7 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
         for i in 0..self.u.len() {
             self.ut[i] = self.u[i] + t * self.du[i];
         }
-        if self.bounded {
-            let mut ut = std::mem::take(&mut self.ut);
-            self.project(&mut ut);
-            self.ut = ut;
-        }
+        self.active.project(&mut self.ut);
         let mut zt = std::mem::take(&mut self.zt);
         let j = self.forward(&self.ut, &mut zt);
         self.zt = zt;
@@ -658,14 +624,6 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
 }
 
 impl<S: Stages> TreeNewton<S> {
-    fn projected_residual(&mut self) -> f64 {
-        box_residual(&self.u, &self.grad, &self.lo, &self.hi, &mut self.fixed)
-    }
-
-    fn hold_leaving(&mut self) -> bool {
-        box_hold_leaving(&self.u, &self.du, &self.lo, &self.hi, &mut self.fixed)
-    }
-
     /// The Newton step from the feedback law of the last recursion, into
     /// `du`; its directional derivative.
     fn newton_step(&mut self) -> f64 {
