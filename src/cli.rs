@@ -666,6 +666,11 @@ pub struct MethodArgs {
     /// of the three-point rule per axis).
     #[arg(long, value_name = "RULE", default_value = "sigma")]
     pub moments_rule: String,
+    /// moments with chance constraints: the back-off `kappa sqrt(var h)`
+    /// with `kappa` from the Gaussian quantile (`gaussian`) or from
+    /// Cantelli's inequality, valid for any distribution (`chebyshev`).
+    #[arg(long, value_name = "BOUND", default_value = "gaussian")]
+    pub moments_tightening: String,
     /// saa: noise sequences (1..=4096).
     #[arg(long, value_name = "K", default_value_t = 32)]
     pub saa_samples: usize,
@@ -686,6 +691,7 @@ impl MethodArgs {
             tree_beyond: self.tree_beyond.parse()?,
             tree_rule: self.tree_rule.parse()?,
             moments_rule: self.moments_rule.parse()?,
+            moments_tightening: self.moments_tightening.parse()?,
             saa_samples: self.saa_samples,
             starts: self.starts.parse()?,
             init_continuation: self.init_continuation.parse()?,

@@ -55,6 +55,10 @@ pub struct ControllerReport {
     /// violated it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub violations: Option<Vec<Violations>>,
+    /// With state constraints: calls whose chance constraints could not be
+    /// met and that solved the soft form instead (tree, saa, moments).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub infeasible: Option<u64>,
 }
 
 /// How often one state constraint was violated: per x0, the share of
@@ -237,6 +241,8 @@ impl Report {
                             .map(|(j, k)| Violations::of(k, j, &c.counts))
                             .collect()
                     }),
+                    infeasible: (!config.problem.constraints.is_empty())
+                        .then_some(c.fallbacks.infeasible),
                 }
             })
             .collect();
@@ -538,6 +544,18 @@ bounds u in {}; steps with a control on a bound (mean over x0): {}
                     cells.join(", ")
                 ));
             }
+        }
+        let infeasible: Vec<String> = self
+            .controllers
+            .iter()
+            .filter(|c| c.infeasible.is_some_and(|n| n > 0))
+            .map(|c| format!("{} {}", c.name, c.infeasible.unwrap_or(0)))
+            .collect();
+        if !infeasible.is_empty() {
+            s.push_str(&format!(
+                "calls whose chance constraints could not be met (solved in the soft form): {}\n",
+                infeasible.join(", ")
+            ));
         }
         let beyond: Vec<String> = self
             .controllers

@@ -39,6 +39,7 @@ const FIXED: ControllerOptions = ControllerOptions {
     tree_beyond: mpclab::controller::TreeBeyond::Zero,
     tree_rule: mpclab::controller::modern::PointRule::Product,
     moments_rule: mpclab::controller::modern::PointRule::Sigma,
+    moments_tightening: mpclab::controller::nd::constrained::Tightening::Gaussian,
     starts: mpclab::controller::starts::Starts::INIT,
     saa_samples: 32,
 };

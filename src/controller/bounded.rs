@@ -73,6 +73,7 @@ impl Controller for WithinBounds {
         let nd = self.nd.fallbacks();
         f.dp_to_init += nd.dp_to_init;
         f.global += nd.global;
+        f.infeasible += nd.infeasible;
         f
     }
 

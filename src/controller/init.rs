@@ -945,6 +945,7 @@ impl Controller for Init {
             global: self.stats.global_fallbacks,
             dp_to_init: 0,
             out_of_range: 0,
+            infeasible: 0,
         };
         if let Some(nd) = &self.bounded {
             f.global += nd.fallbacks().global;

@@ -63,6 +63,10 @@ pub struct Fallbacks {
     /// optimal successor on the border of its successor range and used the
     /// best control inside it. Never silent: counted and reported.
     pub out_of_range: u64,
+    /// Calls of tree, saa or moments whose chance constraints could not be
+    /// met at every scenario, sample or stage and that solved the soft form
+    /// instead (docs/ALGORITHMS.md#state-constraints-in-the-controllers).
+    pub infeasible: u64,
 }
 
 impl Fallbacks {
@@ -79,6 +83,7 @@ impl Fallbacks {
         self.global += other.global;
         self.dp_to_init += other.dp_to_init;
         self.out_of_range += other.out_of_range;
+        self.infeasible += other.infeasible;
     }
 
     /// The events counted since `before` (an earlier reading of the same counters).
@@ -88,6 +93,7 @@ impl Fallbacks {
             global: self.global - before.global,
             dp_to_init: self.dp_to_init - before.dp_to_init,
             out_of_range: self.out_of_range - before.out_of_range,
+            infeasible: self.infeasible - before.infeasible,
         }
     }
 }
@@ -377,6 +383,15 @@ impl ControllerKind {
             ))
         };
         match self {
+            // State constraints: the n-D kernels, which take them.
+            ControllerKind::Init if problem.has_soft_constraints() => {
+                self.build_nd(problem, options)
+            }
+            ControllerKind::Tree | ControllerKind::Saa | ControllerKind::Moments
+                if !problem.constraints.is_empty() =>
+            {
+                self.build_nd(problem, options)
+            }
             ControllerKind::Init => Box::new(Init::with_continuation(problem, scheme)),
             ControllerKind::Spline => spline(ExpectationRule::Exact),
             ControllerKind::SplineUt => spline(ExpectationRule::Unscented),

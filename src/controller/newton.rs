@@ -43,6 +43,14 @@ pub struct NewtonStats {
     /// strict local minimum (the Hessian there not positive definite: a
     /// saddle, or a maximum in some direction).
     pub saddles: u64,
+    /// Calls whose chance constraints could not be met (the multiplier loop
+    /// did not converge) and that were solved in the soft form instead.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub infeasible: u64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 impl NewtonStats {
@@ -63,6 +71,7 @@ impl NewtonStats {
         self.shifted += o.shifted;
         self.fallbacks += o.fallbacks;
         self.saddles += o.saddles;
+        self.infeasible += o.infeasible;
     }
 }
 

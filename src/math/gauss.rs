@@ -31,6 +31,67 @@ pub fn normal_sf(z: f64) -> f64 {
     0.5 * libm::erfc(z * std::f64::consts::FRAC_1_SQRT_2)
 }
 
+/// The standard normal quantile `Phi^-1(p)` for `0 < p < 1`: Acklam's
+/// rational approximation (relative error below 1.2e-9) refined by one
+/// Halley step on `Phi`, to about machine precision.
+pub fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    if !(p > 0.0 && p < 1.0) {
+        return f64::NAN;
+    }
+    let tail = |q: f64| {
+        let t = (-2.0 * q.ln()).sqrt();
+        (((((C[0] * t + C[1]) * t + C[2]) * t + C[3]) * t + C[4]) * t + C[5])
+            / ((((D[0] * t + D[1]) * t + D[2]) * t + D[3]) * t + 1.0)
+    };
+    let x = if p < 0.02425 {
+        tail(p)
+    } else if p > 1.0 - 0.02425 {
+        -tail(1.0 - p)
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    };
+    // Halley: e = Phi(x) - p, x -= e / (phi(x) + x e / 2) with phi(x) = e / u.
+    let e = if x < 0.0 {
+        normal_cdf(x) - p
+    } else {
+        (1.0 - p) - normal_sf(x)
+    };
+    let u = e / normal_pdf(x);
+    x - u / (1.0 + 0.5 * x * u)
+}
+
 /// A standardised point `z` with its smaller tail probability and its density, computed once
 /// (one `erfc` and one `exp`) and shared by the intervals that meet at `z`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -281,6 +342,35 @@ mod tests {
 
     fn rel(a: f64, b: f64) -> f64 {
         (a - b).abs() / b.abs().max(f64::MIN_POSITIVE)
+    }
+
+    #[test]
+    fn the_quantile_inverts_the_distribution() {
+        // Phi^-1(0.95) and Phi^-1(0.999) to 16 digits (mpmath).
+        assert!((normal_quantile(0.95) - 1.644_853_626_951_472_2).abs() < 1e-14);
+        assert!((normal_quantile(0.999) - 3.090_232_306_167_813_5).abs() < 1e-13);
+        assert_eq!(normal_quantile(0.5), 0.0);
+        for &p in &[
+            1e-12,
+            1e-6,
+            0.01,
+            0.02425,
+            0.3,
+            0.7,
+            0.97575,
+            0.99,
+            1.0 - 1e-9,
+        ] {
+            let x = normal_quantile(p);
+            let back = if p < 0.5 {
+                normal_cdf(x)
+            } else {
+                1.0 - normal_sf(x)
+            };
+            assert!(rel(back, p) < 1e-13, "p {p}: Phi({x}) = {back}");
+            assert!((normal_quantile(1.0 - p) + x).abs() < 1e-9 * x.abs().max(1.0));
+        }
+        assert!(normal_quantile(0.0).is_nan() && normal_quantile(1.0).is_nan());
     }
 
     #[test]

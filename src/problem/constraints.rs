@@ -10,6 +10,7 @@ use serde::ser::SerializeSeq;
 use serde::{Serialize, Serializer};
 
 use crate::error::{Error, Result};
+use crate::math::ad::{Jet, Num};
 use crate::plant::expr::program::Tape;
 
 /// The default risk of a chance constraint: `P[h(x) <= 0] >= 0.95`.
@@ -61,12 +62,41 @@ impl Constraint {
         self.tape.eval(x)
     }
 
+    /// `h(x)`, its gradient (n entries) and Hessian (n x n, row-major) in
+    /// the n = `x.len()` states, exact (forward-mode second derivatives).
+    pub fn derivs(&self, x: &[f64], grad: &mut [f64], hess: &mut [f64]) -> f64 {
+        match x.len() {
+            1 => jet::<1>(&self.tape, x, grad, hess),
+            2 => jet::<2>(&self.tape, x, grad, hess),
+            3 => jet::<3>(&self.tape, x, grad, hess),
+            4 => jet::<4>(&self.tape, x, grad, hess),
+            5 => jet::<5>(&self.tape, x, grad, hess),
+            6 => jet::<6>(&self.tape, x, grad, hess),
+            7 => jet::<7>(&self.tape, x, grad, hess),
+            8 => jet::<8>(&self.tape, x, grad, hess),
+            n => unreachable!("{n} states: a plant has 1 to 8"),
+        }
+    }
+
     /// Whether `x` violates it (`h(x) > 0`; a NaN counts as a violation).
     #[inline]
     pub fn violated(&self, x: &[f64]) -> bool {
         let h = self.h(x);
         h > 0.0 || h.is_nan()
     }
+}
+
+fn jet<const D: usize>(tape: &Tape, x: &[f64], grad: &mut [f64], hess: &mut [f64]) -> f64 {
+    let mut v = [Jet::<D>::constant(0.0); D];
+    for (i, vi) in v.iter_mut().enumerate() {
+        *vi = Jet::var(x[i], i);
+    }
+    let r = tape.eval(&v[..]);
+    grad[..D].copy_from_slice(&r.g);
+    for (i, row) in r.h.iter().enumerate() {
+        hess[i * D..(i + 1) * D].copy_from_slice(row);
+    }
+    r.v
 }
 
 /// That a chance constraint's risk lies in (0, 1).

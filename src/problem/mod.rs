@@ -176,6 +176,11 @@ impl Problem {
         self.plant.controls()
     }
 
+    /// Whether a state constraint has a penalty weight (its soft form).
+    pub fn has_soft_constraints(&self) -> bool {
+        self.constraints.iter().any(|c| c.penalty.is_some())
+    }
+
     /// Whether this is the thesis' problem form: one state, one control,
     /// `f = f0(x) + u`, `Q = P = 1`, `u_ref = 0` (the form the thesis' grid
     /// controllers and their scalar kernels are written for).

@@ -26,6 +26,7 @@ mod tree;
 
 use serde::Serialize;
 
+use super::nd::constrained::Tightening;
 use super::starts::Starts;
 use super::{Continuation, Fallbacks, Init};
 use crate::error::{Error, Result};
@@ -170,6 +171,9 @@ pub struct ControllerOptions {
     /// `moments` in n dimensions: its sigma points.
     #[serde(skip_serializing_if = "PointRule::is_sigma")]
     pub moments_rule: PointRule,
+    /// `moments`: how a chance constraint is tightened by the spread.
+    #[serde(skip_serializing_if = "Tightening::is_default")]
+    pub moments_tightening: Tightening,
     /// `saa`: noise sequences (1..=[`MAX_SAMPLES`]).
     pub saa_samples: usize,
     /// How `init` follows its homotopy path, for init and every controller
@@ -192,6 +196,7 @@ impl Default for ControllerOptions {
             tree_beyond: TreeBeyond::Zero,
             tree_rule: PointRule::Product,
             moments_rule: PointRule::Sigma,
+            moments_tightening: Tightening::Gaussian,
             saa_samples: 32,
             init_continuation: Continuation::Adaptive,
             starts: Starts::default(),
@@ -301,6 +306,7 @@ fn init_fallbacks(init: &Init, newton_fallbacks: u64) -> Fallbacks {
         global: s.global_fallbacks,
         dp_to_init: newton_fallbacks,
         out_of_range: 0,
+        infeasible: 0,
     }
 }
 

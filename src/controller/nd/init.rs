@@ -32,6 +32,7 @@
 // Negated comparisons are deliberate: a NaN residual must fail them.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use super::constrained::{minimise_constrained, StateTerms, Use};
 use super::stages::Homotopy;
 use super::tree::{Shape, TreeNewton};
 use crate::controller::newton::{minimise_to, LineSearch, NewtonStats, MAX_NEWTON, TOL};
@@ -88,6 +89,9 @@ pub struct InitNd {
     before: Vec<f64>,
     value: Option<f64>,
     stats: InitNdStats,
+    /// The soft state constraints (those with a penalty weight) at every
+    /// stage after the first; lent to the chain for a constrained solve.
+    soft: Option<StateTerms>,
 }
 
 impl InitNd {
@@ -109,6 +113,7 @@ impl InitNd {
             u_ref,
             value: None,
             stats: InitNdStats::default(),
+            soft: StateTerms::new(problem, Use::Soft, horizon + 1),
         }
     }
 
@@ -211,10 +216,48 @@ impl InitNd {
             }
         }
         self.chain.stages.gamma = 1.0;
-        self.polish();
+        if !self.penalised() {
+            self.polish();
+        }
         self.plan.copy_from_slice(&self.chain.u);
         self.value = self.value_estimate();
+        if self.chain.terms.is_some() {
+            self.soft = self.chain.terms.take();
+        }
         &self.plan
+    }
+
+    /// Where the solution violates a soft constraint: the penalised problem
+    /// solved from it at gamma = 1 (its terms stay on the chain for the
+    /// value estimate); whether it was. A solution that violates none is a
+    /// stationary point of the penalised problem too and is kept, number for
+    /// number. Where the multiplier loop fails, the solution without the
+    /// penalty is kept (counted as a global fallback).
+    fn penalised(&mut self) -> bool {
+        let Some(terms) = self.soft.take() else {
+            return false;
+        };
+        self.chain.terms = Some(terms);
+        self.chain.objective();
+        if !self.chain.violates() {
+            self.soft = self.chain.terms.take();
+            return false;
+        }
+        self.saved.copy_from_slice(&self.chain.u);
+        if minimise_constrained(
+            &mut self.chain,
+            &mut self.stats.newton,
+            LineSearch::Halving,
+            MAX_NEWTON,
+        )
+        .is_none()
+        {
+            self.stats.global_fallbacks += 1;
+            self.chain.u.copy_from_slice(&self.saved);
+            self.soft = self.chain.terms.take();
+            return false;
+        }
+        true
     }
 
     /// gamma from 0 to 1 in adaptive steps; false where the path folds.
@@ -344,6 +387,7 @@ impl Controller for InitNd {
             global: self.stats.global_fallbacks,
             dp_to_init: 0,
             out_of_range: 0,
+            infeasible: 0,
         }
     }
 }

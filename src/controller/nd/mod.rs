@@ -11,6 +11,7 @@
 //! of stages solved by a block Riccati recursion ([`tree`]), `saa` on its
 //! dense reduced Hessian ([`saa`]).
 
+pub mod constrained;
 pub mod init;
 pub mod moments;
 pub mod saa;

@@ -32,11 +32,12 @@
 // Index loops over states and sigma points read like the transform.
 #![allow(clippy::needless_range_loop)]
 
+use super::constrained::{minimise_constrained, Use};
 use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs, Stages};
 use super::tree::{Shape, TreeNewton};
 use crate::controller::modern::{ControllerOptions, PointRule};
-use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
+use crate::controller::newton::{LineSearch, NewtonStats, MAX_NEWTON};
 use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::math::ad::{Jet, Num};
@@ -357,7 +358,8 @@ impl MomentsNd {
             problem: problem.clone(),
             init: InitNd::new(problem),
             newton: TreeNewton::new(stages, Shape::chain(problem.horizon, nz))
-                .with_bounds(&problem.bounds),
+                .with_bounds(&problem.bounds)
+                .with_constraints(problem, Use::Tightened(options.moments_tightening)),
             stats: NewtonStats::default(),
             starts: options.starts.list(),
             start: vec![0.0; p],
@@ -368,6 +370,26 @@ impl MomentsNd {
     /// Work and fallback counters since construction.
     pub fn stats(&self) -> NewtonStats {
         self.stats
+    }
+
+    /// Newton (in the multiplier loop where there are constraints) from
+    /// every start; the lowest objective at a strict minimum, its controls
+    /// in `best_u`.
+    fn solve_from_every_start(&mut self) -> Option<f64> {
+        let mut best: Option<f64> = None;
+        for i in 0..self.starts.len() {
+            self.init
+                .open_loop_start(self.starts[i], self.problem.cost.u_ref(), &mut self.start);
+            self.newton.set_open_loop(&self.start);
+            let j = minimise_constrained(
+                &mut self.newton,
+                &mut self.stats,
+                LineSearch::Halving,
+                MAX_NEWTON,
+            );
+            self.newton.keep_if_best(j, &mut best, &mut self.best_u);
+        }
+        best
     }
 }
 
@@ -388,19 +410,13 @@ impl Controller for MomentsNd {
         for v in self.newton.z0[n..].iter_mut() {
             *v = 0.0;
         }
-        // Newton from every start; the lowest objective at a strict minimum.
-        let mut best: Option<f64> = None;
-        for i in 0..self.starts.len() {
-            self.init
-                .open_loop_start(self.starts[i], self.problem.cost.u_ref(), &mut self.start);
-            self.newton.set_open_loop(&self.start);
-            let j = minimise(
-                &mut self.newton,
-                &mut self.stats,
-                LineSearch::Halving,
-                MAX_NEWTON,
-            );
-            self.newton.keep_if_best(j, &mut best, &mut self.best_u);
+        let mut best = self.solve_from_every_start();
+        if best.is_none() && self.newton.terms.as_ref().is_some_and(|t| t.has_hard()) {
+            // The tightened constraints cannot be met: the soft form.
+            self.stats.infeasible += 1;
+            self.newton.set_soft(true);
+            best = self.solve_from_every_start();
+            self.newton.set_soft(false);
         }
         if best.is_some() {
             self.newton.u.copy_from_slice(&self.best_u);
@@ -420,6 +436,7 @@ impl Controller for MomentsNd {
     fn fallbacks(&self) -> Fallbacks {
         let mut f = self.init.fallbacks();
         f.dp_to_init = self.stats.fallbacks;
+        f.infeasible = self.stats.infeasible;
         f
     }
 }

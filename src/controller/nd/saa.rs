@@ -18,12 +18,11 @@
 // Index loops over samples, stages and entries read like the recursions.
 #![allow(clippy::needless_range_loop)]
 
+use super::constrained::{minimise_constrained, Constrained, StateTerms, Use};
 use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs};
 use crate::controller::modern::{standard_samples, ControllerOptions};
-use crate::controller::newton::{
-    minimise, ActiveSet, LineSearch, NewtonStats, Surrogate, MAX_NEWTON,
-};
+use crate::controller::newton::{ActiveSet, LineSearch, NewtonStats, Surrogate, MAX_NEWTON};
 use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::math::dense::{cholesky_solve, modified_cholesky};
@@ -57,6 +56,9 @@ pub struct SaaNd {
     /// (docs/ALGORITHMS.md#bounds-on-the-controls).
     active: ActiveSet,
     reduced: Vec<f64>,
+    /// The state constraints at every sample's states after the first (the
+    /// scenario approach), slot `s (N + 1) + k`.
+    terms: Option<StateTerms>,
 }
 
 /// Per-sample temporaries of the derivatives.
@@ -127,6 +129,7 @@ impl SaaNd {
             } else {
                 Vec::new()
             },
+            terms: StateTerms::new(problem, Use::Chance, k * (horizon + 1)),
         }
     }
 
@@ -153,13 +156,20 @@ impl SaaNd {
                 let xk = &x[base + k * n..base + (k + 1) * n];
                 let uk = &u[k * m..(k + 1) * m];
                 j += cost.stage(xk, uk);
+                if let (Some(t), true) = (&self.terms, k > 0) {
+                    j += t.value(s * (horizon + 1) + k, xk);
+                }
                 self.problem.plant.step(xk, uk, &mut f[..n]);
                 let wk = &self.w[(s * horizon + k) * n..(s * horizon + k + 1) * n];
                 for i in 0..n {
                     x[base + (k + 1) * n + i] = f[i] + wk[i];
                 }
             }
-            j += cost.terminal(&x[base + horizon * n..base + (horizon + 1) * n]);
+            let xn = &x[base + horizon * n..base + (horizon + 1) * n];
+            j += cost.terminal(xn);
+            if let Some(t) = &self.terms {
+                j += t.value(s * (horizon + 1) + horizon, xn);
+            }
             total += j;
         }
         total / self.samples as f64
@@ -198,9 +208,29 @@ impl SaaNd {
                     &mut wk.cg[k * d..(k + 1) * d],
                     &mut wk.ch[k * d * d..(k + 1) * d * d],
                 );
+                if let (Some(t), true) = (&self.terms, k > 0) {
+                    t.add_derivs(
+                        s * (horizon + 1) + k,
+                        xk,
+                        1.0,
+                        &mut wk.cg[k * d..(k + 1) * d],
+                        &mut wk.ch[k * d * d..(k + 1) * d * d],
+                        d,
+                    );
+                }
             }
             let xn = &self.x[base + horizon * n..base + (horizon + 1) * n];
             terminal_cost_derivs(&self.problem.cost, xn, &mut wk.tg, &mut wk.th);
+            if let Some(t) = &self.terms {
+                t.add_derivs(
+                    s * (horizon + 1) + horizon,
+                    xn,
+                    1.0,
+                    &mut wk.tg,
+                    &mut wk.th,
+                    n,
+                );
+            }
             wk.lam[horizon * n..(horizon + 1) * n].copy_from_slice(&wk.tg);
             for k in (0..horizon).rev() {
                 let jac = &wk.jac[k * n * d..(k + 1) * n * d];
@@ -405,6 +435,51 @@ impl Surrogate for SaaNd {
     }
 }
 
+impl Constrained for SaaNd {
+    fn terms(&mut self) -> Option<&mut StateTerms> {
+        self.terms.as_mut()
+    }
+
+    fn update_terms(&mut self) -> f64 {
+        let (n, horizon) = (self.problem.states(), self.problem.horizon);
+        let Some(t) = self.terms.as_mut() else {
+            return 0.0;
+        };
+        let mut r = 0.0_f64;
+        for s in 0..self.samples {
+            for k in 1..=horizon {
+                let slot = s * (horizon + 1) + k;
+                r = r.max(t.update(slot, &self.x[slot * n..(slot + 1) * n]));
+            }
+        }
+        r
+    }
+}
+
+impl SaaNd {
+    /// Newton (in the multiplier loop where there are constraints) from
+    /// every start; the lowest objective at a strict minimum, its controls
+    /// in `best_u`.
+    fn solve_from_every_start(&mut self) -> Option<f64> {
+        let m = self.problem.controls();
+        let mut best: Option<f64> = None;
+        for i in 0..self.starts.len() {
+            self.init
+                .open_loop_start(self.starts[i], self.problem.cost.u_ref(), &mut self.u);
+            let mut stats = self.stats;
+            let j = minimise_constrained(self, &mut stats, LineSearch::Interpolating, MAX_NEWTON);
+            self.stats = stats;
+            if let Some(j) = j {
+                if self.u[..m].iter().all(|u| u.is_finite()) && best.is_none_or(|b| j < b) {
+                    best = Some(j);
+                    self.best_u.copy_from_slice(&self.u);
+                }
+            }
+        }
+        best
+    }
+}
+
 impl Controller for SaaNd {
     fn name(&self) -> &'static str {
         "saa"
@@ -419,20 +494,13 @@ impl Controller for SaaNd {
         self.stats.calls += 1;
         self.init.solve(x);
         self.x0.copy_from_slice(x);
-        // Newton from every start; the lowest objective at a strict minimum.
-        let mut best: Option<f64> = None;
-        for i in 0..self.starts.len() {
-            self.init
-                .open_loop_start(self.starts[i], self.problem.cost.u_ref(), &mut self.u);
-            let mut stats = self.stats;
-            let j = minimise(self, &mut stats, LineSearch::Interpolating, MAX_NEWTON);
-            self.stats = stats;
-            if let Some(j) = j {
-                if self.u[..m].iter().all(|u| u.is_finite()) && best.is_none_or(|b| j < b) {
-                    best = Some(j);
-                    self.best_u.copy_from_slice(&self.u);
-                }
-            }
+        let mut best = self.solve_from_every_start();
+        if best.is_none() && self.terms.as_ref().is_some_and(|t| t.has_hard()) {
+            // No start meets the constraints on every sample: the soft form.
+            self.stats.infeasible += 1;
+            self.terms.as_mut().expect("terms").set_soft(true);
+            best = self.solve_from_every_start();
+            self.terms.as_mut().expect("terms").set_soft(false);
         }
         if best.is_some() {
             self.u.copy_from_slice(&self.best_u);
@@ -465,6 +533,7 @@ impl Controller for SaaNd {
     fn fallbacks(&self) -> Fallbacks {
         let mut f = self.init.fallbacks();
         f.dp_to_init = self.stats.fallbacks;
+        f.infeasible = self.stats.infeasible;
         f
     }
 }

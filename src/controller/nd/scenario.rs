@@ -13,11 +13,12 @@
 //! One control per node; Newton on the tree's objective
 //! ([`super::tree::TreeNewton`]) from init's plan.
 
+use super::constrained::{minimise_constrained, Use};
 use super::init::InitNd;
 use super::stages::PlantStages;
 use super::tree::{Shape, TreeNewton};
 use crate::controller::modern::{ControllerOptions, PointRule, TreeBeyond, TreeWeights};
-use crate::controller::newton::{minimise, LineSearch, NewtonStats, MAX_NEWTON};
+use crate::controller::newton::{LineSearch, NewtonStats, MAX_NEWTON};
 use crate::controller::starts::{ScenarioPlans, Start};
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::problem::{Noise, Problem};
@@ -152,7 +153,8 @@ impl TreeNd {
                 },
                 shape,
             )
-            .with_bounds(&problem.bounds),
+            .with_bounds(&problem.bounds)
+            .with_constraints(problem, Use::Chance),
             robust: options.tree_robust_horizon,
             stats: NewtonStats::default(),
             residual: f64::NAN,
@@ -178,6 +180,26 @@ impl TreeNd {
         let start = std::mem::take(&mut self.start);
         self.newton.set_open_loop(&start);
         self.start = start;
+    }
+
+    /// Newton (in the multiplier loop where there are constraints) from
+    /// every start; the lowest objective at a strict minimum, its controls
+    /// in `best_u`.
+    fn solve_from_every_start(&mut self, x: &[f64]) -> Option<f64> {
+        let mut best: Option<f64> = None;
+        for i in 0..self.starts.len() {
+            self.load_start(self.starts[i], x);
+            let j = minimise_constrained(
+                &mut self.newton,
+                &mut self.stats,
+                LineSearch::Halving,
+                MAX_NEWTON,
+            );
+            if self.newton.keep_if_best(j, &mut best, &mut self.best_u) {
+                self.residual = crate::controller::newton::max_abs(&self.newton.grad);
+            }
+        }
+        best
     }
 
     /// Work and fallback counters since construction.
@@ -209,25 +231,19 @@ impl Controller for TreeNd {
         self.stats.calls += 1;
         self.init.solve(x);
         self.newton.z0.copy_from_slice(x);
-        let result = if self.robust == 0 {
+        let result = if self.robust == 0 && self.newton.terms.is_none() {
             // The tree is the noise-free path: init's problem, init's solution.
             self.residual = 0.0;
             self.newton.set_open_loop(self.init.controls());
             Some(self.newton.objective())
         } else {
-            // Newton from every start; the lowest objective at a strict minimum.
-            let mut best: Option<f64> = None;
-            for i in 0..self.starts.len() {
-                self.load_start(self.starts[i], x);
-                let j = minimise(
-                    &mut self.newton,
-                    &mut self.stats,
-                    LineSearch::Halving,
-                    MAX_NEWTON,
-                );
-                if self.newton.keep_if_best(j, &mut best, &mut self.best_u) {
-                    self.residual = crate::controller::newton::max_abs(&self.newton.grad);
-                }
+            let mut best = self.solve_from_every_start(x);
+            if best.is_none() && self.newton.terms.as_ref().is_some_and(|t| t.has_hard()) {
+                // No start meets the constraints at every node: the soft form.
+                self.stats.infeasible += 1;
+                self.newton.set_soft(true);
+                best = self.solve_from_every_start(x);
+                self.newton.set_soft(false);
             }
             if best.is_some() {
                 self.newton.u.copy_from_slice(&self.best_u);
@@ -249,6 +265,7 @@ impl Controller for TreeNd {
     fn fallbacks(&self) -> Fallbacks {
         let mut f = self.init.fallbacks();
         f.dp_to_init = self.stats.fallbacks;
+        f.infeasible = self.stats.infeasible;
         f
     }
 }

@@ -21,6 +21,7 @@
 // negated comparisons are deliberate: a NaN pivot or slope must fail them.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+use super::constrained::{Constrained, StateTerms, Use};
 use super::stages::Stages;
 use crate::controller::newton::{levenberg, ActiveSet, NewtonStats, Surrogate};
 use crate::controller::Decision;
@@ -168,6 +169,9 @@ pub struct TreeNewton<S: Stages> {
     /// set of a projected Newton iteration); without bounds every bound
     /// test below is skipped.
     active: ActiveSet,
+    /// The state constraints' terms at every node after the root (the
+    /// slots are the nodes), where the surrogate has any.
+    pub terms: Option<StateTerms>,
     scratch: Scratch,
 }
 
@@ -219,6 +223,7 @@ impl<S: Stages> TreeNewton<S> {
             dz: vec![0.0; nodes * nz],
             curvature,
             active: ActiveSet::new(&crate::problem::Bounds::none(m), controls * m),
+            terms: None,
             scratch: Scratch {
                 vb: vec![0.0; nz * nz],
                 sb: vec![0.0; nz],
@@ -240,6 +245,17 @@ impl<S: Stages> TreeNewton<S> {
     /// a projected Newton iteration (docs/ALGORITHMS.md#bounds-on-the-controls).
     pub fn with_bounds(mut self, bounds: &crate::problem::Bounds) -> TreeNewton<S> {
         self.active = ActiveSet::new(bounds, self.active.len());
+        self
+    }
+
+    /// The same surrogate with `problem`'s state constraints as `usage`
+    /// takes them, at every node after the root.
+    pub fn with_constraints(
+        mut self,
+        problem: &crate::problem::Problem,
+        usage: Use,
+    ) -> TreeNewton<S> {
+        self.terms = StateTerms::new(problem, usage, self.shape.nodes());
         self
     }
 
@@ -315,6 +331,11 @@ impl<S: Stages> TreeNewton<S> {
         }
         for n in sh.controls..sh.nodes() {
             j += sh.p[n] * self.stages.terminal_value(&z[n * nz..(n + 1) * nz]);
+        }
+        if let Some(t) = &self.terms {
+            for n in 1..sh.nodes() {
+                j += sh.p[n] * t.value(n, &z[n * nz..(n + 1) * nz]);
+            }
         }
         j
     }
@@ -524,6 +545,16 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
                 &mut self.cg[n * d..(n + 1) * d],
                 &mut self.ch[n * d * d..(n + 1) * d * d],
             );
+            if let (Some(t), true) = (&self.terms, n > 0) {
+                t.add_derivs(
+                    n,
+                    zn,
+                    1.0,
+                    &mut self.cg[n * d..(n + 1) * d],
+                    &mut self.ch[n * d * d..(n + 1) * d * d],
+                    d,
+                );
+            }
         }
         for n in sh.controls..sh.nodes() {
             let leaf = n - sh.controls;
@@ -532,6 +563,16 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
                 &mut self.tg[leaf * nz..(leaf + 1) * nz],
                 &mut self.th[leaf * nz * nz..(leaf + 1) * nz * nz],
             );
+            if let Some(t) = &self.terms {
+                t.add_derivs(
+                    n,
+                    &self.z[n * nz..(n + 1) * nz],
+                    1.0,
+                    &mut self.tg[leaf * nz..(leaf + 1) * nz],
+                    &mut self.th[leaf * nz * nz..(leaf + 1) * nz * nz],
+                    nz,
+                );
+            }
             for i in 0..nz {
                 self.lam[n * nz + i] = sh.p[n] * self.tg[leaf * nz + i];
             }
@@ -623,7 +664,42 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
     }
 }
 
+impl<S: Stages> Constrained for TreeNewton<S> {
+    fn terms(&mut self) -> Option<&mut StateTerms> {
+        self.terms.as_mut()
+    }
+
+    fn update_terms(&mut self) -> f64 {
+        let nz = self.nz;
+        let Some(t) = self.terms.as_mut() else {
+            return 0.0;
+        };
+        let mut r = 0.0_f64;
+        for n in 1..self.shape.nodes() {
+            let zn = &self.z[n * nz..(n + 1) * nz];
+            r = r.max(t.set_backoff(n, zn)).max(t.update(n, zn));
+        }
+        r
+    }
+}
+
 impl<S: Stages> TreeNewton<S> {
+    /// The constraints' hard form (`false`) or their soft fallback (`true`).
+    pub fn set_soft(&mut self, soft: bool) {
+        if let Some(t) = self.terms.as_mut() {
+            t.set_soft(soft);
+        }
+    }
+
+    /// Whether a soft constraint is violated at some node after the root of
+    /// the current states (init's test for a constrained solve).
+    pub fn violates(&self) -> bool {
+        let nz = self.nz;
+        self.terms.as_ref().is_some_and(|t| {
+            (1..self.shape.nodes()).any(|n| t.violated(n, &self.z[n * nz..(n + 1) * nz]))
+        })
+    }
+
     /// The Newton step from the feedback law of the last recursion, into
     /// `du`; its directional derivative.
     fn newton_step(&mut self) -> f64 {
