@@ -213,3 +213,68 @@ fn an_infeasible_chance_constraint_falls_back_to_the_soft_form_and_is_counted() 
         assert_eq!(c.fallbacks().infeasible, 1, "{kind}");
     }
 }
+
+#[test]
+fn the_grid_methods_and_opt_minimise_the_expected_l1_penalty() {
+    // The thesis' form, N = 1: x+ = 1.5 x + u + w, cost 1/2 (x^2 + 2 u^2) +
+    // 1/2 x1^2 + 2 max(0, x1 - 0.3). With y = 1.5 x + u and w ~ N(0, s^2),
+    // E[max(0, y + w - 0.3)]' = Phi((y - 0.3) / s): the minimiser solves
+    // 2 (y - 1.5 x) + y + 2 Phi((y - 0.3) / s) = 0.
+    let s = 0.2;
+    let text = "name = \"kinked\"\nf0 = \"1.5*x\"\nsigma = [0.2]\nx0 = [-0.5, 1]\nhorizon = 1\n\
+                [constraints]\ntop = { h = \"x - 0.3\", penalty = 2 }\n";
+    let (_dir, path) = plant_file("kinked.toml", text);
+    let problem = Problem::of_plant(Plant::from_file(&path).unwrap()).unwrap();
+    assert!(problem.is_thesis_form() && problem.horizon == 1);
+    let exact = |x: f64| {
+        let g =
+            |y: f64| 2.0 * (y - 1.5 * x) + y + 2.0 * mpclab::math::gauss::normal_cdf((y - 0.3) / s);
+        let (mut lo, mut hi) = (-10.0, 10.0);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if g(mid) > 0.0 {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        0.5 * (lo + hi) - 1.5 * x
+    };
+    let states = [-0.5, 0.0, 0.2, 0.35, 0.5, 0.8, 1.0];
+    // How close each comes: opt and the exact-expectation spline to their
+    // grids' interpolation of a value with a kink (measured 3.4e-5 and
+    // 8.5e-3), dp11 to its seven candidate successors, dp202 and static to
+    // their grid resolution; the unscented variants take the expectation of
+    // the kinked value with three points (measured 0.091 and 0.22, against
+    // 0.53 for the control without the penalty).
+    let tolerance = |kind: ControllerKind| match kind {
+        ControllerKind::Opt => 1e-4,
+        ControllerKind::Spline => 2e-2,
+        ControllerKind::SplineUt => 0.12,
+        ControllerKind::SplineUtScaled => 0.3,
+        ControllerKind::Dp11 => 0.75 * s,
+        ControllerKind::Dp202 => 0.01,
+        ControllerKind::Static => 0.05,
+        _ => unreachable!(),
+    };
+    for kind in [
+        ControllerKind::Spline,
+        ControllerKind::SplineUt,
+        ControllerKind::SplineUtScaled,
+        ControllerKind::Dp11,
+        ControllerKind::Dp202,
+        ControllerKind::Static,
+        ControllerKind::Opt,
+    ] {
+        let mut c = kind.build(&problem);
+        let mut worst = 0.0_f64;
+        for &x in &states {
+            let u = c.decide(&[x]).u[0];
+            worst = worst.max((u - exact(x)).abs());
+        }
+        eprintln!("{kind}: largest |u - u*| {worst:.2e}");
+        assert!(worst <= tolerance(kind), "{kind}: {worst}");
+    }
+    // Without the penalty the minimiser is -0.5 x: the penalty moves it.
+    assert!((exact(1.0) + 0.5).abs() > 0.5);
+}

@@ -7,7 +7,7 @@
 //! candidates, no interpolation.
 
 use super::better;
-use super::grid::{within_bounds, AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
+use super::grid::{soft_state_cost, within_bounds, AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
 use crate::math::gauss;
 use crate::problem::Problem;
 
@@ -44,7 +44,7 @@ fn dynamic_programming(
         problem.sigma(),
     );
     for (v, &x) in values[n].iter_mut().zip(grid.ext(n)) {
-        *v = cost.terminal1(x);
+        *v = soft_state_cost(problem, cost.terminal1(x), x);
     }
     let mut masses = [0.0; EXT_POINTS];
     let mut e = [0.0; INIT_POINTS];
@@ -77,6 +77,7 @@ fn dynamic_programming(
             if !best_v.is_finite() {
                 return None;
             }
+            let best_v = soft_state_cost(problem, best_v, xi);
             if k == 0 {
                 return Some((best_u, best_v));
             }

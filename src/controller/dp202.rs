@@ -18,7 +18,7 @@
 //! normal-tail evaluations per stage instead of 40 000.
 
 use super::better;
-use super::grid::{within_bounds, AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
+use super::grid::{soft_state_cost, within_bounds, AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
 use crate::math::gauss;
 use crate::problem::Problem;
 
@@ -189,7 +189,7 @@ impl Workspace {
         let bounded = problem.is_bounded();
         let mut h = stage_points(grid, n, &mut self.next_pts);
         for (v, &x) in self.next_val.iter_mut().zip(&self.next_pts) {
-            *v = cost.terminal1(x);
+            *v = soft_state_cost(problem, cost.terminal1(x), x);
         }
         let last = POINTS - 1;
         for k in (0..n).rev() {
@@ -269,7 +269,7 @@ impl Workspace {
                     if !best_v.is_finite() {
                         return None;
                     }
-                    self.cur_val[i] = best_v;
+                    self.cur_val[i] = soft_state_cost(problem, best_v, xi);
                     continue;
                 }
                 // Values first (a branch-free loop), then the minimum with its ties.
@@ -304,6 +304,7 @@ impl Workspace {
                 if !best_v.is_finite() {
                     return None;
                 }
+                let best_v = soft_state_cost(problem, best_v, xi);
                 if k == 0 {
                     return Some((best_u, best_v));
                 }

@@ -6,6 +6,7 @@
 
 use super::better;
 use super::init::{Continuation, Init};
+use super::nd::InitNd;
 use super::{Controller, Decision, Fallbacks, StageView};
 use crate::math::{gauss, unscented};
 use crate::problem::Problem;
@@ -137,6 +138,19 @@ impl AdaptiveGrid {
     }
 }
 
+/// `v`, the value of state `x` (its quadratic state cost plus the stage's
+/// minimum), with the soft constraints' penalty at `x` added where the
+/// problem has any: the penalty depends on the state alone, so it moves
+/// no stage's minimiser, only the values the earlier stages see.
+#[inline]
+pub(crate) fn soft_state_cost(problem: &Problem, v: f64, x: f64) -> f64 {
+    if problem.has_soft_constraints() {
+        v + problem.penalty1(x)
+    } else {
+        v
+    }
+}
+
 /// The minimum over the candidate successors `succ` (with `E[J_{k+1}]` in
 /// `expect`) whose control lies in the problem's bounds, by the scan's rule:
 /// `(value, u)`. Where none does, the bound nearest to the candidates, with
@@ -179,6 +193,9 @@ pub(crate) fn within_bounds(
 #[derive(Clone, Debug)]
 pub struct AdaptiveFront {
     init: Init,
+    /// With soft state constraints: init of the penalised problem, whose
+    /// path the grids are placed around (the scalar kernel has no penalty).
+    soft: Option<Box<InitNd>>,
     grid: AdaptiveGrid,
     plan: Vec<f64>,
     dp_failures: u64,
@@ -195,6 +212,9 @@ impl AdaptiveFront {
         let n = problem.horizon;
         AdaptiveFront {
             init: Init::with_continuation(problem, scheme),
+            soft: problem
+                .has_soft_constraints()
+                .then(|| Box::new(InitNd::new(problem))),
             grid: AdaptiveGrid::new(n),
             plan: vec![0.0; n],
             dp_failures: 0,
@@ -226,7 +246,10 @@ impl AdaptiveFront {
     /// (docs/ALGORITHMS.md#adaptive-grid).
     pub fn prepare(&mut self, x: f64) {
         let problem = self.init.problem().clone();
-        self.plan.copy_from_slice(self.init.solve(x));
+        match self.soft.as_mut() {
+            Some(nd) => self.plan.copy_from_slice(nd.solve(&[x])),
+            None => self.plan.copy_from_slice(self.init.solve(x)),
+        }
         self.grid.build(&problem, x, &self.plan);
     }
 
@@ -252,7 +275,10 @@ impl AdaptiveFront {
                 self.dp_failures += 1;
                 Decision {
                     u: Control::scalar(self.plan[0]),
-                    value: self.init.value(),
+                    value: match &self.soft {
+                        Some(nd) => nd.value(),
+                        None => self.init.value(),
+                    },
                 }
             }
         }
@@ -261,6 +287,9 @@ impl AdaptiveFront {
     /// init's counters plus the DP failures.
     pub fn fallbacks(&self) -> Fallbacks {
         let mut f = self.init.fallbacks();
+        if let Some(nd) = &self.soft {
+            f = nd.fallbacks();
+        }
         f.dp_to_init = self.dp_failures;
         f
     }

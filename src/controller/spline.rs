@@ -24,7 +24,7 @@
 //! with alpha = 0.01 and the weights of (D.15). The UT variants evaluate the
 //! spline at their sigma points, extrapolating with the end pieces there.
 
-use super::grid::{AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
+use super::grid::{soft_state_cost, AdaptiveGrid, GridDp, EXT_POINTS, INIT_POINTS};
 
 use crate::math::spline::CubicSpline;
 use crate::math::unscented;
@@ -150,8 +150,11 @@ impl Workspace {
         {
             let last = &mut self.stages[n];
             last.points.extend_from_slice(grid.ext(n));
-            last.values
-                .extend(last.points.iter().map(|&x| cost.terminal1(x)));
+            last.values.extend(
+                last.points
+                    .iter()
+                    .map(|&x| soft_state_cost(problem, cost.terminal1(x), x)),
+            );
             last.spline.fit(&last.points, &last.values).ok()?;
         }
         let mut e = [0.0; INIT_POINTS];
@@ -201,7 +204,7 @@ impl Workspace {
                     // drift + bound - drift may round past the bound.
                     ustar = bounds.clamp_one(0, ustar);
                 }
-                let vstar = cost.stage1(xi, 0.0) + w_star;
+                let vstar = soft_state_cost(problem, cost.stage1(xi, 0.0) + w_star, xi);
                 if !(ustar.is_finite() && vstar.is_finite()) {
                     return None;
                 }

@@ -18,6 +18,7 @@ use crate::vector::Control;
 use std::sync::Arc;
 
 use super::cache::TableCache;
+use super::grid::soft_state_cost;
 use super::{Controller, Decision, Fallbacks};
 use crate::math::gauss;
 use crate::problem::Problem;
@@ -110,7 +111,10 @@ impl StaticTable {
         let mut tail = vec![0.0; STATES];
         gauss::uniform_cell_kernel(dx / sigma, &mut interior, &mut tail);
         let last = STATES - 1;
-        let mut j_next: Vec<f64> = xs.iter().map(|&x| cost.terminal1(x)).collect();
+        let mut j_next: Vec<f64> = xs
+            .iter()
+            .map(|&x| soft_state_cost(problem, cost.terminal1(x), x))
+            .collect();
         let mut j_cur = vec![0.0; STATES];
         let mut expect = vec![0.0; STATES];
         let mut controls = vec![0.0; STATES];
@@ -160,7 +164,7 @@ impl StaticTable {
                         }
                     }
                 }
-                j_cur[i] = best;
+                j_cur[i] = soft_state_cost(problem, best, x);
                 if k == 0 {
                     controls[i] = u_best;
                 }

@@ -368,7 +368,10 @@ mod tests {
                 1.0 - normal_sf(x)
             };
             assert!(rel(back, p) < 1e-13, "p {p}: Phi({x}) = {back}");
-            assert!((normal_quantile(1.0 - p) + x).abs() < 1e-9 * x.abs().max(1.0));
+            if (0.01..=0.99).contains(&p) {
+                // Symmetry, where 1 - p is exact enough to show it.
+                assert!((normal_quantile(1.0 - p) + x).abs() < 1e-12);
+            }
         }
         assert!(normal_quantile(0.0).is_nan() && normal_quantile(1.0).is_nan());
     }

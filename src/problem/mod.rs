@@ -176,6 +176,31 @@ impl Problem {
         self.plant.controls()
     }
 
+    /// The soft constraints' exact L1 penalty at the state `x`: `sum_i w_i
+    /// max(0, h_i(x))` over the constraints with a weight `w_i`, a part of
+    /// every stage's (and the terminal) cost; 0 without any.
+    #[inline]
+    pub fn penalty(&self, x: &[f64]) -> f64 {
+        let mut p = 0.0;
+        for c in self.constraints.iter() {
+            if let Some(w) = c.penalty {
+                let h = c.h(x);
+                if h > 0.0 {
+                    p += w * h;
+                } else if h.is_nan() {
+                    return f64::NAN;
+                }
+            }
+        }
+        p
+    }
+
+    /// [`Problem::penalty`] of a one-state problem.
+    #[inline]
+    pub fn penalty1(&self, x: f64) -> f64 {
+        self.penalty(&[x])
+    }
+
     /// Whether a state constraint has a penalty weight (its soft form).
     pub fn has_soft_constraints(&self) -> bool {
         self.constraints.iter().any(|c| c.penalty.is_some())

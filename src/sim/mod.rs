@@ -133,7 +133,12 @@ fn apply(
             State::from_slice(x)
         )));
     }
-    let stage_cost = problem.cost.stage(x, &d.u);
+    let mut stage_cost = problem.cost.stage(x, &d.u);
+    if problem.has_soft_constraints() {
+        // The soft constraints' penalty is part of the cost every controller
+        // is measured by (and opt minimises).
+        stage_cost += problem.penalty(x);
+    }
     let mut x_next = State::zeros(x.len());
     problem.plant.step(x, &d.u, &mut x_next);
     for (xi, wi) in x_next.iter_mut().zip(w) {
@@ -214,7 +219,11 @@ pub fn run_from(
         }
         x = s.x_next;
     }
-    Ok(total + problem.cost.terminal(&x))
+    let mut terminal = problem.cost.terminal(&x);
+    if problem.has_soft_constraints() {
+        terminal += problem.penalty(&x);
+    }
+    Ok(total + terminal)
 }
 
 /// The error of a run that left the finite numbers: names plant, controller

@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use super::{dp_stage, table_for, Expectation, StateGrid, SuccessorCost};
 use super::{OptConfig, DEFAULT_POINTS, HINTS};
+use crate::controller::grid::soft_state_cost;
 use crate::error::Result;
 use crate::problem::Problem;
 
@@ -49,7 +50,11 @@ impl OptTable {
         let expectation = Expectation::new(&grid, sigma);
         let horizon = problem.horizon;
         let mut values = vec![Vec::new(); horizon + 1];
-        values[horizon] = grid.points().iter().map(|&x| cost.terminal1(x)).collect();
+        values[horizon] = grid
+            .points()
+            .iter()
+            .map(|&x| soft_state_cost(problem, cost.terminal1(x), x))
+            .collect();
         let mut successors = Vec::with_capacity(horizon);
         let mut argmins = Vec::with_capacity(horizon);
         let mut clamped = vec![0; horizon];
@@ -64,6 +69,12 @@ impl OptTable {
                 &problem.bounds,
             )?;
             values[k] = stage.values;
+            if problem.has_soft_constraints() {
+                // The penalty belongs to the state, not to the stage's minimisation.
+                for (v, x) in values[k].iter_mut().zip(grid.points()) {
+                    *v += problem.penalty1(x);
+                }
+            }
             clamped[k] = stage.clamped;
             successors.push(stage.successor);
             argmins.push(stage.argmin);
@@ -140,7 +151,14 @@ impl OptTable {
     pub fn decide_stage(&self, k: usize, x: f64) -> (f64, f64) {
         let e = self.problem.plant.f0(x);
         let (s, v) = self.within_bounds(k, e, self.successors[k].minimise(e));
-        (self.control(s, e), self.problem.cost.terminal1(x) + v)
+        (self.control(s, e), self.state_value(x, v))
+    }
+
+    /// `J_k(x)` from the minimum `v` over the successors: the state's
+    /// quadratic cost and its soft constraints' penalty added.
+    #[inline]
+    fn state_value(&self, x: f64, v: f64) -> f64 {
+        soft_state_cost(&self.problem, self.problem.cost.terminal1(x) + v, x)
     }
 
     /// `(s, V(s))` of a minimisation at stage `k` with drift `e`, or where
@@ -184,7 +202,7 @@ impl OptTable {
             q1.minimise(e)
         };
         let (s, v) = self.within_bounds(0, e, (s, v));
-        (self.control(s, e), self.problem.cost.terminal1(x) + v, s)
+        (self.control(s, e), self.state_value(x, v), s)
     }
 
     /// Stage 0 at the measured state `x`: `(u, J_0(x))`.
