@@ -674,6 +674,10 @@ pub struct MethodArgs {
     /// saa: noise sequences (1..=4096).
     #[arg(long, value_name = "K", default_value_t = 32)]
     pub saa_samples: usize,
+    /// saa with chance constraints: met on every sample (`scenario`, the
+    /// scenario approach) or as a smooth CVaR over the samples (`cvar`).
+    #[arg(long, value_name = "FORM", default_value = "scenario")]
+    pub saa_chance: String,
     /// tree, saa, moments: where Newton starts, a comma-separated set of
     /// `init` (init's plan), `lq` (the LQ plan), `ref` (u_ref everywhere),
     /// `scenarios` (tree: each scenario's own noise-free plan); the lowest
@@ -693,6 +697,7 @@ impl MethodArgs {
             moments_rule: self.moments_rule.parse()?,
             moments_tightening: self.moments_tightening.parse()?,
             saa_samples: self.saa_samples,
+            saa_chance: self.saa_chance.parse()?,
             starts: self.starts.parse()?,
             init_continuation: self.init_continuation.parse()?,
         };

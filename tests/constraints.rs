@@ -278,3 +278,50 @@ fn the_grid_methods_and_opt_minimise_the_expected_l1_penalty() {
     // Without the penalty the minimiser is -0.5 x: the penalty moves it.
     assert!((exact(1.0) + 0.5).abs() > 0.5);
 }
+
+#[test]
+fn saa_with_the_cvar_option_meets_the_samples_cvar() {
+    // N = 1, y = 0.9 x + u: the samples' h_s = y + 0.1 z_s - 0.5. The
+    // smooth CVaR bounds the empirical CVaR_eps from above, so at saa's
+    // control the empirical one is <= 0, and close to 0: the constraint is
+    // active (the target lies beyond it). With 256 samples the CVaR is well
+    // below the largest sample, so the scenario form, which holds every
+    // sample, is the more cautious one.
+    let problem = linear(1, "top = \"x - 0.5\"");
+    for samples in [32, 256] {
+        let options = ControllerOptions {
+            saa_chance: mpclab::controller::nd::constrained::SaaChance::Cvar,
+            saa_samples: samples,
+            ..ControllerOptions::default()
+        };
+        let mut z = standard_samples(samples, 1);
+        z.sort_by(f64::total_cmp);
+        let eps = 0.05;
+        let cvar = |y: f64| {
+            let h: Vec<f64> = z.iter().map(|zs| y + 0.1 * zs - 0.5).collect();
+            let t = h[((1.0 - eps) * samples as f64).ceil() as usize - 1];
+            t + h.iter().map(|v| (v - t).max(0.0)).sum::<f64>() / (samples as f64 * eps)
+        };
+        let mut c = ControllerKind::Saa.build_with(&problem, &options);
+        let scenario_options = ControllerOptions {
+            saa_samples: samples,
+            ..ControllerOptions::default()
+        };
+        let mut scenario = ControllerKind::Saa.build_with(&problem, &scenario_options);
+        for x in [-1.0, 0.0, 0.3] {
+            let u = c.decide(&[x]).u[0];
+            let v = cvar(0.9 * x + u);
+            eprintln!("K {samples} x {x}: u {u} empirical CVaR {v}");
+            assert!(
+                (-0.02..=1e-7).contains(&v),
+                "K {samples} x = {x}: CVaR {v} at u {u}"
+            );
+            let us = scenario.decide(&[x]).u[0];
+            if samples == 256 {
+                assert!(us < u - 0.01, "x = {x}: scenario {us} cvar {u}");
+            }
+        }
+        assert_eq!(c.fallbacks().infeasible, 0);
+        assert_eq!(c.fallbacks().dp_to_init, 0);
+    }
+}

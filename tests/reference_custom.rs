@@ -42,6 +42,7 @@ const FIXED: ControllerOptions = ControllerOptions {
     moments_tightening: mpclab::controller::nd::constrained::Tightening::Gaussian,
     starts: mpclab::controller::starts::Starts::INIT,
     saa_samples: 32,
+    saa_chance: mpclab::controller::nd::constrained::SaaChance::Scenario,
 };
 
 fn data(name: &str) -> Value {

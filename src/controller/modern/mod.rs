@@ -26,7 +26,7 @@ mod tree;
 
 use serde::Serialize;
 
-use super::nd::constrained::Tightening;
+use super::nd::constrained::{SaaChance, Tightening};
 use super::starts::Starts;
 use super::{Continuation, Fallbacks, Init};
 use crate::error::{Error, Result};
@@ -176,6 +176,9 @@ pub struct ControllerOptions {
     pub moments_tightening: Tightening,
     /// `saa`: noise sequences (1..=[`MAX_SAMPLES`]).
     pub saa_samples: usize,
+    /// `saa`: how it takes a chance constraint.
+    #[serde(skip_serializing_if = "SaaChance::is_default")]
+    pub saa_chance: SaaChance,
     /// How `init` follows its homotopy path, for init and every controller
     /// started from its solution.
     pub init_continuation: Continuation,
@@ -198,6 +201,7 @@ impl Default for ControllerOptions {
             moments_rule: PointRule::Sigma,
             moments_tightening: Tightening::Gaussian,
             saa_samples: 32,
+            saa_chance: SaaChance::Scenario,
             init_continuation: Continuation::Adaptive,
             starts: Starts::default(),
         }

@@ -201,9 +201,34 @@ impl StateTerms {
         self.slots
     }
 
+    /// The constraints.
+    pub fn constraints(&self) -> &Constraints {
+        &self.cons
+    }
+
+    /// Whether constraint `c` takes part in the form in use.
+    pub fn is_used(&self, c: usize) -> bool {
+        self.cap[c] != 0.0
+    }
+
+    /// The multiplier update of constraint `c` at `slot` from its value `g`
+    /// (a constraint the surrogate evaluates itself, such as saa's CVaR);
+    /// `mu |change|`.
+    pub fn update_with(&mut self, slot: usize, c: usize, g: f64) -> f64 {
+        let (_, slope, _) = self.envelope(slot, c, g);
+        let k = slot * self.cons.len() + c;
+        let r = self.mu * (slope - self.lam[k]).abs();
+        self.lam[k] = slope;
+        if r.is_nan() {
+            f64::INFINITY
+        } else {
+            r
+        }
+    }
+
     /// The envelope at `h`: value, slope and curvature in `h`.
     #[inline]
-    fn envelope(&self, slot: usize, c: usize, h: f64) -> (f64, f64, f64) {
+    pub fn envelope(&self, slot: usize, c: usize, h: f64) -> (f64, f64, f64) {
         let k = slot * self.cons.len() + c;
         let (mu, lam, cap) = (self.mu, self.lam[k], self.cap[c]);
         let s = h + self.backoff[k] + mu * lam;
@@ -327,8 +352,49 @@ impl StateTerms {
     }
 }
 
+/// How `saa` takes a chance constraint.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SaaChance {
+    /// On every sample (the scenario approach).
+    #[default]
+    Scenario,
+    /// `CVaR_epsilon(h) <= 0` over the samples, smoothed: per stage
+    /// `t + mean_s softplus_beta(h_s - t) / epsilon <= 0`.
+    Cvar,
+}
+
+impl SaaChance {
+    pub fn name(self) -> &'static str {
+        match self {
+            SaaChance::Scenario => "scenario",
+            SaaChance::Cvar => "cvar",
+        }
+    }
+
+    pub fn is_default(&self) -> bool {
+        *self == SaaChance::Scenario
+    }
+}
+
+impl std::str::FromStr for SaaChance {
+    type Err = crate::error::Error;
+    fn from_str(s: &str) -> crate::error::Result<Self> {
+        match s {
+            "scenario" => Ok(SaaChance::Scenario),
+            "cvar" => Ok(SaaChance::Cvar),
+            _ => Err(crate::error::Error::invalid(
+                "saa-chance",
+                format!("'{s}' (expected scenario or cvar)"),
+            )),
+        }
+    }
+}
+
 /// A surrogate with state-constraint terms.
 pub trait Constrained: Surrogate {
+    /// At the start of a solve (before the first [`Constrained::update_terms`]).
+    fn begin(&mut self) {}
     /// Its terms, where it has any.
     fn terms(&mut self) -> Option<&mut StateTerms>;
     /// After a solve: the back-offs (where the terms have any) and the
@@ -349,6 +415,7 @@ pub fn minimise_constrained<S: Constrained>(
         None => return minimise(s, stats, search, max_iter),
         Some(t) => t.reset(),
     }
+    s.begin();
     // The back-offs at the start (the states of its controls).
     s.start();
     s.update_terms();

@@ -18,16 +18,16 @@
 // Index loops over samples, stages and entries read like the recursions.
 #![allow(clippy::needless_range_loop)]
 
-use super::constrained::{minimise_constrained, Constrained, StateTerms, Use};
+use super::constrained::{minimise_constrained, Constrained, SaaChance, StateTerms, Use};
 use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs};
-use crate::controller::modern::{standard_samples, ControllerOptions};
+use crate::controller::modern::{standard_samples, ControllerOptions, MAX_SAMPLES};
 use crate::controller::newton::{ActiveSet, LineSearch, NewtonStats, Surrogate, MAX_NEWTON};
 use crate::controller::starts::Start;
 use crate::controller::{Controller, Decision, Fallbacks};
 use crate::math::dense::{cholesky_solve, modified_cholesky};
 use crate::problem::Problem;
-use crate::vector::Control;
+use crate::vector::{Control, MAX_STATES};
 
 /// `saa` for a plant in n dimensions.
 #[derive(Clone, Debug)]
@@ -59,6 +59,123 @@ pub struct SaaNd {
     /// The state constraints at every sample's states after the first (the
     /// scenario approach), slot `s (N + 1) + k`.
     terms: Option<StateTerms>,
+    /// Or the chance constraints as a smooth CVaR per stage.
+    cvar: Option<Cvar>,
+}
+
+/// The smooth CVaR form of saa's chance constraints: per stage `k >= 1` and
+/// constraint `c`, `g = min_t t + mean_s softplus_beta(h(x_s,k) - t) /
+/// epsilon <= 0`, an upper bound on the samples' `CVaR_epsilon(h(x_k))`
+/// (the softplus lies above max(0, .), by at most ln 2 / beta), so `g <= 0`
+/// implies the CVaR's, and with it `P[h > 0] <= epsilon`, over the samples.
+/// `t` is eliminated exactly at every point (the root of `mean_s
+/// logistic(beta (h_s - t)) = epsilon`), so `g` is a smooth function of the
+/// controls; its Hessian carries the elimination's Schur complement.
+/// `beta` is 50 over the samples' spread of `h` at the start of a solve.
+#[derive(Clone, Debug)]
+struct Cvar {
+    terms: StateTerms,
+    /// Per (stage, constraint): `t`, `beta`, and at the current point the
+    /// envelope's slope and curvature in `g`.
+    t: Vec<f64>,
+    beta: Vec<f64>,
+    d1: Vec<f64>,
+    d2: Vec<f64>,
+    /// Per (stage, constraint): `dg/dU` and `d2G/dU dt` (N m entries
+    /// each), and `d2G/dt2`.
+    v: Vec<f64>,
+    w: Vec<f64>,
+    gtt: Vec<f64>,
+    rounds: usize,
+    samples: usize,
+    /// One sample's `dg/dx` and `d2G/dx dt` per (stage, constraint), n
+    /// each, and the samples' h at one stage.
+    gw: Vec<f64>,
+    gw2: Vec<f64>,
+    hs: Vec<f64>,
+}
+
+/// `softplus_beta(x) = ln(1 + exp(beta x)) / beta` and its slope, the logistic.
+#[inline]
+fn softplus(beta: f64, x: f64) -> (f64, f64) {
+    let z = beta * x;
+    let value = if z > 30.0 {
+        x + (-z).exp() / beta
+    } else {
+        z.exp().ln_1p() / beta
+    };
+    (value, 1.0 / (1.0 + (-z).exp()))
+}
+
+/// Adds one sample's `dg/dU = S_k' dg/dx` at stage `k` to `cv.v` for every
+/// constraint (`s` the sample's sensitivities `S_k`, n x p).
+fn cvar_gradient(cv: &mut Cvar, s: &[f64], k: usize, nc: usize, n: usize, p: usize) {
+    for c in 0..nc {
+        let at = k * nc + c;
+        if cv.d1[at] == 0.0 && cv.d2[at] == 0.0 {
+            continue;
+        }
+        for col in 0..p {
+            let (mut sv, mut sw) = (0.0, 0.0);
+            for i in 0..n {
+                sv += s[i * p + col] * cv.gw[at * n + i];
+                sw += s[i * p + col] * cv.gw2[at * n + i];
+            }
+            cv.v[at * p + col] += sv;
+            cv.w[at * p + col] += sw;
+        }
+    }
+}
+
+impl Cvar {
+    /// One sample's part of the CVaR terms at stage `k`, state `x`: the
+    /// envelope's slope times `dg/dx` into `grad[..n]` and its Hessian
+    /// (without the samples' cross terms, added by the caller) into `hess`
+    /// (row stride `stride`), both times the sample count (the caller scales
+    /// the sample mean); `dg/dx / K` and `d2G/dx dt / K` kept for the cross
+    /// terms.
+    fn sample_derivs(
+        &mut self,
+        problem: &Problem,
+        k: usize,
+        x: &[f64],
+        grad: &mut [f64],
+        hess: &mut [f64],
+        stride: usize,
+    ) {
+        let n = problem.states();
+        let nc = problem.constraints.len();
+        let (mut g, mut hh) = ([0.0; MAX_STATES], [0.0; MAX_STATES * MAX_STATES]);
+        for (c, con) in problem.constraints.iter().enumerate() {
+            let at = k * nc + c;
+            if !self.terms.is_used(c) || (self.d1[at] == 0.0 && self.d2[at] == 0.0) {
+                self.gw[at * n..(at + 1) * n]
+                    .iter_mut()
+                    .for_each(|v| *v = 0.0);
+                self.gw2[at * n..(at + 1) * n]
+                    .iter_mut()
+                    .for_each(|v| *v = 0.0);
+                continue;
+            }
+            let h = con.derivs(x, &mut g[..n], &mut hh[..n * n]);
+            let beta = self.beta[at];
+            let (_, sig) = softplus(beta, h - self.t[at]);
+            // dg/dx_s = sig grad h / (eps K); the objective's sample mean scales by 1/K.
+            let a = sig / con.epsilon;
+            let curv = beta * sig * (1.0 - sig) / con.epsilon;
+            let d1 = self.d1[at];
+            let ks = self.samples as f64;
+            self.gtt[at] += curv / ks;
+            for i in 0..n {
+                grad[i] += d1 * a * g[i];
+                self.gw[at * n + i] = a * g[i] / ks;
+                self.gw2[at * n + i] = curv * g[i] / ks;
+                for j in 0..n {
+                    hess[i * stride + j] += d1 * (a * hh[i * n + j] + curv * g[i] * g[j]);
+                }
+            }
+        }
+    }
 }
 
 /// Per-sample temporaries of the derivatives.
@@ -129,7 +246,33 @@ impl SaaNd {
             } else {
                 Vec::new()
             },
-            terms: StateTerms::new(problem, Use::Chance, k * (horizon + 1)),
+            terms: match options.saa_chance {
+                SaaChance::Scenario => StateTerms::new(problem, Use::Chance, k * (horizon + 1)),
+                SaaChance::Cvar => None,
+            },
+            cvar: match options.saa_chance {
+                SaaChance::Scenario => None,
+                SaaChance::Cvar => {
+                    StateTerms::new(problem, Use::Chance, horizon + 1).map(|terms| {
+                        let slots = (horizon + 1) * problem.constraints.len();
+                        Cvar {
+                            terms,
+                            t: vec![0.0; slots],
+                            beta: vec![1.0; slots],
+                            d1: vec![0.0; slots],
+                            d2: vec![0.0; slots],
+                            v: vec![0.0; slots * p],
+                            w: vec![0.0; slots * p],
+                            gtt: vec![0.0; slots],
+                            rounds: 0,
+                            samples: k,
+                            gw: vec![0.0; slots * n],
+                            gw2: vec![0.0; slots * n],
+                            hs: vec![0.0; k],
+                        }
+                    })
+                }
+            },
         }
     }
 
@@ -172,7 +315,98 @@ impl SaaNd {
             }
             total += j;
         }
-        total / self.samples as f64
+        let mut total = total / self.samples as f64;
+        if let Some(cv) = &self.cvar {
+            for k in 1..=horizon {
+                for c in 0..self.problem.constraints.len() {
+                    if cv.terms.is_used(c) {
+                        let g = self.cvar_value(cv, x, k, c);
+                        total += cv.terms.envelope(k, c, g).0;
+                    }
+                }
+            }
+        }
+        total
+    }
+
+    /// saa's CVaR constraint `g` of stage `k` and constraint `c` at the
+    /// samples' states `x`.
+    fn cvar_value(&self, cv: &Cvar, x: &[f64], k: usize, c: usize) -> f64 {
+        self.cvar_at(cv, x, k, c).0
+    }
+
+    /// saa's smooth CVaR `g = min_t G(t)`, `G(t) = t + mean_s
+    /// softplus_beta(h_s - t) / epsilon`, of stage `k` and constraint `c` at
+    /// the samples' states `x`, with its minimiser `t`: the root of `mean_s
+    /// logistic(beta (h_s - t)) = epsilon`, by bisection (the mean falls
+    /// from 1 to 0 in t).
+    fn cvar_at(&self, cv: &Cvar, x: &[f64], k: usize, c: usize) -> (f64, f64) {
+        let (n, horizon, ks) = (self.problem.states(), self.problem.horizon, self.samples);
+        let con = self.problem.constraints.iter().nth(c).expect("constraint");
+        let beta = cv.beta[k * self.problem.constraints.len() + c];
+        let mut hs = [0.0; MAX_SAMPLES];
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for s in 0..ks {
+            let i = (s * (horizon + 1) + k) * n;
+            let h = con.h(&x[i..i + n]);
+            hs[s] = h;
+            lo = lo.min(h);
+            hi = hi.max(h);
+        }
+        if !(lo.is_finite() && hi.is_finite()) {
+            return (f64::NAN, f64::NAN);
+        }
+        let eps = con.epsilon;
+        let (mut a, mut b) = (lo - 40.0 / beta, hi + 40.0 / beta);
+        for _ in 0..100 {
+            let t = 0.5 * (a + b);
+            let mean: f64 = hs[..ks]
+                .iter()
+                .map(|h| softplus(beta, h - t).1)
+                .sum::<f64>()
+                / ks as f64;
+            if mean > eps {
+                a = t;
+            } else {
+                b = t;
+            }
+            if b - a <= 1e-15 * (1.0 + t.abs()) {
+                break;
+            }
+        }
+        let t = 0.5 * (a + b);
+        let sum: f64 = hs[..ks].iter().map(|h| softplus(beta, h - t).0).sum();
+        (t + sum / (ks as f64 * eps), t)
+    }
+
+    /// The CVaR's smoothing `beta` from the current states: 50 over each
+    /// stage's samples' spread of `h`.
+    fn cvar_smoothing(&mut self) {
+        let (n, horizon, k_s) = (self.problem.states(), self.problem.horizon, self.samples);
+        let nc = self.problem.constraints.len();
+        let Some(cv) = self.cvar.as_mut() else {
+            return;
+        };
+        for (c, con) in self.problem.constraints.iter().enumerate() {
+            for k in 1..=horizon {
+                for s in 0..k_s {
+                    let i = (s * (horizon + 1) + k) * n;
+                    cv.hs[s] = con.h(&self.x[i..i + n]);
+                }
+                let (lo, hi) = cv
+                    .hs
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &h| {
+                        (a.min(h), b.max(h))
+                    });
+                let spread = hi - lo;
+                cv.beta[k * nc + c] = if spread.is_finite() {
+                    50.0 / spread.max(1e-9 * (1.0 + hi.abs()))
+                } else {
+                    1.0
+                };
+            }
+        }
     }
 
     /// The gradient and Hessian of the sample mean at the current point.
@@ -187,6 +421,26 @@ impl SaaNd {
         let scale = 1.0 / self.samples as f64;
         for v in self.grad.iter_mut().chain(self.hess.iter_mut()) {
             *v = 0.0;
+        }
+        let nc = self.problem.constraints.len();
+        if let Some(mut cv) = self.cvar.take() {
+            for k in 1..=horizon {
+                for c in 0..nc {
+                    let at = k * nc + c;
+                    (cv.d1[at], cv.d2[at]) = if cv.terms.is_used(c) {
+                        let (g, t) = self.cvar_at(&cv, &self.x, k, c);
+                        cv.t[at] = t;
+                        let (_, d1, d2) = cv.terms.envelope(k, c, g);
+                        (d1, d2)
+                    } else {
+                        (0.0, 0.0)
+                    };
+                    cv.gtt[at] = 0.0;
+                }
+            }
+            cv.v.iter_mut().for_each(|v| *v = 0.0);
+            cv.w.iter_mut().for_each(|v| *v = 0.0);
+            self.cvar = Some(cv);
         }
         let wk = &mut self.work;
         for s in 0..self.samples {
@@ -218,6 +472,16 @@ impl SaaNd {
                         d,
                     );
                 }
+                if let (Some(cv), true) = (self.cvar.as_mut(), k > 0) {
+                    cv.sample_derivs(
+                        &self.problem,
+                        k,
+                        xk,
+                        &mut wk.cg[k * d..(k + 1) * d],
+                        &mut wk.ch[k * d * d..(k + 1) * d * d],
+                        d,
+                    );
+                }
             }
             let xn = &self.x[base + horizon * n..base + (horizon + 1) * n];
             terminal_cost_derivs(&self.problem.cost, xn, &mut wk.tg, &mut wk.th);
@@ -230,6 +494,9 @@ impl SaaNd {
                     &mut wk.th,
                     n,
                 );
+            }
+            if let Some(cv) = self.cvar.as_mut() {
+                cv.sample_derivs(&self.problem, horizon, xn, &mut wk.tg, &mut wk.th, n);
             }
             wk.lam[horizon * n..(horizon + 1) * n].copy_from_slice(&wk.tg);
             for k in (0..horizon).rev() {
@@ -251,6 +518,9 @@ impl SaaNd {
                 *v = 0.0;
             }
             for k in 0..horizon {
+                if let (Some(cv), true) = (self.cvar.as_mut(), k > 0) {
+                    cvar_gradient(cv, &wk.s, k, nc, n, p);
+                }
                 // T = [S; E_k]
                 for v in wk.t.iter_mut() {
                     *v = 0.0;
@@ -306,6 +576,31 @@ impl SaaNd {
                         }
                     }
                     self.hess[r * p + c] += scale * v;
+                }
+            }
+            if let Some(cv) = self.cvar.as_mut() {
+                cvar_gradient(cv, &wk.s, horizon, nc, n, p);
+            }
+        }
+        if let Some(cv) = &self.cvar {
+            // The samples' cross terms: the envelope's curvature d2 (dg/dU)
+            // (dg/dU)', and t's elimination, -d1 (d2G/dU dt)(d2G/dU dt)' / G_tt.
+            for at in 0..cv.d2.len() {
+                let (d1, d2) = (cv.d1[at], cv.d2[at]);
+                if d1 == 0.0 && d2 == 0.0 {
+                    continue;
+                }
+                let v = &cv.v[at * p..(at + 1) * p];
+                let w = &cv.w[at * p..(at + 1) * p];
+                let schur = if cv.gtt[at] > 0.0 {
+                    d1 / cv.gtt[at]
+                } else {
+                    0.0
+                };
+                for r in 0..p {
+                    for c in 0..p {
+                        self.hess[r * p + c] += d2 * v[r] * v[c] - schur * w[r] * w[c];
+                    }
                 }
             }
         }
@@ -437,10 +732,39 @@ impl Surrogate for SaaNd {
 
 impl Constrained for SaaNd {
     fn terms(&mut self) -> Option<&mut StateTerms> {
-        self.terms.as_mut()
+        match self.cvar.as_mut() {
+            Some(cv) => Some(&mut cv.terms),
+            None => self.terms.as_mut(),
+        }
+    }
+
+    fn begin(&mut self) {
+        if let Some(cv) = self.cvar.as_mut() {
+            cv.rounds = 0;
+        }
     }
 
     fn update_terms(&mut self) -> f64 {
+        if self.cvar.is_some() {
+            if self.cvar.as_ref().is_some_and(|cv| cv.rounds == 0) {
+                self.cvar_smoothing();
+            }
+            let horizon = self.problem.horizon;
+            let nc = self.problem.constraints.len();
+            let mut cv = self.cvar.take().expect("cvar");
+            let mut r = 0.0_f64;
+            for k in 1..=horizon {
+                for c in 0..nc {
+                    if cv.terms.is_used(c) {
+                        let g = self.cvar_value(&cv, &self.x, k, c);
+                        r = r.max(cv.terms.update_with(k, c, g));
+                    }
+                }
+            }
+            self.cvar = Some(cv);
+            self.cvar.as_mut().expect("cvar").rounds += 1;
+            return r;
+        }
         let (n, horizon) = (self.problem.states(), self.problem.horizon);
         let Some(t) = self.terms.as_mut() else {
             return 0.0;
@@ -495,12 +819,12 @@ impl Controller for SaaNd {
         self.init.solve(x);
         self.x0.copy_from_slice(x);
         let mut best = self.solve_from_every_start();
-        if best.is_none() && self.terms.as_ref().is_some_and(|t| t.has_hard()) {
+        if best.is_none() && self.terms().is_some_and(|t| t.has_hard()) {
             // No start meets the constraints on every sample: the soft form.
             self.stats.infeasible += 1;
-            self.terms.as_mut().expect("terms").set_soft(true);
+            self.terms().expect("terms").set_soft(true);
             best = self.solve_from_every_start();
-            self.terms.as_mut().expect("terms").set_soft(false);
+            self.terms().expect("terms").set_soft(false);
         }
         if best.is_some() {
             self.u.copy_from_slice(&self.best_u);
