@@ -325,3 +325,33 @@ fn saa_with_the_cvar_option_meets_the_samples_cvar() {
         assert_eq!(c.fallbacks().dp_to_init, 0);
     }
 }
+
+#[test]
+fn unknown_constraint_forms_are_refused() {
+    for (flag, value, want) in [
+        ("--saa-chance", "cvr", "expected scenario or cvar"),
+        (
+            "--moments-tightening",
+            "markov",
+            "expected gaussian or chebyshev",
+        ),
+    ] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_mpclab"))
+            .args([
+                "control",
+                "--plant",
+                "reactor",
+                "--controller",
+                "saa",
+                "--x=0.5,0.1",
+                flag,
+                value,
+            ])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{flag}: {err}");
+        assert!(err.contains(want) && err.contains(value), "{flag}: {err}");
+        assert!(o.stdout.is_empty());
+    }
+}

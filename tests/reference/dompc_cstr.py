@@ -123,6 +123,7 @@ X_SCALE = np.array([1.0, 1.0, 100.0, 100.0])
 U_SCALE = np.array([100.0, 2000.0])
 TIMING_REPEATS = 3
 BENCH_STEPS = 2
+CSE = True
 
 
 def dxdt(x, u, exp=ca.exp):
@@ -288,7 +289,16 @@ class DoMpcCstr:
             tvp["_tvp", k, "c_next"] = c_next[k] if k < HORIZON else 0.0
         self.c_now, self.c_next, self.tvp = c_now, c_next, tvp
         mpc.set_tvp_fun(lambda t: tvp)
-        mpc.setup()
+        mpc.prepare_nlp()
+        if CSE:
+            t = time.perf_counter()
+            f0 = ca.Function("g0", [mpc._opt_x.cat, mpc._opt_p.cat], [ca.vertcat(*mpc.nlp_cons)])
+            mpc.nlp_cons = [ca.cse(ca.vertcat(*mpc.nlp_cons))]
+            f1 = ca.Function("g1", [mpc._opt_x.cat, mpc._opt_p.cat], mpc.nlp_cons)
+            print("cse", f0.n_instructions(), f1.n_instructions(), time.perf_counter() - t, flush=True)
+        t = time.perf_counter()
+        mpc.create_nlp()
+        print("create", time.perf_counter() - t, flush=True)
         self.mpc = mpc
         self.objective = ca.Function("J", [mpc._opt_x, mpc._opt_p], [mpc._nlp_obj])
         self.constraints = ca.Function("g", [mpc._opt_x, mpc._opt_p], [mpc._nlp_cons])
