@@ -120,7 +120,6 @@ pub struct StateTerms {
     kappa: Vec<f64>,
     /// The caps in use.
     cap: Vec<f64>,
-    slots: usize,
     /// Per slot and constraint.
     lam: Vec<f64>,
     backoff: Vec<f64>,
@@ -170,7 +169,6 @@ impl StateTerms {
             hard_cap,
             soft_cap,
             kappa,
-            slots,
             lam: vec![0.0; slots * nc],
             backoff: vec![0.0; slots * nc],
             mu: mu0,
@@ -194,11 +192,6 @@ impl StateTerms {
     fn reset(&mut self) {
         self.lam.iter_mut().for_each(|v| *v = 0.0);
         self.mu = self.mu0;
-    }
-
-    /// The slots.
-    pub fn slots(&self) -> usize {
-        self.slots
     }
 
     /// The constraints.
@@ -345,11 +338,6 @@ impl StateTerms {
             self.cap[c] != 0.0 && !(con.h(&z[..self.n]) + self.backoff[slot * nc + c] <= 0.0)
         })
     }
-
-    /// The largest multiplier (a diagnostic).
-    pub fn max_multiplier(&self) -> f64 {
-        self.lam.iter().copied().fold(0.0, f64::max)
-    }
 }
 
 /// How `saa` takes a chance constraint.
@@ -388,6 +376,31 @@ impl std::str::FromStr for SaaChance {
                 format!("'{s}' (expected scenario or cvar)"),
             )),
         }
+    }
+}
+
+/// A controller whose call may meet its chance constraints or not.
+pub trait SoftFallback {
+    /// Its surrogate's constraint terms.
+    fn state_terms(&mut self) -> Option<&mut StateTerms>;
+    /// Newton (in the multiplier loop) from every start at the measured
+    /// state `x`; the lowest objective at a strict minimum.
+    fn solve_starts(&mut self, x: &[f64]) -> Option<f64>;
+    /// Counts a call whose chance constraints could not be met.
+    fn count_infeasible(&mut self);
+
+    /// The call's solve; where it finds nothing while a constraint is hard,
+    /// the call counted as infeasible and solved again in the soft form.
+    fn solve_or_soften(&mut self, x: &[f64]) -> Option<f64> {
+        let best = self.solve_starts(x);
+        if best.is_some() || !self.state_terms().is_some_and(|t| t.has_hard()) {
+            return best;
+        }
+        self.count_infeasible();
+        self.state_terms().expect("terms").set_soft(true);
+        let best = self.solve_starts(x);
+        self.state_terms().expect("terms").set_soft(false);
+        best
     }
 }
 

@@ -32,7 +32,7 @@
 // Index loops over states and sigma points read like the transform.
 #![allow(clippy::needless_range_loop)]
 
-use super::constrained::{minimise_constrained, Use};
+use super::constrained::{minimise_constrained, SoftFallback, StateTerms, Use};
 use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs, Stages};
 use super::tree::{Shape, TreeNewton};
@@ -371,11 +371,20 @@ impl MomentsNd {
     pub fn stats(&self) -> NewtonStats {
         self.stats
     }
+}
+
+impl SoftFallback for MomentsNd {
+    fn state_terms(&mut self) -> Option<&mut StateTerms> {
+        self.newton.terms.as_mut()
+    }
+
+    fn count_infeasible(&mut self) {
+        self.stats.infeasible += 1;
+    }
 
     /// Newton (in the multiplier loop where there are constraints) from
-    /// every start; the lowest objective at a strict minimum, its controls
-    /// in `best_u`.
-    fn solve_from_every_start(&mut self) -> Option<f64> {
+    /// every start; its controls in `best_u`.
+    fn solve_starts(&mut self, _x: &[f64]) -> Option<f64> {
         let mut best: Option<f64> = None;
         for i in 0..self.starts.len() {
             self.init
@@ -410,14 +419,7 @@ impl Controller for MomentsNd {
         for v in self.newton.z0[n..].iter_mut() {
             *v = 0.0;
         }
-        let mut best = self.solve_from_every_start();
-        if best.is_none() && self.newton.terms.as_ref().is_some_and(|t| t.has_hard()) {
-            // The tightened constraints cannot be met: the soft form.
-            self.stats.infeasible += 1;
-            self.newton.set_soft(true);
-            best = self.solve_from_every_start();
-            self.newton.set_soft(false);
-        }
+        let best = self.solve_or_soften(x);
         if best.is_some() {
             self.newton.u.copy_from_slice(&self.best_u);
         }

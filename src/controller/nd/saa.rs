@@ -18,7 +18,9 @@
 // Index loops over samples, stages and entries read like the recursions.
 #![allow(clippy::needless_range_loop)]
 
-use super::constrained::{minimise_constrained, Constrained, SaaChance, StateTerms, Use};
+use super::constrained::{
+    minimise_constrained, Constrained, SaaChance, SoftFallback, StateTerms, Use,
+};
 use super::init::InitNd;
 use super::stages::{cost_derivs, terminal_cost_derivs};
 use crate::controller::modern::{standard_samples, ControllerOptions, MAX_SAMPLES};
@@ -780,11 +782,18 @@ impl Constrained for SaaNd {
     }
 }
 
-impl SaaNd {
+impl SoftFallback for SaaNd {
+    fn state_terms(&mut self) -> Option<&mut StateTerms> {
+        self.terms()
+    }
+
+    fn count_infeasible(&mut self) {
+        self.stats.infeasible += 1;
+    }
+
     /// Newton (in the multiplier loop where there are constraints) from
-    /// every start; the lowest objective at a strict minimum, its controls
-    /// in `best_u`.
-    fn solve_from_every_start(&mut self) -> Option<f64> {
+    /// every start; its controls in `best_u`.
+    fn solve_starts(&mut self, _x: &[f64]) -> Option<f64> {
         let m = self.problem.controls();
         let mut best: Option<f64> = None;
         for i in 0..self.starts.len() {
@@ -818,14 +827,7 @@ impl Controller for SaaNd {
         self.stats.calls += 1;
         self.init.solve(x);
         self.x0.copy_from_slice(x);
-        let mut best = self.solve_from_every_start();
-        if best.is_none() && self.terms().is_some_and(|t| t.has_hard()) {
-            // No start meets the constraints on every sample: the soft form.
-            self.stats.infeasible += 1;
-            self.terms().expect("terms").set_soft(true);
-            best = self.solve_from_every_start();
-            self.terms().expect("terms").set_soft(false);
-        }
+        let best = self.solve_or_soften(x);
         if best.is_some() {
             self.u.copy_from_slice(&self.best_u);
         }

@@ -13,7 +13,7 @@
 //! One control per node; Newton on the tree's objective
 //! ([`super::tree::TreeNewton`]) from init's plan.
 
-use super::constrained::{minimise_constrained, Use};
+use super::constrained::{minimise_constrained, SoftFallback, StateTerms, Use};
 use super::init::InitNd;
 use super::stages::PlantStages;
 use super::tree::{Shape, TreeNewton};
@@ -182,10 +182,34 @@ impl TreeNd {
         self.start = start;
     }
 
+    /// Work and fallback counters since construction.
+    pub fn stats(&self) -> NewtonStats {
+        self.stats
+    }
+
+    /// The tree's shape.
+    pub fn shape(&self) -> &Shape {
+        &self.newton.shape
+    }
+
+    /// The controls of the last call, m per node, in stage order.
+    pub fn node_controls(&self) -> &[f64] {
+        &self.newton.u
+    }
+}
+
+impl SoftFallback for TreeNd {
+    fn state_terms(&mut self) -> Option<&mut StateTerms> {
+        self.newton.terms.as_mut()
+    }
+
+    fn count_infeasible(&mut self) {
+        self.stats.infeasible += 1;
+    }
+
     /// Newton (in the multiplier loop where there are constraints) from
-    /// every start; the lowest objective at a strict minimum, its controls
-    /// in `best_u`.
-    fn solve_from_every_start(&mut self, x: &[f64]) -> Option<f64> {
+    /// every start; its controls in `best_u`.
+    fn solve_starts(&mut self, x: &[f64]) -> Option<f64> {
         let mut best: Option<f64> = None;
         for i in 0..self.starts.len() {
             self.load_start(self.starts[i], x);
@@ -200,21 +224,6 @@ impl TreeNd {
             }
         }
         best
-    }
-
-    /// Work and fallback counters since construction.
-    pub fn stats(&self) -> NewtonStats {
-        self.stats
-    }
-
-    /// The tree's shape.
-    pub fn shape(&self) -> &Shape {
-        &self.newton.shape
-    }
-
-    /// The controls of the last call, m per node, in stage order.
-    pub fn node_controls(&self) -> &[f64] {
-        &self.newton.u
     }
 }
 
@@ -237,14 +246,7 @@ impl Controller for TreeNd {
             self.newton.set_open_loop(self.init.controls());
             Some(self.newton.objective())
         } else {
-            let mut best = self.solve_from_every_start(x);
-            if best.is_none() && self.newton.terms.as_ref().is_some_and(|t| t.has_hard()) {
-                // No start meets the constraints at every node: the soft form.
-                self.stats.infeasible += 1;
-                self.newton.set_soft(true);
-                best = self.solve_from_every_start(x);
-                self.newton.set_soft(false);
-            }
+            let best = self.solve_or_soften(x);
             if best.is_some() {
                 self.newton.u.copy_from_slice(&self.best_u);
             }

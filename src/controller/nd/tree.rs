@@ -684,13 +684,6 @@ impl<S: Stages> Constrained for TreeNewton<S> {
 }
 
 impl<S: Stages> TreeNewton<S> {
-    /// The constraints' hard form (`false`) or their soft fallback (`true`).
-    pub fn set_soft(&mut self, soft: bool) {
-        if let Some(t) = self.terms.as_mut() {
-            t.set_soft(soft);
-        }
-    }
-
     /// Whether a soft constraint is violated at some node after the root of
     /// the current states (init's test for a constrained solve).
     pub fn violates(&self) -> bool {
