@@ -42,6 +42,10 @@ use crate::vector::MAX_STATES;
 
 /// Rounds of the multiplier update per solve.
 pub const MAX_OUTER: usize = 12;
+/// The inner Newton iterations a round of the loop may take, as a multiple
+/// of the unconstrained solve's limit (a plant with thousands of slots
+/// crosses their kinks one by one: do-mpc's CSTR in its semantics takes 97).
+pub const INNER_FACTOR: usize = 4;
 /// The largest violation (or complementarity gap) a solve may leave, in `h`.
 pub const TOL_H: f64 = 1e-7;
 /// The weight of the soft form a hard constraint falls back to where it has
@@ -330,6 +334,21 @@ impl StateTerms {
         }
     }
 
+    /// The soft constraints' exact penalty `w max(0, h + b)` at `slot` (hard
+    /// ones add nothing): the objective's constraint part at a point the
+    /// multiplier loop did not reach, such as a fallback plan.
+    pub fn exact_value(&self, slot: usize, z: &[f64]) -> f64 {
+        let nc = self.cons.len();
+        let mut v = 0.0;
+        for (c, con) in self.cons.iter().enumerate() {
+            let w = self.cap[c];
+            if w != 0.0 && w.is_finite() {
+                v += w * (con.h(&z[..self.n]) + self.backoff[slot * nc + c]).max(0.0);
+            }
+        }
+        v
+    }
+
     /// Whether a constraint in use is violated at `slot` (`h(z[..n]) > 0`
     /// with its back-off).
     pub fn violated(&self, slot: usize, z: &[f64]) -> bool {
@@ -437,7 +456,9 @@ pub fn minimise_constrained<S: Constrained>(
     }
     let mut previous = f64::INFINITY;
     for _ in 0..MAX_OUTER {
-        let j = minimise(s, stats, search, max_iter)?;
+        // The first round starts from a plan that ignores the constraints
+        // and crosses many slots' kinks on its way: more iterations.
+        let j = minimise(s, stats, search, INNER_FACTOR * max_iter)?;
         let r = s.update_terms();
         if r <= TOL_H {
             return Some(j);

@@ -839,7 +839,22 @@ impl Controller for SaaNd {
             None => {
                 self.stats.fallbacks += 1;
                 self.u.copy_from_slice(self.init.controls());
-                let j = self.start();
+                // The objective of init's plan itself: without the failed
+                // loop's multipliers, with the soft constraints' exact penalty.
+                let (terms, cvar) = (self.terms.take(), self.cvar.take());
+                let mut j = self.start();
+                if let Some(t) = &terms {
+                    let (n, horizon) = (self.problem.states(), self.problem.horizon);
+                    let mut pen = 0.0;
+                    for s in 0..self.samples {
+                        for k in 1..=horizon {
+                            let slot = s * (horizon + 1) + k;
+                            pen += t.exact_value(slot, &self.x[slot * n..(slot + 1) * n]);
+                        }
+                    }
+                    j += pen / self.samples as f64;
+                }
+                (self.terms, self.cvar) = (terms, cvar);
                 Decision {
                     u: Control::from_slice(&self.u[..m]),
                     value: j.is_finite().then_some(j),

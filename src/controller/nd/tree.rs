@@ -290,7 +290,18 @@ impl<S: Stages> TreeNewton<S> {
             None => {
                 stats.fallbacks += 1;
                 self.set_open_loop(fallback);
-                let j = self.start();
+                // The objective of the fallback plan itself: without the
+                // failed loop's multipliers, with the soft constraints'
+                // exact penalty.
+                let terms = self.terms.take();
+                let mut j = self.start();
+                if let Some(t) = &terms {
+                    let nz = self.nz;
+                    for n in 1..self.shape.nodes() {
+                        j += self.shape.p[n] * t.exact_value(n, &self.z[n * nz..(n + 1) * nz]);
+                    }
+                }
+                self.terms = terms;
                 j.is_finite().then_some(j)
             }
         };
