@@ -94,11 +94,18 @@ def rk4(x, u):
     return x + DT / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+# The reactor file's chance constraint P[cB <= 0.14] >= 0.95 is not part of
+# the problem compared here (tree would hold it at every node): a penalty
+# weight of 0 makes it a soft constraint of weight 0, which no controller
+# sees.
+NO_CONSTRAINT = ("--penalty", "0")
+
+
 def mpclab_tree(binary, r, x):
     out = subprocess.run(
         [binary, "control", "--plant", "reactor",
          "--controller", "tree", "--tree-robust-horizon", str(r),
-         "--tree-weights", "equal", "--tree-beyond", "hold",
+         "--tree-weights", "equal", "--tree-beyond", "hold", *NO_CONSTRAINT,
          f"--x={x[0]},{x[1]}", "--json"],
         check=True, capture_output=True, text=True)
     doc = json.loads(out.stdout)
@@ -116,7 +123,7 @@ def mpclab_bench(binary, r):
         t = time.perf_counter()
         subprocess.run(
             [binary, "bench", "--plant", "reactor", "--controllers", "tree",
-             "--tree-weights", "equal", "--tree-beyond", "hold",
+             "--tree-weights", "equal", "--tree-beyond", "hold", *NO_CONSTRAINT,
              "--tree-robust-horizon", str(r), "--runs", "2", "--quiet", "--out", path],
             check=True, capture_output=True, text=True)
         wall = time.perf_counter() - t
