@@ -144,11 +144,7 @@ impl AdaptiveGrid {
 /// no stage's minimiser, only the values the earlier stages see.
 #[inline]
 pub(crate) fn soft_state_cost(problem: &Problem, v: f64, x: f64) -> f64 {
-    if problem.has_soft_constraints() {
-        v + problem.penalty1(x)
-    } else {
-        v
-    }
+    problem.with_penalty(v, &[x])
 }
 
 /// The minimum over the candidate successors `succ` (with `E[J_{k+1}]` in

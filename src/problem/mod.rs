@@ -195,10 +195,15 @@ impl Problem {
         p
     }
 
-    /// [`Problem::penalty`] of a one-state problem.
+    /// `v`, a cost at the state `x`, with the soft constraints' penalty
+    /// there added where the problem has any (else `v` itself, bit for bit).
     #[inline]
-    pub fn penalty1(&self, x: f64) -> f64 {
-        self.penalty(&[x])
+    pub fn with_penalty(&self, v: f64, x: &[f64]) -> f64 {
+        if self.has_soft_constraints() {
+            v + self.penalty(x)
+        } else {
+            v
+        }
     }
 
     /// Whether a state constraint has a penalty weight (its soft form).

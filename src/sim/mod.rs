@@ -133,12 +133,9 @@ fn apply(
             State::from_slice(x)
         )));
     }
-    let mut stage_cost = problem.cost.stage(x, &d.u);
-    if problem.has_soft_constraints() {
-        // The soft constraints' penalty is part of the cost every controller
-        // is measured by (and opt minimises).
-        stage_cost += problem.penalty(x);
-    }
+    // The soft constraints' penalty is part of the cost every controller is
+    // measured by (and opt minimises).
+    let stage_cost = problem.with_penalty(problem.cost.stage(x, &d.u), x);
     let mut x_next = State::zeros(x.len());
     problem.plant.step(x, &d.u, &mut x_next);
     for (xi, wi) in x_next.iter_mut().zip(w) {
@@ -219,11 +216,7 @@ pub fn run_from(
         }
         x = s.x_next;
     }
-    let mut terminal = problem.cost.terminal(&x);
-    if problem.has_soft_constraints() {
-        terminal += problem.penalty(&x);
-    }
-    Ok(total + terminal)
+    Ok(total + problem.with_penalty(problem.cost.terminal(&x), &x))
 }
 
 /// The error of a run that left the finite numbers: names plant, controller

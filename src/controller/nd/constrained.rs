@@ -73,13 +73,6 @@ impl Tightening {
         }
     }
 
-    pub fn name(self) -> &'static str {
-        match self {
-            Tightening::Gaussian => "gaussian",
-            Tightening::Chebyshev => "chebyshev",
-        }
-    }
-
     pub fn is_default(&self) -> bool {
         *self == Tightening::Gaussian
     }
@@ -198,11 +191,6 @@ impl StateTerms {
         self.mu = self.mu0;
     }
 
-    /// The constraints.
-    pub fn constraints(&self) -> &Constraints {
-        &self.cons
-    }
-
     /// Whether constraint `c` takes part in the form in use.
     pub fn is_used(&self, c: usize) -> bool {
         self.cap[c] != 0.0
@@ -252,14 +240,12 @@ impl StateTerms {
         v
     }
 
-    /// Adds `weight` times the terms' gradient at `slot` to `grad[..n]` and
-    /// their Hessian to the leading `n x n` block of `hess` (row stride
-    /// `stride`).
+    /// Adds the terms' gradient at `slot` to `grad[..n]` and their Hessian
+    /// to the leading `n x n` block of `hess` (row stride `stride`).
     pub fn add_derivs(
         &self,
         slot: usize,
         z: &[f64],
-        weight: f64,
         grad: &mut [f64],
         hess: &mut [f64],
         stride: usize,
@@ -276,9 +262,9 @@ impl StateTerms {
                 continue;
             }
             for i in 0..n {
-                grad[i] += weight * d1 * g[i];
+                grad[i] += d1 * g[i];
                 for j in 0..n {
-                    hess[i * stride + j] += weight * (d1 * hh[i * n + j] + d2 * g[i] * g[j]);
+                    hess[i * stride + j] += d1 * hh[i * n + j] + d2 * g[i] * g[j];
                 }
             }
         }
@@ -372,13 +358,6 @@ pub enum SaaChance {
 }
 
 impl SaaChance {
-    pub fn name(self) -> &'static str {
-        match self {
-            SaaChance::Scenario => "scenario",
-            SaaChance::Cvar => "cvar",
-        }
-    }
-
     pub fn is_default(&self) -> bool {
         *self == SaaChance::Scenario
     }

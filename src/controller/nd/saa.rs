@@ -468,7 +468,6 @@ impl SaaNd {
                     t.add_derivs(
                         s * (horizon + 1) + k,
                         xk,
-                        1.0,
                         &mut wk.cg[k * d..(k + 1) * d],
                         &mut wk.ch[k * d * d..(k + 1) * d * d],
                         d,
@@ -488,14 +487,7 @@ impl SaaNd {
             let xn = &self.x[base + horizon * n..base + (horizon + 1) * n];
             terminal_cost_derivs(&self.problem.cost, xn, &mut wk.tg, &mut wk.th);
             if let Some(t) = &self.terms {
-                t.add_derivs(
-                    s * (horizon + 1) + horizon,
-                    xn,
-                    1.0,
-                    &mut wk.tg,
-                    &mut wk.th,
-                    n,
-                );
+                t.add_derivs(s * (horizon + 1) + horizon, xn, &mut wk.tg, &mut wk.th, n);
             }
             if let Some(cv) = self.cvar.as_mut() {
                 cv.sample_derivs(&self.problem, horizon, xn, &mut wk.tg, &mut wk.th, n);

@@ -560,7 +560,6 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
                 t.add_derivs(
                     n,
                     zn,
-                    1.0,
                     &mut self.cg[n * d..(n + 1) * d],
                     &mut self.ch[n * d * d..(n + 1) * d * d],
                     d,
@@ -578,7 +577,6 @@ impl<S: Stages> Surrogate for TreeNewton<S> {
                 t.add_derivs(
                     n,
                     &self.z[n * nz..(n + 1) * nz],
-                    1.0,
                     &mut self.tg[leaf * nz..(leaf + 1) * nz],
                     &mut self.th[leaf * nz * nz..(leaf + 1) * nz * nz],
                     nz,

@@ -72,7 +72,7 @@ impl OptTable {
             if problem.has_soft_constraints() {
                 // The penalty belongs to the state, not to the stage's minimisation.
                 for (v, x) in values[k].iter_mut().zip(grid.points()) {
-                    *v += problem.penalty1(x);
+                    *v = soft_state_cost(problem, *v, x);
                 }
             }
             clamped[k] = stage.clamped;

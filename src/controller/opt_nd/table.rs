@@ -298,7 +298,7 @@ impl Solved {
         let cost = &problem.cost;
         let mut values: Vec<f64> = states
             .iter()
-            .map(|x| with_penalty(problem, cost.terminal(&x[..n]), &x[..n]))
+            .map(|x| problem.with_penalty(cost.terminal(&x[..n]), &x[..n]))
             .collect();
         let mut scratch = FitScratch::default();
         let mut q = expectation(&axes, &kernels, &values, &mut scratch)?;
@@ -343,7 +343,7 @@ impl Solved {
                     )));
                 }
                 record(&mut st, &out, m);
-                values[g] = with_penalty(problem, out.value, &x[..n]);
+                values[g] = problem.with_penalty(out.value, &x[..n]);
                 u_k.push(out.u);
             }
             stats.push(st);
@@ -402,22 +402,11 @@ impl Solved {
         debug_assert!(m <= MAX_CONTROLS);
         NdDecision {
             u,
-            value: with_penalty(problem, out.value, &x[..n]),
+            value: problem.with_penalty(out.value, &x[..n]),
             state_outside: !inside,
             successor_outside: out.successor_outside,
             u_border: out.u_border,
         }
-    }
-}
-
-/// `v` with the soft constraints' penalty at `x` (a state's cost, so it
-/// moves no minimiser of the stage at `x`).
-#[inline]
-fn with_penalty(problem: &Problem, v: f64, x: &[f64]) -> f64 {
-    if problem.has_soft_constraints() {
-        v + problem.penalty(x)
-    } else {
-        v
     }
 }
 
