@@ -16,6 +16,8 @@ struct ProblemKey {
     horizon: usize,
     bounds: Vec<u64>,
     constraints: Vec<u64>,
+    /// What else the table depends on (its size), 0 where nothing.
+    extra: u64,
 }
 
 impl From<&Problem> for ProblemKey {
@@ -48,6 +50,7 @@ impl From<&Problem> for ProblemKey {
                 .map(|v| v.to_bits())
                 .collect(),
             constraints: p.constraints.key_bits(),
+            extra: 0,
         }
     }
 }
@@ -67,7 +70,18 @@ impl<T> TableCache<T> {
 
     /// The table for `problem`, from the cache or from `build`.
     pub(crate) fn get_or_build(&self, problem: &Problem, build: impl FnOnce() -> T) -> Arc<T> {
-        let key = ProblemKey::from(problem);
+        self.get_or_build_keyed(problem, 0, build)
+    }
+
+    /// [`TableCache::get_or_build`] for a table that also depends on `extra`.
+    pub(crate) fn get_or_build_keyed(
+        &self,
+        problem: &Problem,
+        extra: u64,
+        build: impl FnOnce() -> T,
+    ) -> Arc<T> {
+        let mut key = ProblemKey::from(problem);
+        key.extra = extra;
         let map = self.map.get_or_init(|| Mutex::new(HashMap::new()));
         if let Some(t) = map.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
             return Arc::clone(t);

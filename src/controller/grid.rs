@@ -75,40 +75,9 @@ impl AdaptiveGrid {
             self.vars[k] = v.max(0.0) + sigma * sigma;
         }
         for k in 0..=n {
-            let mean = self.means[k];
+            let substitute = k >= target_from_stage(n);
             let sd = self.vars[k].sqrt();
-            let mut p = [0.0; INIT_POINTS];
-            for (pi, off) in p.iter_mut().zip(P_OFFSETS) {
-                *pi = mean + sd * off;
-            }
-            if k >= target_from_stage(n) && p[0] <= c && c <= p[INIT_POINTS - 1] {
-                // (3.54), F.2.2: the nearest point of the unmodified P_k becomes c,
-                // its mirror image 2 mean - c keeps the set symmetric.
-                let mut i = 0;
-                for (j, pj) in p.iter().enumerate() {
-                    if (pj - c).abs() < (p[i] - c).abs() {
-                        i = j;
-                    }
-                }
-                let centre = INIT_POINTS / 2;
-                if i == centre {
-                    p[centre] = c;
-                } else {
-                    p[i] = c;
-                    p[INIT_POINTS - 1 - i] = 2.0 * mean - c;
-                }
-                // The substitution keeps the order except at exact ties; sort to be sure.
-                p.sort_by(f64::total_cmp);
-            }
-            self.init[k] = p;
-            let (lo, hi) = (p[0], p[INIT_POINTS - 1]);
-            let mut e = [0.0; EXT_POINTS];
-            e[0] = lo - 3.0 * sigma;
-            e[1] = lo - 1.5 * sigma;
-            e[2..2 + INIT_POINTS].copy_from_slice(&p);
-            e[EXT_POINTS - 2] = hi + 1.5 * sigma;
-            e[EXT_POINTS - 1] = hi + 3.0 * sigma;
-            self.ext[k] = e;
+            (self.init[k], self.ext[k]) = place_axis(self.means[k], sd, c, substitute, sigma);
         }
     }
 
@@ -136,6 +105,51 @@ impl AdaptiveGrid {
     pub fn ext(&self, k: usize) -> &[f64; EXT_POINTS] {
         &self.ext[k]
     }
+}
+
+/// `G_k^init` and `G_k^ext` of one axis: the seven points `P_k` around
+/// `mean` scaled by the predicted standard deviation `sd`, with the target
+/// `c` substituted where `substitute` (the stage is in the second half of
+/// the horizon) and `c` lies among them, and the four buffer points spaced
+/// by the noise's standard deviation `sigma` along the axis.
+pub(crate) fn place_axis(
+    mean: f64,
+    sd: f64,
+    c: f64,
+    substitute: bool,
+    sigma: f64,
+) -> ([f64; INIT_POINTS], [f64; EXT_POINTS]) {
+    let mut p = [0.0; INIT_POINTS];
+    for (pi, off) in p.iter_mut().zip(P_OFFSETS) {
+        *pi = mean + sd * off;
+    }
+    if substitute && p[0] <= c && c <= p[INIT_POINTS - 1] {
+        // (3.54), F.2.2: the nearest point of the unmodified P_k becomes c,
+        // its mirror image 2 mean - c keeps the set symmetric.
+        let mut i = 0;
+        for (j, pj) in p.iter().enumerate() {
+            if (pj - c).abs() < (p[i] - c).abs() {
+                i = j;
+            }
+        }
+        let centre = INIT_POINTS / 2;
+        if i == centre {
+            p[centre] = c;
+        } else {
+            p[i] = c;
+            p[INIT_POINTS - 1 - i] = 2.0 * mean - c;
+        }
+        // The substitution keeps the order except at exact ties; sort to be sure.
+        p.sort_by(f64::total_cmp);
+    }
+    let (lo, hi) = (p[0], p[INIT_POINTS - 1]);
+    let mut e = [0.0; EXT_POINTS];
+    e[0] = lo - 3.0 * sigma;
+    e[1] = lo - 1.5 * sigma;
+    e[2..2 + INIT_POINTS].copy_from_slice(&p);
+    e[EXT_POINTS - 2] = hi + 1.5 * sigma;
+    e[EXT_POINTS - 1] = hi + 3.0 * sigma;
+    (p, e)
 }
 
 /// `v`, the value of state `x` (its quadratic state cost plus the stage's

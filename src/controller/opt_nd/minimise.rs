@@ -7,7 +7,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::grid::Frame;
-use super::spline::TensorSpline;
+use super::spline::{Axis, SplineAxis, TensorSpline};
 use crate::problem::{Bounds, Cost, Plant};
 
 /// Scan points of one control (m = 1): at least, at most.
@@ -53,11 +53,11 @@ pub struct Outcome {
 }
 
 /// `V(u) = g(x, u) + Q(V' f(x, u))` for one problem and one Q.
-pub struct Objective<'a> {
+pub struct Objective<'a, A = Axis> {
     pub plant: &'a Plant,
     pub cost: &'a Cost,
     pub frame: &'a Frame,
-    pub q: &'a TensorSpline,
+    pub q: &'a TensorSpline<A>,
     pub n: usize,
     pub m: usize,
     /// The controls' box: the minimum is taken over it.
@@ -66,13 +66,13 @@ pub struct Objective<'a> {
 
 /// Value, gradient and Hessian of V in u.
 #[derive(Clone, Copy, Debug)]
-struct Local {
-    v: f64,
-    g: [f64; 2],
-    h: [f64; 4],
+pub(crate) struct Local {
+    pub v: f64,
+    pub g: [f64; 2],
+    pub h: [f64; 4],
 }
 
-impl Objective<'_> {
+impl<A: SplineAxis> Objective<'_, A> {
     /// `V(u)`.
     #[inline]
     pub fn value(&self, x: &[f64], u: &[f64]) -> f64 {
@@ -87,7 +87,7 @@ impl Objective<'_> {
     /// `V`, its gradient and Hessian in u: `V_u = R (u - u_ref) + f_u' grad
     /// Q`, `V_uu = R + f_u' H_Q f_u + sum_i (grad Q)_i f_i,uu` (grad Q and
     /// H_Q in state coordinates).
-    fn local(&self, x: &[f64], u: &[f64]) -> Local {
+    pub(crate) fn local(&self, x: &[f64], u: &[f64]) -> Local {
         let (n, m) = (self.n, self.m);
         let d = n + m;
         let (mut f, mut jac, mut hf) = ([0.0; 2], [0.0; 8], [0.0; 32]);
@@ -163,6 +163,208 @@ impl Objective<'_> {
         !self.q.contains(&y[..self.n])
     }
 
+    /// One control: the local minimum of V in the scan bracket `[a, b]`
+    /// around the scan point `u0`, by Newton's method safeguarded by
+    /// bisection on the sign of `V'` (golden section if V' does not
+    /// bracket a minimum).
+    pub(crate) fn polish1(
+        &self,
+        x: &[f64],
+        a: f64,
+        b: f64,
+        u0: f64,
+        evaluations: &mut u32,
+    ) -> (f64, f64) {
+        self.polish_line(x, ([0.0; 2], 0), a, b, u0, evaluations)
+    }
+
+    /// [`Objective::polish1`] along control `c` through `base` (the other
+    /// control held at its value there): `(u_c, V)`.
+    pub(crate) fn polish_line(
+        &self,
+        x: &[f64],
+        (base, c): ([f64; 2], usize),
+        a: f64,
+        b: f64,
+        u0: f64,
+        evaluations: &mut u32,
+    ) -> (f64, f64) {
+        let at = |t: f64| {
+            let mut u = base;
+            u[c] = t;
+            u
+        };
+        let l0 = self.local(x, &at(u0));
+        *evaluations += 1;
+        if l0.g[c] == 0.0 {
+            return (u0, l0.v);
+        }
+        let (mut lo, mut hi) = if l0.g[c] > 0.0 {
+            let la = self.local(x, &at(a));
+            *evaluations += 1;
+            if la.g[c] < 0.0 {
+                (a, u0)
+            } else if a == u0 {
+                return (u0, l0.v); // the scan's edge, V rising: the edge
+            } else {
+                return self.golden(x, (base, c), a, b, evaluations);
+            }
+        } else {
+            let lb = self.local(x, &at(b));
+            *evaluations += 1;
+            if lb.g[c] > 0.0 {
+                (u0, b)
+            } else if b == u0 {
+                return (u0, l0.v);
+            } else {
+                return self.golden(x, (base, c), a, b, evaluations);
+            }
+        };
+        let mut u = u0;
+        let mut cur = l0;
+        for _ in 0..100 {
+            let hcc = cur.h[c * 2 + c];
+            let mut next = if hcc > 0.0 {
+                u - cur.g[c] / hcc
+            } else {
+                f64::NAN
+            };
+            if !(next > lo && next < hi) {
+                next = 0.5 * (lo + hi);
+            }
+            let small = (next - u).abs() <= 1e-15 * (1.0 + u.abs());
+            u = next;
+            if small || hi - lo <= 4e-16 * (1.0 + u.abs()) {
+                break;
+            }
+            cur = self.local(x, &at(u));
+            *evaluations += 1;
+            if cur.g[c] < 0.0 {
+                lo = u;
+            } else if cur.g[c] > 0.0 {
+                hi = u;
+            } else {
+                break;
+            }
+        }
+        *evaluations += 1;
+        (u, self.value(x, &at(u)))
+    }
+
+    /// Golden-section search for a local minimum of V on `[a, b]`.
+    fn golden(
+        &self,
+        x: &[f64],
+        (base, k): ([f64; 2], usize),
+        mut a: f64,
+        mut b: f64,
+        evaluations: &mut u32,
+    ) -> (f64, f64) {
+        let at = |t: f64| {
+            let mut u = base;
+            u[k] = t;
+            u
+        };
+        let r = 0.5 * (5f64.sqrt() - 1.0);
+        let mut c = b - r * (b - a);
+        let mut d = a + r * (b - a);
+        let mut fc = self.value(x, &at(c));
+        let mut fd = self.value(x, &at(d));
+        for _ in 0..100 {
+            if (b - a).abs() <= 1e-15 * (1.0 + a.abs()) {
+                break;
+            }
+            if fc <= fd {
+                b = d;
+                d = c;
+                fd = fc;
+                c = b - r * (b - a);
+                fc = self.value(x, &at(c));
+            } else {
+                a = c;
+                c = d;
+                fc = fd;
+                d = a + r * (b - a);
+                fd = self.value(x, &at(d));
+            }
+            *evaluations += 1;
+        }
+        if fc <= fd {
+            (c, fc)
+        } else {
+            (d, fd)
+        }
+    }
+
+    /// Two controls: Newton's method from the scan point `u0` with the
+    /// Hessian shifted to positive definiteness where it is not, a
+    /// backtracking (Armijo) line search, steps projected onto the box.
+    pub(crate) fn polish2(
+        &self,
+        x: &[f64],
+        u0: [f64; 2],
+        lo: &[f64; 2],
+        hi: &[f64; 2],
+        evaluations: &mut u32,
+    ) -> ([f64; 2], f64) {
+        let mut u = u0;
+        let mut cur = self.local(x, &u);
+        *evaluations += 1;
+        for _ in 0..100 {
+            let [h00, h01, _, h11] = cur.h;
+            let g = cur.g;
+            // Smallest eigenvalue of the symmetric 2 x 2 Hessian.
+            let tr = 0.5 * (h00 + h11);
+            let det_part = (0.25 * (h00 - h11) * (h00 - h11) + h01 * h01).sqrt();
+            let lmin = tr - det_part;
+            let lmax = tr + det_part;
+            let shift = if lmin > 1e-12 * lmax.abs().max(1e-300) {
+                0.0
+            } else {
+                (1e-6 * lmax.abs()).max(1e-12) - lmin
+            };
+            let (a, b, c) = (h00 + shift, h01, h11 + shift);
+            let det = a * c - b * b;
+            let mut p = [-(c * g[0] - b * g[1]) / det, -(a * g[1] - b * g[0]) / det];
+            if !(p[0].is_finite() && p[1].is_finite()) {
+                p = [-g[0], -g[1]];
+            }
+            let slope = g[0] * p[0] + g[1] * p[1];
+            let mut t = 1.0;
+            let mut accepted = None;
+            for _ in 0..60 {
+                let mut trial = [u[0] + t * p[0], u[1] + t * p[1]];
+                for j in 0..2 {
+                    trial[j] = trial[j].clamp(lo[j], hi[j]);
+                }
+                let lt = self.local(x, &trial);
+                *evaluations += 1;
+                let flat = slope.abs() <= 1e-14 * (1.0 + cur.v.abs());
+                let gn = |l: &Local| l.g[0].abs().max(l.g[1].abs());
+                if lt.v <= cur.v + 1e-4 * t * slope || (flat && gn(&lt) < gn(&cur)) {
+                    accepted = Some((trial, lt));
+                    break;
+                }
+                if flat {
+                    break;
+                }
+                t *= 0.5;
+            }
+            let Some((trial, lt)) = accepted else {
+                break;
+            };
+            let moved = (trial[0] - u[0]).abs().max((trial[1] - u[1]).abs());
+            u = trial;
+            cur = lt;
+            if moved <= 1e-15 * (1.0 + u[0].abs().max(u[1].abs())) {
+                break;
+            }
+        }
+        (u, cur.v)
+    }
+}
+
+impl Objective<'_, Axis> {
     /// The global minimum of V over the u range of the rule (module docs),
     /// found from `candidates` (controls whose V bounds the minimum), within
     /// the controls' bounds: where the minimum without them lies inside the
@@ -386,166 +588,5 @@ impl Objective<'_> {
                 || (best.0[j] >= hi[j] - tol && !box_end[j][1]);
         }
         (best, edge)
-    }
-
-    /// One control: the local minimum of V in the scan bracket `[a, b]`
-    /// around the scan point `u0`, by Newton's method safeguarded by
-    /// bisection on the sign of `V'` (golden section if V' does not
-    /// bracket a minimum).
-    fn polish1(&self, x: &[f64], a: f64, b: f64, u0: f64, evaluations: &mut u32) -> (f64, f64) {
-        let l0 = self.local(x, &[u0, 0.0]);
-        *evaluations += 1;
-        if l0.g[0] == 0.0 {
-            return (u0, l0.v);
-        }
-        let (mut lo, mut hi) = if l0.g[0] > 0.0 {
-            let la = self.local(x, &[a, 0.0]);
-            *evaluations += 1;
-            if la.g[0] < 0.0 {
-                (a, u0)
-            } else if a == u0 {
-                return (u0, l0.v); // the scan's edge, V rising: the edge
-            } else {
-                return self.golden(x, a, b, evaluations);
-            }
-        } else {
-            let lb = self.local(x, &[b, 0.0]);
-            *evaluations += 1;
-            if lb.g[0] > 0.0 {
-                (u0, b)
-            } else if b == u0 {
-                return (u0, l0.v);
-            } else {
-                return self.golden(x, a, b, evaluations);
-            }
-        };
-        let mut u = u0;
-        let mut cur = l0;
-        for _ in 0..100 {
-            let mut next = if cur.h[0] > 0.0 {
-                u - cur.g[0] / cur.h[0]
-            } else {
-                f64::NAN
-            };
-            if !(next > lo && next < hi) {
-                next = 0.5 * (lo + hi);
-            }
-            let small = (next - u).abs() <= 1e-15 * (1.0 + u.abs());
-            u = next;
-            if small || hi - lo <= 4e-16 * (1.0 + u.abs()) {
-                break;
-            }
-            cur = self.local(x, &[u, 0.0]);
-            *evaluations += 1;
-            if cur.g[0] < 0.0 {
-                lo = u;
-            } else if cur.g[0] > 0.0 {
-                hi = u;
-            } else {
-                break;
-            }
-        }
-        *evaluations += 1;
-        (u, self.value(x, &[u, 0.0]))
-    }
-
-    /// Golden-section search for a local minimum of V on `[a, b]`.
-    fn golden(&self, x: &[f64], mut a: f64, mut b: f64, evaluations: &mut u32) -> (f64, f64) {
-        let r = 0.5 * (5f64.sqrt() - 1.0);
-        let mut c = b - r * (b - a);
-        let mut d = a + r * (b - a);
-        let mut fc = self.value(x, &[c, 0.0]);
-        let mut fd = self.value(x, &[d, 0.0]);
-        for _ in 0..100 {
-            if (b - a).abs() <= 1e-15 * (1.0 + a.abs()) {
-                break;
-            }
-            if fc <= fd {
-                b = d;
-                d = c;
-                fd = fc;
-                c = b - r * (b - a);
-                fc = self.value(x, &[c, 0.0]);
-            } else {
-                a = c;
-                c = d;
-                fc = fd;
-                d = a + r * (b - a);
-                fd = self.value(x, &[d, 0.0]);
-            }
-            *evaluations += 1;
-        }
-        if fc <= fd {
-            (c, fc)
-        } else {
-            (d, fd)
-        }
-    }
-
-    /// Two controls: Newton's method from the scan point `u0` with the
-    /// Hessian shifted to positive definiteness where it is not, a
-    /// backtracking (Armijo) line search, steps projected onto the box.
-    fn polish2(
-        &self,
-        x: &[f64],
-        u0: [f64; 2],
-        lo: &[f64; 2],
-        hi: &[f64; 2],
-        evaluations: &mut u32,
-    ) -> ([f64; 2], f64) {
-        let mut u = u0;
-        let mut cur = self.local(x, &u);
-        *evaluations += 1;
-        for _ in 0..100 {
-            let [h00, h01, _, h11] = cur.h;
-            let g = cur.g;
-            // Smallest eigenvalue of the symmetric 2 x 2 Hessian.
-            let tr = 0.5 * (h00 + h11);
-            let det_part = (0.25 * (h00 - h11) * (h00 - h11) + h01 * h01).sqrt();
-            let lmin = tr - det_part;
-            let lmax = tr + det_part;
-            let shift = if lmin > 1e-12 * lmax.abs().max(1e-300) {
-                0.0
-            } else {
-                (1e-6 * lmax.abs()).max(1e-12) - lmin
-            };
-            let (a, b, c) = (h00 + shift, h01, h11 + shift);
-            let det = a * c - b * b;
-            let mut p = [-(c * g[0] - b * g[1]) / det, -(a * g[1] - b * g[0]) / det];
-            if !(p[0].is_finite() && p[1].is_finite()) {
-                p = [-g[0], -g[1]];
-            }
-            let slope = g[0] * p[0] + g[1] * p[1];
-            let mut t = 1.0;
-            let mut accepted = None;
-            for _ in 0..60 {
-                let mut trial = [u[0] + t * p[0], u[1] + t * p[1]];
-                for j in 0..2 {
-                    trial[j] = trial[j].clamp(lo[j], hi[j]);
-                }
-                let lt = self.local(x, &trial);
-                *evaluations += 1;
-                let flat = slope.abs() <= 1e-14 * (1.0 + cur.v.abs());
-                let gn = |l: &Local| l.g[0].abs().max(l.g[1].abs());
-                if lt.v <= cur.v + 1e-4 * t * slope || (flat && gn(&lt) < gn(&cur)) {
-                    accepted = Some((trial, lt));
-                    break;
-                }
-                if flat {
-                    break;
-                }
-                t *= 0.5;
-            }
-            let Some((trial, lt)) = accepted else {
-                break;
-            };
-            let moved = (trial[0] - u[0]).abs().max((trial[1] - u[1]).abs());
-            u = trial;
-            cur = lt;
-            if moved <= 1e-15 * (1.0 + u[0].abs().max(u[1].abs())) {
-                break;
-            }
-        }
-        (u, cur.v)
     }
 }

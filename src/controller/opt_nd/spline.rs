@@ -1,7 +1,8 @@
-//! Uniform grid axes and the not-a-knot tensor-product cubic spline on
-//! them (thesis Appendix E.1: the spline along axis 0 of the splines along
-//! axis 1), extended beyond the grid axis by axis by its quadratic Taylor
-//! polynomial at the end (module docs of [`super`], "Grid").
+//! Grid axes (uniform, [`Axis`], or on given knots, [`Knots`]) and the
+//! not-a-knot tensor-product cubic spline on them (thesis Appendix E.1: the
+//! spline along axis 0 of the splines along axis 1), extended beyond the
+//! grid axis by axis by its quadratic Taylor polynomial at the end (module
+//! docs of [`super`], "Grid").
 
 use crate::error::{Error, Result};
 use crate::math::spline::CubicSpline;
@@ -62,40 +63,121 @@ impl Axis {
         let last = self.len - 2;
         let pos = (s - self.lo) / self.h;
         if pos < 0.0 {
-            let d = s - self.lo;
-            Basis {
-                cell: 0,
-                v: [1.0, d, d * d, 0.0],
-                d1: [0.0, 1.0, 2.0 * d, 0.0],
-                d2: [0.0, 0.0, 2.0, 0.0],
-                outside: true,
-            }
+            Basis::below(s - self.lo)
         } else if pos > (self.len - 1) as f64 {
-            let h = self.h;
-            let d = s - self.hi();
-            Basis {
-                cell: last,
-                v: [
-                    1.0,
-                    h + d,
-                    h * h + 2.0 * h * d + d * d,
-                    h * h * h + 3.0 * h * h * d + 3.0 * h * d * d,
-                ],
-                d1: [0.0, 1.0, 2.0 * (h + d), 3.0 * h * h + 6.0 * h * d],
-                d2: [0.0, 0.0, 2.0, 6.0 * h],
-                outside: true,
-            }
+            Basis::above(last, self.h, s - self.hi())
         } else {
             let cell = (pos.floor() as usize).min(last);
-            let t = s - self.x(cell);
-            Basis {
-                cell,
-                v: [1.0, t, t * t, t * t * t],
-                d1: [0.0, 1.0, 2.0 * t, 3.0 * t * t],
-                d2: [0.0, 0.0, 2.0, 6.0 * t],
-                outside: false,
-            }
+            Basis::inside(cell, s - self.x(cell))
         }
+    }
+}
+
+/// An axis on given knots (strictly increasing, at most [`Knots::MAX`]):
+/// the adaptive grids of the spline family in several dimensions.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Knots {
+    #[serde(serialize_with = "serialize_knots")]
+    x: [f64; Knots::MAX],
+    len: usize,
+}
+
+fn serialize_knots<S: serde::Serializer>(
+    x: &[f64; Knots::MAX],
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    serde::Serialize::serialize(&x[..], s)
+}
+
+impl Knots {
+    /// The most knots an axis holds.
+    pub const MAX: usize = 11;
+
+    /// The axis on `x`: 4 to [`Knots::MAX`] strictly increasing finite knots.
+    pub fn new(x: &[f64]) -> Result<Knots> {
+        let ok = (4..=Knots::MAX).contains(&x.len())
+            && x.iter().all(|v| v.is_finite())
+            && x.windows(2).all(|w| w[1] - w[0] > 0.0);
+        if !ok {
+            return Err(Error::Spline(
+                "knots: 4 to 11 strictly increasing finite points",
+            ));
+        }
+        let mut k = Knots {
+            x: [0.0; Knots::MAX],
+            len: x.len(),
+        };
+        k.x[..x.len()].copy_from_slice(x);
+        Ok(k)
+    }
+
+    /// The knots.
+    pub fn points(&self) -> &[f64] {
+        &self.x[..self.len]
+    }
+}
+
+/// What the tensor spline needs of an axis.
+pub trait SplineAxis: Copy + std::fmt::Debug + Send + Sync {
+    /// Number of points.
+    fn len(&self) -> usize;
+    /// Its points, ascending.
+    fn points_into(&self, out: &mut Vec<f64>);
+    /// Whether `points_into` would give `xs` (a cached copy).
+    fn same_points(&self, xs: &[f64]) -> bool;
+    /// See [`Axis::basis`].
+    fn basis(&self, s: f64) -> Basis;
+    /// Whether `s` lies in the axis' range.
+    fn contains(&self, s: f64) -> bool;
+}
+
+impl SplineAxis for Axis {
+    fn len(&self) -> usize {
+        self.len
+    }
+    fn points_into(&self, out: &mut Vec<f64>) {
+        *out = self.points();
+    }
+    fn same_points(&self, xs: &[f64]) -> bool {
+        xs.len() == self.len && xs.first() == Some(&self.lo)
+    }
+    #[inline]
+    fn basis(&self, s: f64) -> Basis {
+        Axis::basis(self, s)
+    }
+    #[inline]
+    fn contains(&self, s: f64) -> bool {
+        Axis::contains(self, s)
+    }
+}
+
+impl SplineAxis for Knots {
+    fn len(&self) -> usize {
+        self.len
+    }
+    fn points_into(&self, out: &mut Vec<f64>) {
+        out.clear();
+        out.extend_from_slice(self.points());
+    }
+    fn same_points(&self, xs: &[f64]) -> bool {
+        xs == self.points()
+    }
+    #[inline]
+    fn basis(&self, s: f64) -> Basis {
+        let x = self.points();
+        let last = self.len - 2;
+        if s < x[0] {
+            Basis::below(s - x[0])
+        } else if s > x[last + 1] {
+            Basis::above(last, x[last + 1] - x[last], s - x[last + 1])
+        } else {
+            let cell = x[1..=last].partition_point(|&k| k <= s);
+            Basis::inside(cell, s - x[cell])
+        }
+    }
+    #[inline]
+    fn contains(&self, s: f64) -> bool {
+        s >= self.x[0] && s <= self.x[self.len - 1]
     }
 }
 
@@ -107,6 +189,51 @@ pub struct Basis {
     pub d1: [f64; 4],
     pub d2: [f64; 4],
     pub outside: bool,
+}
+
+impl Basis {
+    /// At `t` into piece `cell`.
+    #[inline]
+    fn inside(cell: usize, t: f64) -> Basis {
+        Basis {
+            cell,
+            v: [1.0, t, t * t, t * t * t],
+            d1: [0.0, 1.0, 2.0 * t, 3.0 * t * t],
+            d2: [0.0, 0.0, 2.0, 6.0 * t],
+            outside: false,
+        }
+    }
+
+    /// `d < 0` before the first point: the first piece's quadratic Taylor
+    /// polynomial there.
+    #[inline]
+    fn below(d: f64) -> Basis {
+        Basis {
+            cell: 0,
+            v: [1.0, d, d * d, 0.0],
+            d1: [0.0, 1.0, 2.0 * d, 0.0],
+            d2: [0.0, 0.0, 2.0, 0.0],
+            outside: true,
+        }
+    }
+
+    /// `d > 0` beyond the last point, the last piece `last` of width `h`:
+    /// its quadratic Taylor polynomial at the end.
+    #[inline]
+    fn above(last: usize, h: f64, d: f64) -> Basis {
+        Basis {
+            cell: last,
+            v: [
+                1.0,
+                h + d,
+                h * h + 2.0 * h * d + d * d,
+                h * h * h + 3.0 * h * h * d + 3.0 * h * d * d,
+            ],
+            d1: [0.0, 1.0, 2.0 * (h + d), 3.0 * h * h + 6.0 * h * d],
+            d2: [0.0, 0.0, 2.0, 6.0 * h],
+            outside: true,
+        }
+    }
 }
 
 /// Value, gradient and Hessian (row-major, `n x n` in a 2 x 2 array) of a
@@ -131,9 +258,9 @@ pub struct FitScratch {
 impl FitScratch {
     /// Fits the 1-D not-a-knot spline of `ys` on `axis`; its pieces in
     /// [`FitScratch::coefs`].
-    pub fn fit_line(&mut self, axis: &Axis, ys: &[f64]) -> Result<()> {
-        if self.xs.len() != axis.len || self.xs.first() != Some(&axis.lo) {
-            self.xs = axis.points();
+    pub fn fit_line<A: SplineAxis>(&mut self, axis: &A, ys: &[f64]) -> Result<()> {
+        if !axis.same_points(&self.xs) {
+            axis.points_into(&mut self.xs);
         }
         self.spline.fit(&self.xs, ys)
     }
@@ -145,11 +272,11 @@ impl FitScratch {
 }
 
 /// The not-a-knot tensor-product cubic spline through values on a grid of
-/// one or two uniform axes, extended beyond the grid per axis by the
-/// quadratic Taylor polynomial at its end.
+/// one or two axes (uniform by default), extended beyond the grid per axis
+/// by the quadratic Taylor polynomial at its end.
 #[derive(Clone, Debug)]
-pub struct TensorSpline {
-    axes: Vec<Axis>,
+pub struct TensorSpline<A = Axis> {
+    axes: Vec<A>,
     /// Per cell (row-major over the axes' cells) 4 (one axis) or 16
     /// coefficients, `c[a * 4 + b]` of `t0^a t1^b`.
     coefs: Vec<f64>,
@@ -157,12 +284,12 @@ pub struct TensorSpline {
     min_value: f64,
 }
 
-impl TensorSpline {
+impl<A: SplineAxis> TensorSpline<A> {
     /// Fits the spline through `values` (row-major, the last axis fastest).
     ///
     /// # Errors
     /// Non-finite values (the spline fit's error).
-    pub fn fit(axes: &[Axis], values: &[f64], scratch: &mut FitScratch) -> Result<TensorSpline> {
+    pub fn fit(axes: &[A], values: &[f64], scratch: &mut FitScratch) -> Result<TensorSpline<A>> {
         let min_value = values.iter().copied().fold(f64::INFINITY, f64::min);
         match axes.len() {
             1 => {
@@ -175,7 +302,7 @@ impl TensorSpline {
                 })
             }
             2 => {
-                let (p0, p1) = (axes[0].len, axes[1].len);
+                let (p0, p1) = (axes[0].len(), axes[1].len());
                 let (c0n, c1n) = (p0 - 1, p1 - 1);
                 // Along axis 1 for every i0: tmp[(i0 * c1n + c1) * 4 + b].
                 let mut tmp = std::mem::take(&mut scratch.tmp);
@@ -219,7 +346,7 @@ impl TensorSpline {
     }
 
     /// The axes.
-    pub fn axes(&self) -> &[Axis] {
+    pub fn axes(&self) -> &[A] {
         &self.axes
     }
 
@@ -245,7 +372,7 @@ impl TensorSpline {
             _ => {
                 let b0 = self.axes[0].basis(y[0]);
                 let b1 = self.axes[1].basis(y[1]);
-                let c1n = self.axes[1].len - 1;
+                let c1n = self.axes[1].len() - 1;
                 let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
                 let mut v = 0.0;
                 for a in 0..4 {
@@ -273,7 +400,7 @@ impl TensorSpline {
             _ => {
                 let b0 = self.axes[0].basis(y[0]);
                 let b1 = self.axes[1].basis(y[1]);
-                let c1n = self.axes[1].len - 1;
+                let c1n = self.axes[1].len() - 1;
                 let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
                 // w_b = sum_a c[a][b] v0_a, and with d1, d2 of axis 0.
                 let (mut w, mut w1, mut w2) = ([0.0; 4], [0.0; 4], [0.0; 4]);
