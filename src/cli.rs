@@ -684,6 +684,15 @@ pub struct MethodArgs {
     /// objective reached is kept.
     #[arg(long, value_name = "LIST", default_value = "init")]
     pub starts: String,
+    /// dp202 on a plant of two states: lattice points per axis (5..=202;
+    /// default 31; one state always takes the thesis' 202).
+    #[arg(long, value_name = "P")]
+    pub dp202_points: Option<usize>,
+    /// static on a plant of two states: its offline table's states per axis
+    /// (5..=401; default 41), with 1.5 times as many controls for one
+    /// control, as many per control for two.
+    #[arg(long, value_name = "P")]
+    pub static_points: Option<usize>,
 }
 
 impl MethodArgs {
@@ -700,6 +709,8 @@ impl MethodArgs {
             saa_chance: self.saa_chance.parse()?,
             starts: self.starts.parse()?,
             init_continuation: self.init_continuation.parse()?,
+            dp202_points: self.dp202_points,
+            static_points: self.static_points,
         };
         options.validate()?;
         Ok(options)

@@ -5,7 +5,7 @@
 
 use serde::{Serialize, Serializer};
 
-use crate::controller::{check_controllers, ControllerKind, ControllerOptions};
+use crate::controller::{check_controllers_with, ControllerKind, ControllerOptions};
 use crate::error::{Error, Result};
 use crate::problem::{Cost, Noise, Plant, Problem};
 use crate::vector::{Point, State, MAX_CONTROLS, MAX_STATES};
@@ -107,8 +107,8 @@ pub fn control(
     options: &ControllerOptions,
     x: &[f64],
 ) -> Result<ControlReport> {
-    check_controllers(problem, &[kind])?;
     options.validate_for(problem)?;
+    check_controllers_with(problem, &[kind], options)?;
     let n = problem.states();
     if x.len() != n {
         return Err(Error::invalid(

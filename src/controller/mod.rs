@@ -10,6 +10,7 @@ mod cache;
 mod dp11;
 mod dp202;
 pub mod grid;
+pub mod grid_nd;
 pub mod init;
 pub mod modern;
 pub mod nd;
@@ -25,6 +26,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::problem::Problem;
 use crate::vector::{Control, State};
+use grid_nd::Method;
 
 pub use dp11::Dp11;
 pub use dp202::Dp202;
@@ -150,8 +152,27 @@ fn check_model(problem: &Problem) -> Result<()> {
 /// ([`ControllerKind::supports`]), and `opt`'s wider grid when `opt` is
 /// among `kinds`.
 pub fn check_controllers(problem: &Problem, kinds: &[ControllerKind]) -> Result<()> {
+    check_controllers_with(problem, kinds, &ControllerOptions::default())
+}
+
+/// [`check_controllers`] for controllers built with `options` (the size of
+/// static's table in several dimensions).
+pub fn check_controllers_with(
+    problem: &Problem,
+    kinds: &[ControllerKind],
+    options: &ControllerOptions,
+) -> Result<()> {
     check_supported(problem, kinds)?;
     check_plant(problem)?;
+    if kinds.contains(&ControllerKind::Static) && !problem.is_thesis_form() {
+        let config = grid_nd::static_nd::StaticNdConfig::new(
+            options
+                .static_points
+                .unwrap_or(grid_nd::static_nd::STATIC_POINTS),
+            problem.controls(),
+        );
+        grid_nd::static_nd::table_for(problem, config)?;
+    }
     if kinds.contains(&ControllerKind::Opt) {
         if problem.is_thesis_form() {
             opt::check_domain(problem)?;
@@ -230,6 +251,11 @@ pub trait Controller: Send {
     fn fallbacks(&self) -> Fallbacks;
     /// The per-stage grids and value functions of the last call (spline family).
     fn stages(&self) -> Option<&[StageView]> {
+        None
+    }
+    /// The same for the grid methods in several dimensions: the grid's
+    /// coordinates and each stage's tensor grid and `J_k` on it.
+    fn stages_nd(&self) -> Option<(&opt_nd::Frame, &[grid_nd::StageNd])> {
         None
     }
 }
@@ -333,10 +359,23 @@ impl ControllerKind {
         if problem.is_thesis_form() {
             return Ok(());
         }
-        const THESIS_FORM: &str = "it is written for the thesis' form: one state, one control, \
-            x+ = f0(x) + u, the cost 1/2((x - c)^2 + a u^2)";
+        let (n, m) = (problem.states(), problem.controls());
         match self {
-            Spline | SplineUt | SplineUtScaled | Dp11 | Dp202 | Static => Err(THESIS_FORM.into()),
+            Spline | SplineUt | SplineUtScaled | Dp11 | Dp202
+                if n <= grid_nd::MAX_STATES && m <= n =>
+            {
+                Ok(())
+            }
+            Spline | SplineUt | SplineUtScaled | Dp11 | Dp202 => Err(format!(
+                "its adaptive grid is a tensor grid in up to {} states, with at most as many controls",
+                grid_nd::MAX_STATES
+            )),
+            Static if n <= grid_nd::MAX_STATES && m <= grid_nd::MAX_CONTROLS => Ok(()),
+            Static => Err(format!(
+                "its offline table is a tensor grid in up to {} states and {} controls",
+                grid_nd::MAX_STATES,
+                grid_nd::MAX_CONTROLS
+            )),
             Init | Tree | Saa => Ok(()),
             Moments if problem.states() <= nd::moments::MAX_STATES => Ok(()),
             Moments => Err(format!(
@@ -434,11 +473,12 @@ impl ControllerKind {
         }
     }
 
-    /// The n-dimensional kernel of init, tree, saa, moments or opt for any
-    /// problem, also one of the thesis' form (where
+    /// The n-dimensional kernel of a controller for any problem it
+    /// supports, also one of the thesis' form (where
     /// [`ControllerKind::build_with`] takes the scalar kernel): the tests
-    /// hold the two against each other. Panics for another controller or an
-    /// unsupported problem ([`ControllerKind::supports`]).
+    /// hold the two against each other. Panics for an unsupported problem
+    /// ([`ControllerKind::supports`]), and for `static` where its table
+    /// cannot be built ([`check_controllers_with`] says so first).
     pub fn build_nd(self, problem: &Problem, options: &ControllerOptions) -> Box<dyn Controller> {
         match self {
             ControllerKind::Init => Box::new(nd::InitNd::new(problem)),
@@ -446,13 +486,34 @@ impl ControllerKind {
             ControllerKind::Saa => Box::new(nd::SaaNd::new(problem, options)),
             ControllerKind::Moments => Box::new(nd::MomentsNd::new(problem, options)),
             ControllerKind::Opt => Box::new(opt_nd::OptNd::new(problem)),
-            other => panic!(
-                "{other} has no kernel for plant '{}' ({})",
-                problem.plant.name(),
-                dims_label(problem)
-            ),
+            ControllerKind::Spline => grid_nd_of(problem, Method::Spline(ExpectationRule::Exact)),
+            ControllerKind::SplineUt => {
+                grid_nd_of(problem, Method::Spline(ExpectationRule::Unscented))
+            }
+            ControllerKind::SplineUtScaled => {
+                grid_nd_of(problem, Method::Spline(ExpectationRule::ScaledUnscented))
+            }
+            ControllerKind::Dp11 => grid_nd_of(problem, Method::Dp11),
+            ControllerKind::Static => {
+                let config = grid_nd::static_nd::StaticNdConfig::new(
+                    options
+                        .static_points
+                        .unwrap_or(grid_nd::static_nd::STATIC_POINTS),
+                    problem.controls(),
+                );
+                let table = grid_nd::static_nd::table_for(problem, config)
+                    .expect("check_controllers builds static's table before any controller");
+                Box::new(grid_nd::static_nd::StaticNd::new(problem, table))
+            }
+            ControllerKind::Dp202 => {
+                grid_nd_of(problem, Method::dp202(problem, options.dp202_points))
+            }
         }
     }
+}
+
+fn grid_nd_of(problem: &Problem, method: grid_nd::Method) -> Box<dyn Controller> {
+    Box::new(grid_nd::GridNd::new(problem, method))
 }
 
 impl std::fmt::Display for ControllerKind {

@@ -93,8 +93,8 @@ impl McConfig {
             modern_runs,
             controller_options,
         } = options;
-        crate::controller::check_controllers(&problem, &controllers)?;
         controller_options.validate_for(&problem)?;
+        crate::controller::check_controllers_with(&problem, &controllers, &controller_options)?;
         if runs < 2 {
             return Err(Error::invalid(
                 "runs",

@@ -185,6 +185,14 @@ pub struct ControllerOptions {
     /// Where tree, saa and moments start their Newton iteration.
     #[serde(skip_serializing_if = "is_default_starts")]
     pub starts: Starts,
+    /// `dp202` in several dimensions: lattice points per axis (`None`: the
+    /// default of the plant's dimension).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dp202_points: Option<usize>,
+    /// `static` in several dimensions: its table's states per axis (`None`:
+    /// the default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub static_points: Option<usize>,
 }
 
 fn is_default_starts(s: &Starts) -> bool {
@@ -204,6 +212,8 @@ impl Default for ControllerOptions {
             saa_chance: SaaChance::Scenario,
             init_continuation: Continuation::Adaptive,
             starts: Starts::default(),
+            dp202_points: None,
+            static_points: None,
         }
     }
 }
@@ -219,6 +229,24 @@ impl ControllerOptions {
                     self.tree_robust_horizon
                 ),
             ));
+        }
+        if let Some(p) = self.dp202_points {
+            let (lo, hi) = crate::controller::grid_nd::DP202_POINTS_RANGE;
+            if !(lo..=hi).contains(&p) {
+                return Err(Error::invalid(
+                    "dp202-points",
+                    format!("{p} (must be between {lo} and {hi})"),
+                ));
+            }
+        }
+        if let Some(p) = self.static_points {
+            let (lo, hi) = crate::controller::grid_nd::static_nd::STATIC_POINTS_RANGE;
+            if !(lo..=hi).contains(&p) {
+                return Err(Error::invalid(
+                    "static-points",
+                    format!("{p} (must be between {lo} and {hi})"),
+                ));
+            }
         }
         if self.saa_samples == 0 || self.saa_samples > MAX_SAMPLES {
             return Err(Error::invalid(
