@@ -479,30 +479,7 @@ fn modern_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind
         .copied()
         .filter(|&k| k != ControllerKind::Opt)
         .collect();
-    for &k in &shown {
-        let _ = write!(s, "| {k} |");
-        for c in cases {
-            let time = |k: ControllerKind| c.report.controller(k).and_then(|r| r.relative_time);
-            let cell = match (mean_gap(&c.report, k), time(k)) {
-                (Some((g, se)), Some(t)) => {
-                    let dominated = shown.iter().any(|&o| {
-                        o != k
-                            && match (mean_gap(&c.report, o), time(o)) {
-                                (Some((go, seo)), Some(to)) => {
-                                    to < t && go + 2.0 * (se * se + seo * seo).sqrt() < g
-                                }
-                                _ => false,
-                            }
-                    });
-                    let star = if dominated { "" } else { " *" };
-                    format!("{g:+.2} ± {se:.2} · {t:.2}×{star}")
-                }
-                _ => "—".into(),
-            };
-            let _ = write!(s, " {cell} |");
-        }
-        s.push('\n');
-    }
+    frontier_rows(s, cases, &shown);
     let fb: Vec<String> = cases
         .iter()
         .flat_map(|c| {
@@ -526,6 +503,114 @@ fn modern_section(s: &mut String, cases: &[CaseOutcome], kinds: &[ControllerKind
         );
     } else {
         let _ = writeln!(s, "\nFallbacks: {}.", fb.join("; "));
+    }
+}
+
+/// One row per controller of `shown`, one cell per case: the mean gap to
+/// `opt` ± its paired standard error, the step time relative to init, and
+/// `*` where no other controller of `shown` is both faster and closer to
+/// `opt` by more than two standard errors.
+fn frontier_rows(s: &mut String, cases: &[CaseOutcome], shown: &[ControllerKind]) {
+    for &k in shown {
+        let _ = write!(s, "| {k} |");
+        for c in cases {
+            let time = |k: ControllerKind| c.report.controller(k).and_then(|r| r.relative_time);
+            let cell = match (mean_gap(&c.report, k), time(k)) {
+                (Some((g, se)), Some(t)) => {
+                    let dominated = shown.iter().any(|&o| {
+                        o != k
+                            && match (mean_gap(&c.report, o), time(o)) {
+                                (Some((go, seo)), Some(to)) => {
+                                    to < t && go + 2.0 * (se * se + seo * seo).sqrt() < g
+                                }
+                                _ => false,
+                            }
+                    });
+                    let star = if dominated { "" } else { " *" };
+                    format!("{g:+.2} ± {se:.2} · {t:.2}×{star}")
+                }
+                _ => "—".into(),
+            };
+            let _ = write!(s, " {cell} |");
+        }
+        s.push('\n');
+    }
+}
+
+/// The thesis' grid controllers on plants of two states against `opt`:
+/// the gap, the time relative to init and the frontier per case, and the
+/// counted numerical events.
+pub fn two_d_section(s: &mut String, cases: &[CaseOutcome], settings: &str) {
+    let _ = writeln!(s, "\n## The thesis' methods in two dimensions\n");
+    let _ = writeln!(
+        s,
+        "The adaptive-grid controllers on plants of two states (docs/ALGORITHMS.md#the-thesis-methods-in-two-dimensions): \
+         per case the mean gap to `opt` (the exact N-step stochastic MPC on its tensor grid) over x0 in percent \
+         ± its paired standard error, and the median step time relative to init's. Marked *: on the case's \
+         frontier (no other controller is both faster and closer to `opt` by more than two standard errors). \
+         Figure: `figures/frontier-2d.svg`. {settings}\n"
+    );
+    let _ = write!(s, "| controller |");
+    for c in cases {
+        let _ = write!(s, " {}/{} |", c.problem.plant, c.problem.noise.label());
+    }
+    s.push_str("\n|---|");
+    for _ in cases {
+        s.push_str("---|");
+    }
+    s.push('\n');
+    let shown: Vec<ControllerKind> = cases
+        .first()
+        .map(|c| {
+            c.result
+                .controllers
+                .iter()
+                .map(|r| r.kind)
+                .collect::<Vec<_>>()
+        })
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|&k| k != ControllerKind::Opt)
+        .collect();
+    frontier_rows(s, cases, &shown);
+    // opt's own refinement check: where its grid does not resolve the
+    // problem, the gaps above are not gaps to the optimum.
+    let _ = write!(s, "| opt: max abs du0 against half its grid |");
+    for c in cases {
+        let cell = c
+            .report
+            .opt_nd_accuracy
+            .as_ref()
+            .map_or("—".into(), |a| format!("{:.1e}", a.refinement_du));
+        let _ = write!(s, " {cell} |");
+    }
+    s.push('\n');
+    let events: Vec<String> = cases
+        .iter()
+        .flat_map(|c| {
+            c.report
+                .controllers
+                .iter()
+                .filter(|r| r.fallbacks > 0 || r.out_of_range > 0)
+                .map(move |r| {
+                    format!(
+                        "{} at {}/{}: {} fallbacks to init, {} calls beyond its table",
+                        r.name,
+                        c.problem.plant,
+                        c.problem.noise.label(),
+                        r.fallbacks,
+                        r.out_of_range
+                    )
+                })
+        })
+        .collect();
+    if events.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nNo fallback to init and no call beyond an offline table."
+        );
+    } else {
+        let _ = writeln!(s, "\nCounted: {}.", events.join("; "));
     }
 }
 

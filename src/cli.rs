@@ -397,6 +397,15 @@ pub struct ReproduceArgs {
     /// Worker threads [default: the number of cores].
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Runs per x0 of the section "the thesis' methods in two dimensions"
+    /// (0: no section).
+    #[arg(long, value_name = "M", default_value_t = 4)]
+    pub two_d_runs: usize,
+    /// Plants of that section, comma-separated, or `all` (sine-pair,
+    /// sine-chain, pendulum, reactor; the last two have a horizon of 20 and
+    /// take minutes per run).
+    #[arg(long, value_name = "LIST", default_value = "sine-pair,sine-chain")]
+    pub two_d_plants: String,
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
@@ -826,6 +835,16 @@ impl ReproduceArgs {
             init_continuation: self.init_continuation,
             seed: self.seed,
             threads: self.threads,
+            two_d_runs: self.two_d_runs,
+            two_d_plants: if self.two_d_plants.trim() == "all" {
+                mpclab::reproduce::TWO_D_ALL.map(String::from).to_vec()
+            } else {
+                self.two_d_plants
+                    .split(',')
+                    .map(|p| p.trim().to_string())
+                    .filter(|p| !p.is_empty())
+                    .collect()
+            },
         }
     }
 }

@@ -33,7 +33,28 @@ pub struct ReproduceOptions {
     pub seed: u64,
     /// Worker threads; `None`: the number of cores.
     pub threads: Option<usize>,
+    /// Runs per x0 of the section in two dimensions (0: no section).
+    pub two_d_runs: usize,
+    /// The plants of that section.
+    pub two_d_plants: Vec<String>,
 }
+
+/// The plants of the section in two dimensions by default: the two whose
+/// horizon is the thesis' 5 (a step of every grid method in milliseconds).
+pub const TWO_D_PLANTS: [&str; 2] = ["sine-pair", "sine-chain"];
+/// Every plant of two states that ships.
+pub const TWO_D_ALL: [&str; 4] = ["sine-pair", "sine-chain", "pendulum", "reactor"];
+/// The controllers of that section.
+pub const TWO_D_CONTROLLERS: [ControllerKind; 8] = [
+    ControllerKind::Init,
+    ControllerKind::Spline,
+    ControllerKind::SplineUt,
+    ControllerKind::SplineUtScaled,
+    ControllerKind::Dp11,
+    ControllerKind::Dp202,
+    ControllerKind::Static,
+    ControllerKind::Opt,
+];
 
 /// Where `reproduce` is, for a progress display.
 #[derive(Clone, Copy, Debug)]
@@ -66,15 +87,17 @@ pub fn reproduce(
     let summary_path = out.join("summary.md");
     report::check_writable(&summary_path)?;
     let configs = thesis_configs(options)?;
+    let two_d = two_d_configs(options)?;
     let mut cases = Vec::new();
-    for config in &configs {
+    let mut cases_2d = Vec::new();
+    for (i, config) in configs.iter().chain(&two_d).enumerate() {
         progress(Progress::CaseStarted(config));
         let run = bench::run_case(config, &mut NullSink, &mut |done, total| {
             progress(Progress::Runs { done, total })
         });
         progress(Progress::CaseFinished);
         let (report, result) = run?;
-        let stem = format!("{}-{}", config.problem.plant, config.problem.sigma());
+        let stem = format!("{}-{}", config.problem.plant, config.problem.noise.label());
         report::write_atomic(
             &out.join(format!("{stem}.json")),
             report.to_json()?.as_bytes(),
@@ -84,22 +107,34 @@ pub fn reproduce(
             report.to_csv()?.as_bytes(),
         )?;
         log(&format!("{stem}: {:.1} s", report.elapsed_s));
-        cases.push(CaseOutcome {
+        let outcome = CaseOutcome {
             problem: config.problem.clone(),
             report,
             result,
-        });
+        };
+        if i < configs.len() {
+            cases.push(outcome);
+        } else {
+            cases_2d.push(outcome);
+        }
     }
     #[cfg(feature = "plots")]
-    write_figures(&out.join("figures"), &cases)?;
+    write_figures(&out.join("figures"), &cases, &cases_2d)?;
     #[cfg(not(feature = "plots"))]
     log("no figures: this mpclab was built without the feature `plots`");
     let threads = configs.first().map_or(1, |c| c.threads);
-    let md = bench::summary_markdown(
+    let mut md = bench::summary_markdown(
         &cases,
         &settings_line(options, threads),
         t0.elapsed().as_secs_f64(),
     );
+    if !cases_2d.is_empty() {
+        let settings = format!(
+            "Settings: M = {} runs per x0, the plants' own horizon, steps and initial states, seed {}.",
+            options.two_d_runs, options.seed
+        );
+        bench::two_d_section(&mut md, &cases_2d, &settings);
+    }
     report::write_atomic(&summary_path, md.as_bytes())?;
     log(&format!(
         "wrote {} in {:.1} s",
@@ -138,9 +173,60 @@ pub fn thesis_configs(options: &ReproduceOptions) -> Result<Vec<McConfig>> {
         .collect()
 }
 
-/// The thesis' figures as SVG files in `dir` (created if missing).
+/// The cases of the section in two dimensions: each plant of
+/// `two_d_plants` at each of its noise levels, the grid controllers, init
+/// and opt (none where `two_d_runs` is 0).
+pub fn two_d_configs(options: &ReproduceOptions) -> Result<Vec<McConfig>> {
+    if options.two_d_runs == 0 {
+        return Ok(Vec::new());
+    }
+    let mut configs = Vec::new();
+    for name in &options.two_d_plants {
+        let plant = crate::problem::Plant::resolve(name)?;
+        if plant.states() != 2 {
+            return Err(Error::invalid(
+                "two-d-plants",
+                format!(
+                    "{name} has {} states (the section takes plants of two)",
+                    plant.states()
+                ),
+            ));
+        }
+        for noise in plant.noise_levels().to_vec() {
+            let base = Problem::of_plant(plant.clone())?;
+            let mut problem = Problem::with_noise(plant.clone(), noise, base.horizon, base.cost)?
+                .with_bounds(base.bounds)?;
+            problem.constraints = base.constraints.clone();
+            configs.push(McConfig::new(
+                problem,
+                plant.x0_grid(),
+                McOptions {
+                    runs: options.two_d_runs,
+                    steps: plant.defaults().steps.unwrap_or(crate::sim::DEFAULT_STEPS),
+                    seed: options.seed,
+                    controllers: TWO_D_CONTROLLERS.to_vec(),
+                    threads: options.threads,
+                    dp202_runs: None,
+                    modern_runs: None,
+                    controller_options: ControllerOptions {
+                        init_continuation: options.init_continuation,
+                        ..ControllerOptions::default()
+                    },
+                },
+            )?);
+        }
+    }
+    Ok(configs)
+}
+
+/// The thesis' figures as SVG files in `dir` (created if missing), and the
+/// frontier of the section in two dimensions.
 #[cfg(feature = "plots")]
-fn write_figures(dir: &std::path::Path, cases: &[CaseOutcome]) -> Result<()> {
+fn write_figures(
+    dir: &std::path::Path,
+    cases: &[CaseOutcome],
+    cases_2d: &[CaseOutcome],
+) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::Io {
         path: dir.to_path_buf(),
         source: e,
@@ -152,8 +238,15 @@ fn write_figures(dir: &std::path::Path, cases: &[CaseOutcome]) -> Result<()> {
     }
     let svg = plots::render_frontier(cases)?;
     report::write_atomic(&dir.join(plots::FRONTIER_FILE), svg.as_bytes())?;
+    if !cases_2d.is_empty() {
+        let svg = plots::render_frontier(cases_2d)?;
+        report::write_atomic(&dir.join(FRONTIER_2D_FILE), svg.as_bytes())?;
+    }
     Ok(())
 }
+
+/// The frontier figure of the section in two dimensions.
+pub const FRONTIER_2D_FILE: &str = "frontier-2d.svg";
 
 /// The summary's settings line.
 fn settings_line(options: &ReproduceOptions, threads: usize) -> String {

@@ -43,6 +43,8 @@ const FIXED: ControllerOptions = ControllerOptions {
     starts: mpclab::controller::starts::Starts::INIT,
     saa_samples: 32,
     saa_chance: mpclab::controller::nd::constrained::SaaChance::Scenario,
+    dp202_points: None,
+    static_points: None,
 };
 
 fn data(name: &str) -> Value {

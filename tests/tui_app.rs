@@ -589,12 +589,12 @@ fn a_vector_plant_offers_only_the_controllers_that_run_on_it() {
     use mpclab::tui::app::Target;
     use mpclab::tui::ui::click_regions;
     use ratatui::layout::Rect;
-    use ControllerKind::{Init, Moments, Opt, Saa, Tree};
+    use ControllerKind::{Init, Moments, Saa, Tree};
     let (mut app, _) = started(&ControllerKind::ALL);
-    switch_to_plant(&mut app, "reactor");
-    // Today's methods, and opt's tensor-grid DP (up to two states and
-    // controls); not the thesis' grid family, written for its scalar form.
-    let nd = vec![Init, Tree, Saa, Moments, Opt];
+    switch_to_plant(&mut app, "cstr");
+    // Four states: today's methods only; the tensor grids of the thesis'
+    // grid family, static and opt take up to two.
+    let nd = vec![Init, Tree, Saa, Moments];
     let supported: Vec<ControllerKind> = ControllerKind::ALL
         .into_iter()
         .filter(|k| k.supports(&app.problem).is_ok())
@@ -607,10 +607,10 @@ fn a_vector_plant_offers_only_the_controllers_that_run_on_it() {
         .collect();
     assert_eq!(offered, nd);
     assert_eq!(app.enabled(), nd, "the selection that runs there");
-    assert_eq!(app.steps, 40, "the plant's own episode length");
+    assert_eq!(app.steps, 50, "the plant's own episode length");
     assert_eq!(app.problem.horizon, 20);
     assert!(
-        app.message.as_deref().unwrap_or("").contains("5 of 11"),
+        app.message.as_deref().unwrap_or("").contains("4 of 11"),
         "{:?}",
         app.message
     );
@@ -637,7 +637,7 @@ fn a_vector_plant_offers_only_the_controllers_that_run_on_it() {
     assert!(app.take_commands().is_empty(), "nothing for the worker");
     let msg = app.message.clone().unwrap_or_default();
     assert!(
-        msg.contains("spline does not run on plant reactor") && msg.contains("thesis' form"),
+        msg.contains("spline does not run on plant cstr") && msg.contains("tensor grid"),
         "{msg}"
     );
     press(&mut app, '6');
@@ -662,7 +662,7 @@ fn a_vector_plant_offers_only_the_controllers_that_run_on_it() {
         let row = app.rows.iter().find(|r| r.kind == *k).unwrap();
         assert_eq!(row.status(), Status::Ready, "{k}");
         assert_eq!(row.x.len(), 4, "{k}: x_0..x_3");
-        assert_eq!(row.x[0].len(), 2);
+        assert_eq!(row.x[0].len(), 4);
     }
     assert!(app
         .rows
@@ -709,7 +709,7 @@ fn a_plant_switch_brings_the_plants_own_episode_length() {
 #[test]
 fn a_vector_plant_at_start_runs_what_runs_there() {
     use ControllerKind::{Init, Moments, Saa, Spline, Tree};
-    let plant = Plant::from_name("pendulum").unwrap();
+    let plant = Plant::from_name("cstr").unwrap();
     let mut opts = options(&[Init, Spline, Tree, Saa, Moments]);
     opts.problem = Problem::of_plant(plant.clone()).unwrap();
     opts.x0 = plant.x0_grid()[0];

@@ -307,12 +307,20 @@ fn dashboard_answers_keys_and_quits_cleanly() {
 /// and back on the thesis' plant the live view; quits cleanly.
 #[test]
 fn a_two_state_plant_shows_its_states_and_phase_plane() {
-    let mut t = Tui::spawn(&["--plant", "sine-chain"], 80, 24);
+    let mut t = Tui::spawn(
+        &["--plant", "sine-chain", "--controllers", "init,tree,saa"],
+        100,
+        36,
+    );
     t.wait_for("sine-chain");
     t.wait_for("σ=(0.1, 0.2) N=5 x0=(-1, -0.5)");
     t.wait_for("x1_k");
     t.wait_for("Phase plane: x1 ");
-    assert!(!t.screen.text().contains("spline"), "{}", t.screen.text());
+    assert!(
+        t.screen.text().contains("2 spline           off"),
+        "{}",
+        t.screen.text()
+    );
     t.send("i");
     t.wait_for("x2_k");
     t.send("\t");
@@ -320,9 +328,9 @@ fn a_two_state_plant_shows_its_states_and_phase_plane() {
     t.wait_for("State x2_k, this episode");
     t.resize(160, 48);
     t.wait_for("Phase plane (x1, x2), this episode");
-    // A key of a controller that does not run here says why.
+    // The thesis' grid controllers run on two states: spline's key adds it.
     t.send("2");
-    t.wait_for("spline does not run on plant sine-chain");
+    t.wait_for("spline");
     // The next plant is the thesis' sine with |u| <= 0.5: no phase plane,
     // the live view, the bounds in the header and the share of steps on them.
     t.send("p");

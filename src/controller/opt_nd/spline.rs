@@ -74,7 +74,12 @@ impl Axis {
 }
 
 /// An axis on given knots (strictly increasing, at most [`Knots::MAX`]):
-/// the adaptive grids of the spline family in several dimensions.
+/// the adaptive grids of the spline family in several dimensions. Beyond
+/// its ends a spline on it continues along its tangent (C1), not its
+/// quadratic Taylor polynomial: the successors of a grid's outer states
+/// leave it along the directions no control reaches, where a spline's
+/// end may bend down and a quadratic continuation would make minima that
+/// are not there.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Knots {
     #[serde(serialize_with = "serialize_knots")]
@@ -121,6 +126,10 @@ impl Knots {
 pub trait SplineAxis: Copy + std::fmt::Debug + Send + Sync {
     /// Number of points.
     fn len(&self) -> usize;
+    /// Whether it has none (never, once built).
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
     /// Its points, ascending.
     fn points_into(&self, out: &mut Vec<f64>);
     /// Whether `points_into` would give `xs` (a cached copy).
@@ -167,9 +176,9 @@ impl SplineAxis for Knots {
         let x = self.points();
         let last = self.len - 2;
         if s < x[0] {
-            Basis::below(s - x[0])
+            Basis::below_linear(s - x[0])
         } else if s > x[last + 1] {
-            Basis::above(last, x[last + 1] - x[last], s - x[last + 1])
+            Basis::above_linear(last, x[last + 1] - x[last], s - x[last + 1])
         } else {
             let cell = x[1..=last].partition_point(|&k| k <= s);
             Basis::inside(cell, s - x[cell])
@@ -213,6 +222,30 @@ impl Basis {
             v: [1.0, d, d * d, 0.0],
             d1: [0.0, 1.0, 2.0 * d, 0.0],
             d2: [0.0, 0.0, 2.0, 0.0],
+            outside: true,
+        }
+    }
+
+    /// [`Basis::below`] continued by the tangent instead (C1).
+    #[inline]
+    fn below_linear(d: f64) -> Basis {
+        Basis {
+            cell: 0,
+            v: [1.0, d, 0.0, 0.0],
+            d1: [0.0, 1.0, 0.0, 0.0],
+            d2: [0.0; 4],
+            outside: true,
+        }
+    }
+
+    /// [`Basis::above`] continued by the tangent instead (C1).
+    #[inline]
+    fn above_linear(last: usize, h: f64, d: f64) -> Basis {
+        Basis {
+            cell: last,
+            v: [1.0, h + d, h * h + 2.0 * h * d, h * h * h + 3.0 * h * h * d],
+            d1: [0.0, 1.0, 2.0 * h, 3.0 * h * h],
+            d2: [0.0; 4],
             outside: true,
         }
     }
