@@ -585,3 +585,212 @@ fn the_bounds_key_says_why_when_there_are_none() {
     let msg = app.message.clone().unwrap_or_default();
     assert!(msg.contains("no bounds"), "{msg}");
 }
+
+/// The dashboard of a two-state plant at its own problem after `steps`
+/// steps, seed 1, the controllers `on`.
+fn app_of_plant(name: &str, steps: usize, on: &[ControllerKind]) -> App {
+    let plant = Plant::from_name(name).unwrap();
+    let problem = Problem::of_plant(plant.clone()).unwrap();
+    app_running(
+        problem,
+        steps,
+        on.to_vec(),
+        plant.defaults().steps.unwrap_or(10),
+    )
+}
+
+/// The frame drawn at `w x h`, with its colours.
+fn render_buffer(app: &App, w: u16, h: u16) -> ratatui::buffer::Buffer {
+    let mut terminal = Terminal::new(TestBackend::new(w, h)).unwrap();
+    terminal.draw(|f| f.render_widget(app, f.area())).unwrap();
+    terminal.backend().buffer().clone()
+}
+
+/// The cells of the heat map's ramp (a shade in one of its colours).
+fn heat_cells(buf: &ratatui::buffer::Buffer) -> usize {
+    use ratatui::style::Color;
+    let ramp = [
+        Color::Blue,
+        Color::LightBlue,
+        Color::Cyan,
+        Color::Green,
+        Color::LightGreen,
+        Color::Yellow,
+        Color::LightRed,
+        Color::Red,
+    ];
+    buf.content()
+        .iter()
+        .filter(|c| ["░", "▒", "▓", "█"].contains(&c.symbol()) && ramp.contains(&c.fg))
+        .count()
+}
+
+#[test]
+fn value_view_of_two_states_maps_the_grids_and_j_k_per_stage() {
+    use ControllerKind::{Dp11, Init, Spline};
+    for (plant, kind, names) in [
+        ("sine-pair", Spline, ["x1", "x2"]),
+        ("reactor", Dp11, ["cA", "cB"]),
+    ] {
+        let mut app = app_of_plant(plant, 3, &[Init, kind]);
+        app.view = View::Value;
+        assert_eq!(app.value_row().map(|r| r.kind), Some(kind), "{plant}");
+        let n = app.problem.horizon;
+        let (w, h) = (120, 40);
+        let buf = render_buffer(&app, w, h);
+        let screen = render(&app, w, h);
+        assert!(
+            screen.contains(&format!(" {kind} at step 2: x=(")),
+            "{plant}:\n{screen}"
+        );
+        assert!(screen.contains("Adaptive grids G_k"), "{plant}:\n{screen}");
+        assert!(
+            screen.contains(&format!("J_1 heat map · k = 1 of 0..{n} (k/K)")),
+            "{plant}:\n{screen}"
+        );
+        assert!(screen.contains("░░▒▒▓▓██"), "the legend:\n{screen}");
+        assert!(screen.contains("• G_1^init"), "{plant}:\n{screen}");
+        for name in names {
+            // Both panels label both axes.
+            assert!(
+                screen.matches(name).count() >= 2,
+                "{name} on {plant}:\n{screen}"
+            );
+        }
+        // The map fills most of its panel, and marks the predicted mean.
+        assert!(heat_cells(&buf) > 500, "{plant}:\n{screen}");
+        assert!(screen.contains('+'), "{plant}:\n{screen}");
+        assert!(
+            !screen.contains("NaN") && !screen.contains("inf"),
+            "{plant}:\n{screen}"
+        );
+
+        // k steps the stage round 0..=N, K back.
+        keys(&mut app, &[KeyCode::Char('k')]);
+        let screen = render(&app, w, h);
+        assert!(
+            screen.contains(&format!("J_2 heat map · k = 2 of 0..{n}")),
+            "{plant}:\n{screen}"
+        );
+        keys(&mut app, &[KeyCode::Char('K'), KeyCode::Char('K')]);
+        let screen = render(&app, w, h);
+        assert!(screen.contains("J_0 = "), "{plant}:\n{screen}");
+        assert!(screen.contains("at the measured state"), "{screen}");
+        keys(&mut app, &[KeyCode::Char('K')]);
+        assert_eq!(app.value_stage, n, "{plant}");
+        let buf = render_buffer(&app, w, h);
+        assert!(heat_cells(&buf) > 500, "J_N on {plant}");
+    }
+}
+
+#[test]
+fn value_view_of_two_states_at_80x24_and_every_stage() {
+    use ControllerKind::{Dp11, Dp202, Init, Spline, SplineUt, SplineUtScaled};
+    let kinds = [Init, Spline, SplineUt, SplineUtScaled, Dp11, Dp202];
+    let mut app = app_of_plant("sine-pair", 2, &kinds);
+    app.view = View::Value;
+    // Every grid method has a value function; init has none.
+    for kind in [Spline, SplineUt, SplineUtScaled, Dp11, Dp202] {
+        let row = app.value_row().unwrap();
+        assert_eq!(row.kind, kind);
+        let n = app.problem.horizon;
+        for k in 0..=n + 1 {
+            app.value_stage = k;
+            let screen = render(&app, 80, 24);
+            let shown = k.min(n);
+            assert!(
+                screen.contains(&format!("J_{shown} heat map")),
+                "{kind} k={k}:\n{screen}"
+            );
+            assert!(screen.contains("←/→"), "{screen}");
+            assert!(
+                !screen.contains("NaN") && !screen.contains("inf"),
+                "{kind} k={k}:\n{screen}"
+            );
+            if shown > 0 {
+                assert!(heat_cells(&render_buffer(&app, 80, 24)) > 100, "{screen}");
+            }
+        }
+        app.value_stage = 1;
+        keys(&mut app, &[KeyCode::Right]);
+    }
+    // Round to the first again.
+    assert_eq!(app.value_row().unwrap().kind, Spline);
+    // The help names the stage keys on a plant of two states.
+    app.help = true;
+    let screen = render(&app, 80, 24);
+    assert!(screen.contains("k K ↑ ↓"), "{screen}");
+}
+
+#[test]
+fn value_view_of_two_states_draws_at_tiny_sizes() {
+    use mpclab::tui::ui::ValueView;
+    let mut app = app_of_plant("reactor", 2, &[ControllerKind::Dp202]);
+    app.view = View::Value;
+    for k in [0, 1, 100] {
+        app.value_stage = k;
+        for (w, h) in [
+            (1, 1),
+            (2, 2),
+            (3, 1),
+            (5, 3),
+            (8, 4),
+            (12, 5),
+            (20, 6),
+            (30, 8),
+            (40, 10),
+            (79, 23),
+        ] {
+            let mut terminal = Terminal::new(TestBackend::new(w, h)).unwrap();
+            terminal
+                .draw(|f| f.render_widget(ValueView(&app), f.area()))
+                .unwrap();
+            let screen = terminal.backend().to_string();
+            assert!(!screen.contains("NaN"), "{w}x{h} k={k}:\n{screen}");
+        }
+    }
+}
+
+#[test]
+fn value_view_without_a_grid_controller_names_the_two_state_ones() {
+    let mut app = app_of_plant("sine-pair", 1, &[ControllerKind::Init]);
+    app.view = View::Value;
+    let screen = render(&app, 100, 30);
+    assert!(screen.contains("No value function to show yet"), "{screen}");
+    assert!(screen.contains("dp11, dp202) on a plant"), "{screen}");
+    let mut app = app_of_plant("cstr", 1, &[ControllerKind::Init]);
+    app.view = View::Value;
+    let screen = render(&app, 100, 30);
+    assert!(screen.contains("of two states (sine-pair"), "{screen}");
+    // k says what it is for where there is no stage to step.
+    keys(&mut app, &[KeyCode::Char('k')]);
+    assert!(
+        app.message.as_deref().unwrap_or("").contains("two states"),
+        "{:?}",
+        app.message
+    );
+}
+
+#[test]
+fn value_view_of_one_state_off_the_thesis_form_shows_the_scalar_charts() {
+    use mpclab::problem::{Cost, CostSpec};
+    let spec = CostSpec {
+        q: Some(vec![2.0]),
+        ..CostSpec::default()
+    };
+    let cost = Cost::new(1, 1, &spec).unwrap();
+    let problem = Problem::new(Plant::sine(), 0.2, 5, cost).unwrap();
+    assert!(!problem.is_thesis_form());
+    use ControllerKind::{Dp11, Init, Spline};
+    let mut app = app_running(problem, 3, vec![Init, Spline, Dp11], 10);
+    app.view = View::Value;
+    assert_eq!(app.value_row().map(|r| r.kind), Some(Spline));
+    let screen = render(&app, 80, 24);
+    assert!(screen.contains("Adaptive grid G_k (Fig 4.6)"), "{screen}");
+    assert!(screen.contains("(Fig 4.7)"), "{screen}");
+    assert!(screen.contains("←/→"), "{screen}");
+    assert!(
+        !screen.contains("NaN") && !screen.contains("inf"),
+        "{screen}"
+    );
+}

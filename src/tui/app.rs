@@ -12,6 +12,8 @@ use ratatui::layout::Rect;
 pub use super::editor::{F0Editor, Verdict};
 use super::sim::{Command, Report, SimConfig, StepResult};
 use super::TuiOptions;
+use crate::controller::grid_nd::StageNd;
+use crate::controller::opt_nd::Frame;
 use crate::controller::{ControllerKind, ControllerOptions, StageView};
 use crate::problem::{Plant, Problem};
 use crate::sim::stats::{self, Welford};
@@ -138,6 +140,9 @@ pub struct ControllerRow {
     pub value: Option<f64>,
     /// Grids and value functions of the last call (spline family).
     pub stages: Option<Vec<StageView>>,
+    /// The same for the grid methods off the thesis' form (one or two
+    /// states): the grid's coordinates and each stage's tensor grid and `J_k`.
+    pub stages_nd: Option<(Frame, Vec<StageNd>)>,
     /// Costs of the finished episodes.
     pub mc: RunningMean,
     /// Recent `decide` wall times, seconds.
@@ -165,6 +170,7 @@ impl ControllerRow {
             cost: 0.0,
             value: None,
             stages: None,
+            stages_nd: None,
             mc: RunningMean::default(),
             times: VecDeque::with_capacity(TIMING_WINDOW),
             fallbacks: 0,
@@ -172,6 +178,12 @@ impl ControllerRow {
             at_bound: 0,
             violated: [0; crate::problem::MAX_CONSTRAINTS],
         }
+    }
+
+    /// Whether the value view has something to show for this row: the
+    /// scalar spline family's stages, or a grid method's off the thesis' form.
+    pub fn has_value_function(&self) -> bool {
+        self.stages.is_some() || self.stages_nd.as_ref().is_some_and(|(_, s)| !s.is_empty())
     }
 
     /// The share of steps that violated constraint `j`, once there are steps.
@@ -247,6 +259,7 @@ impl ControllerRow {
         }
         self.value = r.value;
         self.stages = r.stages;
+        self.stages_nd = r.stages_nd;
         self.fallbacks = r.fallbacks;
         if self.times.len() == TIMING_WINDOW {
             self.times.pop_front();
@@ -283,6 +296,9 @@ pub struct App {
     pub editor: Option<F0Editor>,
     /// The controller of the value view (when it has a value function).
     pub selected: Option<ControllerKind>,
+    /// The stage k whose `J_k` the value view maps over the phase plane
+    /// (plants of two states; `k`/`K`), clamped to the horizon when shown.
+    pub value_stage: usize,
     /// The options of today's methods, as given on the command line.
     pub controller_options: ControllerOptions,
     /// One row per [`ControllerKind::ALL`] entry, in that order.
@@ -357,6 +373,8 @@ impl App {
             help: false,
             editor: None,
             selected: None,
+            // Stage 1: the first with a grid (stage 0 is the measured state).
+            value_stage: 1,
             rows,
             controller_options: opts.controller_options,
             row_scroll: 0,
@@ -617,7 +635,7 @@ impl App {
     /// The controller the value view shows: the selected one if it has a
     /// value function, else the first running one that has.
     pub fn value_row(&self) -> Option<&ControllerRow> {
-        let has = |r: &&ControllerRow| r.enabled && r.stages.is_some();
+        let has = |r: &&ControllerRow| r.enabled && r.has_value_function();
         self.selected
             .and_then(|k| self.rows.iter().filter(has).find(|r| r.kind == k))
             .or_else(|| self.rows.iter().find(has))
@@ -627,11 +645,14 @@ impl App {
         let candidates: Vec<ControllerKind> = self
             .rows
             .iter()
-            .filter(|r| r.enabled && r.stages.is_some())
+            .filter(|r| r.enabled && r.has_value_function())
             .map(|r| r.kind)
             .collect();
         if candidates.is_empty() {
-            self.say("no running controller has a value function (spline family)");
+            self.say(
+                "no running controller has a value function (spline family; \
+                 with two states also dp11, dp202)",
+            );
             return;
         }
         let current = self.value_row().map(|r| r.kind);
@@ -645,6 +666,47 @@ impl App {
             (i + n - 1) % n
         };
         self.selected = Some(candidates[j]);
+    }
+
+    /// The grid's coordinates and the stages of the value view's controller
+    /// when it is a grid method off the thesis' form (one or two states).
+    pub fn value_stages_nd(&self) -> Option<(&Frame, &[StageNd])> {
+        let row = self.value_row()?;
+        if row.stages.is_some() {
+            return None;
+        }
+        row.stages_nd
+            .as_ref()
+            .map(|(frame, stages)| (frame, stages.as_slice()))
+    }
+
+    /// The stage the value view maps, within the stages there are (0..=N).
+    pub fn shown_stage(&self, stages: usize) -> usize {
+        self.value_stage.min(stages.saturating_sub(1))
+    }
+
+    /// `k`/`K`: the next (`forward`) or previous stage of the value view's
+    /// map of `J_k`, round 0..=N; only a two-state grid method has one.
+    pub(super) fn cycle_stage(&mut self, forward: bool) {
+        let n = self
+            .value_stages_nd()
+            .filter(|(frame, _)| frame.dims() == 2)
+            .map_or(0, |(_, stages)| stages.len());
+        if n == 0 {
+            self.say(
+                "k/K step the stage of the value view's J_k map: a grid controller \
+                 (spline, dp11, ...) on a plant of two states",
+            );
+            return;
+        }
+        let current = self.shown_stage(n);
+        let next = if forward {
+            (current + 1) % n
+        } else {
+            (current + n - 1) % n
+        };
+        self.value_stage = next;
+        self.say(format!("value view: stage k = {next} (of 0..{})", n - 1));
     }
 
     /// The views of the current plant, in Tab order: the phase plane only

@@ -65,6 +65,8 @@ impl App {
             KeyCode::Char('+') | KeyCode::Char('=') => self.set_speed(self.speed + 1),
             KeyCode::Left | KeyCode::Char('[') => self.cycle_selected(false),
             KeyCode::Right | KeyCode::Char(']') => self.cycle_selected(true),
+            KeyCode::Up | KeyCode::Char('k') => self.cycle_stage(true),
+            KeyCode::Down | KeyCode::Char('K') => self.cycle_stage(false),
             KeyCode::Char('o') => self.toggle(10),
             KeyCode::PageDown => self.scroll_rows(true),
             KeyCode::PageUp => self.scroll_rows(false),

@@ -14,6 +14,8 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
 
+use crate::controller::grid_nd::StageNd;
+use crate::controller::opt_nd::Frame;
 use crate::controller::{Controller, ControllerKind, ControllerOptions, StageView};
 use crate::problem::Problem;
 use crate::sim::{self, noise};
@@ -76,6 +78,10 @@ pub struct StepResult {
     pub value: Option<f64>,
     /// Grids and value functions of this call (spline family).
     pub stages: Option<Vec<StageView>>,
+    /// The same for the grid methods on a plant of one or two states not of
+    /// the thesis' form: the grid's coordinates and each stage's tensor grid
+    /// and `J_k` on it.
+    pub stages_nd: Option<(Frame, Vec<StageNd>)>,
     /// Fallback events so far (docs/ALGORITHMS.md#counters).
     pub fallbacks: u64,
 }
@@ -255,6 +261,9 @@ impl Simulation {
             seconds: s.seconds,
             value: s.value,
             stages: ctrl.stages().map(<[StageView]>::to_vec),
+            stages_nd: ctrl
+                .stages_nd()
+                .map(|(frame, stages)| (*frame, stages.to_vec())),
             fallbacks: ctrl.fallbacks().total(),
         })
     }

@@ -92,20 +92,30 @@ pub const VECTOR_KEYS: [(&str, &str); 2] = [
     ),
 ];
 
+/// The value view's keys on a plant of two states, where its map of `J_k`
+/// shows one stage at a time: the controller, and the stage.
+const VALUE_KEYS_2D: (&str, &str) = (
+    "← → [ ] k K ↑ ↓",
+    "value view: other controller / stage k of the J_k map",
+);
+
 /// The keys the help lists for `app`'s plant: [`KEYS`], with
 /// [`VECTOR_KEYS`] in place of a and c on a plant of several states or
 /// controls (the overlay keeps its height, which 80x24 has room for), and
-/// with two states or more the phase plane among the views.
+/// with two states or more the phase plane among the views (with exactly
+/// two, the value view's stage keys too).
 pub fn keys_for(app: &App) -> Vec<(&'static str, &'static str)> {
     if !app.is_vector() {
         return KEYS.to_vec();
     }
     let phase = app.problem.states() >= 2;
+    let plane = app.problem.states() == 2;
     KEYS.iter()
         .map(|&(k, what)| match k {
             "a  A" => VECTOR_KEYS[0],
             "c  C" => VECTOR_KEYS[1],
             "Tab  v" if phase => (k, "switch view (live / phase plane / value function)"),
+            "←  →  [  ]" if plane => VALUE_KEYS_2D,
             _ => (k, what),
         })
         .collect()
