@@ -62,6 +62,22 @@ pub fn run_case(
         TIMING_REPEATS,
     );
     let mut report = Report::new(config, &result, &timing, states.len());
+    if config.controllers.contains(&ControllerKind::Static) && !config.problem.is_thesis_form() {
+        use crate::controller::grid_nd::static_nd;
+        let cfg = static_nd::StaticNdConfig::new(
+            config
+                .controller_options
+                .static_points
+                .unwrap_or(static_nd::STATIC_POINTS),
+            config.problem.controls(),
+        );
+        let table = static_nd::table_for(&config.problem, cfg)?;
+        report.static_nd_table = Some(crate::report::StaticNdBuild {
+            points: cfg.points,
+            controls: cfg.controls,
+            build_s: table.build_seconds(),
+        });
+    }
     if config.controllers.contains(&ControllerKind::Opt) {
         if config.problem.is_thesis_form() {
             let xs: Vec<f64> = config.x0.iter().map(|x| x.first()).collect();

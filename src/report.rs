@@ -16,6 +16,14 @@ use crate::sim::montecarlo::{McConfig, McResult};
 use crate::sim::stats::{wilson95, StepCounts, StepTime};
 use crate::vector::Points;
 
+/// The offline table of `static` in several dimensions.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StaticNdBuild {
+    pub points: usize,
+    pub controls: usize,
+    pub build_s: f64,
+}
+
 /// One controller's line of the report.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ControllerReport {
@@ -159,6 +167,11 @@ pub struct Report {
     /// The same for `opt` on a plant in several dimensions.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub opt_nd_accuracy: Option<crate::controller::opt_nd::OptNdAccuracy>,
+    /// `static` on a plant in several dimensions: its table's states per
+    /// axis, controls per control and build time (seconds, opt's range rule
+    /// included), when it ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub static_nd_table: Option<StaticNdBuild>,
     /// The options of today's methods, when any differs from its default
     /// (absent: every default, docs/ALGORITHMS.md#todays-methods).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -276,6 +289,7 @@ impl Report {
             timing_states,
             opt_accuracy: None,
             opt_nd_accuracy: None,
+            static_nd_table: None,
             controller_options: (config.controller_options != ControllerOptions::default())
                 .then_some(config.controller_options),
         }
@@ -567,6 +581,12 @@ bounds u in {}; steps with a control on a bound (mean over x0): {}
             s.push_str(&format!(
                 "\ncalls at states beyond the offline tables (edge control held / successor on the border): {}\n",
                 beyond.join(", ")
+            ));
+        }
+        if let Some(t) = &self.static_nd_table {
+            s.push_str(&format!(
+                "static: table of {} states per axis and {} controls per control, built in {:.2} s\n",
+                t.points, t.controls, t.build_s
             ));
         }
         if let Some(a) = &self.opt_nd_accuracy {

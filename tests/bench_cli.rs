@@ -533,3 +533,52 @@ fn every_controller_stays_in_the_bounds_over_a_bounded_monte_carlo_run() {
     assert_eq!(v["controllers"].as_array().unwrap().len(), 11);
     assert_eq!(v["bounds"], serde_json::json!([[-0.5, 0.5]]));
 }
+
+#[test]
+fn reproduce_writes_the_section_in_two_dimensions() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rep");
+    let o = mpclab(&[
+        "reproduce",
+        "--out",
+        out.to_str().unwrap(),
+        "--runs",
+        "2",
+        "--dp202-runs",
+        "2",
+        "--modern-runs",
+        "2",
+        "--two-d-runs",
+        "2",
+        "--two-d-plants",
+        "sine-pair",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let section = md
+        .split("## The thesis' methods in two dimensions")
+        .nth(1)
+        .expect("the section");
+    for k in ["spline", "spline-ut", "dp11", "dp202", "static"] {
+        let row = section
+            .lines()
+            .find(|l| l.starts_with(&format!("| {k} |")))
+            .unwrap_or_else(|| panic!("no row for {k}"));
+        // One cell per noise level of sine-pair, each a gap and a time.
+        assert_eq!(row.matches('×').count(), 3, "{row}");
+    }
+    assert!(out.join("sine-pair-(0.2, 0.2).json").exists());
+    #[cfg(feature = "plots")]
+    assert!(out.join("figures").join("frontier-2d.svg").exists());
+    let bad = mpclab(&[
+        "reproduce",
+        "--out",
+        out.to_str().unwrap(),
+        "--two-d-plants",
+        "sine",
+        "--quiet",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("two-d-plants"));
+}

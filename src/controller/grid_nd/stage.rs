@@ -41,8 +41,11 @@ pub struct Work {
     target_e: Vec<f64>,
     /// Per axis, the index range of dp202's lattice inside `G_{k+1}^init`.
     ranges: [(usize, usize); 2],
-    /// `Q_{k+1}` (spline family).
+    /// `Q_{k+1}` and, for the unscented rules, `J_{k+1}` (spline family).
     q: Option<TensorSpline<Knots>>,
+    j: Option<TensorSpline<Knots>>,
+    /// A line search's knots per control.
+    knots: [Vec<f64>; 2],
     /// Candidate controls of one state; values along a line search.
     cands: Vec<[f64; 2]>,
     vals: Vec<f64>,
@@ -58,10 +61,19 @@ pub struct Work {
 impl Work {
     pub fn new(problem: &Problem, method: Method) -> Work {
         let (n, m) = (problem.states(), problem.controls());
+        // Sized for the largest stage, so that no call after the first
+        // allocates: a lattice of `side^n` states, as many targets.
+        let side = match method {
+            Method::Dp202 { points } => points,
+            _ => EXT_POINTS,
+        };
+        let cap = side.pow(n as u32);
         let views = (0..=problem.horizon)
             .map(|k| StageNd {
                 k,
-                ..StageNd::default()
+                init: vec![Vec::with_capacity(INIT_POINTS); n],
+                axes: vec![Vec::with_capacity(side); n],
+                values: Vec::with_capacity(cap),
             })
             .collect();
         Work {
@@ -71,16 +83,21 @@ impl Work {
             views,
             scratch: FitScratch::default(),
             line: CubicSpline::with_capacity(EXT_POINTS),
-            pass: Vec::new(),
-            targets: Vec::new(),
-            target_e: Vec::new(),
+            pass: Vec::with_capacity(cap),
+            targets: Vec::with_capacity(cap),
+            target_e: Vec::with_capacity(cap),
             ranges: [(0, 0); 2],
             q: None,
-            cands: Vec::new(),
-            vals: Vec::new(),
-            picked: Vec::new(),
-            masses: [Vec::new(), Vec::new()],
-            rows: [Vec::new(), Vec::new()],
+            j: None,
+            knots: [Vec::with_capacity(cap), Vec::with_capacity(cap)],
+            cands: Vec::with_capacity(cap),
+            vals: Vec::with_capacity(cap),
+            picked: Vec::with_capacity(cap),
+            masses: [Vec::with_capacity(side), Vec::with_capacity(side)],
+            rows: [
+                Vec::with_capacity(side * side),
+                Vec::with_capacity(side * side),
+            ],
             k_next: 0,
         }
     }
@@ -213,9 +230,9 @@ impl Work {
                 self.lattice_expectations(k, std);
             }
             Method::Dp11 => {
-                let init: Vec<&[f64]> = (0..n).map(|a| &layout.init(k, a)[..]).collect();
+                let init: [&[f64]; 2] = [layout.init(k, 0), layout.init(k, n - 1)];
                 let targets = &mut self.targets;
-                for_lattice(&init, n, |y| targets.push(y));
+                for_lattice(&init[..n], n, |y| targets.push(y));
                 for j in 0..self.targets.len() {
                     let y = self.targets[j];
                     let e = self.expect_at(k, std, &y);
@@ -223,17 +240,18 @@ impl Work {
                 }
             }
             Method::Spline(rule) => {
-                let init: Vec<&[f64]> = (0..n).map(|a| &layout.init(k, a)[..]).collect();
+                let init: [&[f64]; 2] = [layout.init(k, 0), layout.init(k, n - 1)];
                 let targets = &mut self.targets;
-                for_lattice(&init, n, |y| targets.push(y));
-                let ext: Vec<Knots> = (0..n)
-                    .map(|a| Knots::new(layout.ext(k, a)))
-                    .collect::<Result<_, _>>()
-                    .ok()?;
+                for_lattice(&init[..n], n, |y| targets.push(y));
+                let ext = [
+                    Knots::new(layout.ext(k, 0)).ok()?,
+                    Knots::new(layout.ext(k, n - 1)).ok()?,
+                ];
                 match rule {
                     ExpectationRule::Exact => self.exact_expectations(layout, k, std)?,
                     _ => {
-                        let j = TensorSpline::fit(&ext, &self.views[k].values, &mut self.scratch)
+                        let j = self.j.get_or_insert_with(TensorSpline::empty);
+                        j.refit(&ext[..n], &self.views[k].values, &mut self.scratch)
                             .ok()?;
                         let nk = 3.0;
                         let kap = nk - n as f64;
@@ -262,11 +280,13 @@ impl Work {
                 if !self.target_e.iter().all(|e| e.is_finite()) {
                     return None;
                 }
-                let init: Vec<Knots> = (0..n)
-                    .map(|a| Knots::new(layout.init(k, a)))
-                    .collect::<Result<_, _>>()
+                let init = [
+                    Knots::new(layout.init(k, 0)).ok()?,
+                    Knots::new(layout.init(k, n - 1)).ok()?,
+                ];
+                let q = self.q.get_or_insert_with(TensorSpline::empty);
+                q.refit(&init[..n], &self.target_e, &mut self.scratch)
                     .ok()?;
-                self.q = Some(TensorSpline::fit(&init, &self.target_e, &mut self.scratch).ok()?);
             }
         }
         self.target_e.iter().all(|e| e.is_finite()).then_some(())
@@ -548,7 +568,7 @@ impl Work {
         let mut best;
         // Along each control, its candidates' distinct values are the knots
         // of the line search (the successors' knots where f is affine in u).
-        let mut knots = [Vec::new(), Vec::new()];
+        let knots = &mut self.knots;
         for c in 0..m {
             let k = &mut knots[c];
             k.clear();

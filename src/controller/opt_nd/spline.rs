@@ -323,16 +323,36 @@ impl<A: SplineAxis> TensorSpline<A> {
     /// # Errors
     /// Non-finite values (the spline fit's error).
     pub fn fit(axes: &[A], values: &[f64], scratch: &mut FitScratch) -> Result<TensorSpline<A>> {
+        let mut spline = TensorSpline::empty();
+        spline.refit(axes, values, scratch)?;
+        Ok(spline)
+    }
+
+    /// A spline of no data, to be [`TensorSpline::refit`].
+    pub fn empty() -> TensorSpline<A> {
+        TensorSpline {
+            axes: Vec::new(),
+            coefs: Vec::new(),
+            min_value: f64::NAN,
+        }
+    }
+
+    /// [`TensorSpline::fit`] into this spline's storage (no allocation once
+    /// sized).
+    ///
+    /// # Errors
+    /// Non-finite values (the spline fit's error).
+    pub fn refit(&mut self, axes: &[A], values: &[f64], scratch: &mut FitScratch) -> Result<()> {
         let min_value = values.iter().copied().fold(f64::INFINITY, f64::min);
+        self.axes.clear();
+        self.axes.extend_from_slice(axes);
+        self.min_value = min_value;
         match axes.len() {
             1 => {
                 scratch.fit_line(&axes[0], values)?;
-                let coefs = scratch.coefs().iter().flatten().copied().collect();
-                Ok(TensorSpline {
-                    axes: axes.to_vec(),
-                    coefs,
-                    min_value,
-                })
+                self.coefs.clear();
+                self.coefs.extend(scratch.coefs().iter().flatten());
+                Ok(())
             }
             2 => {
                 let (p0, p1) = (axes[0].len(), axes[1].len());
@@ -348,7 +368,9 @@ impl<A: SplineAxis> TensorSpline<A> {
                     }
                 }
                 // Along axis 0 for every (c1, b).
-                let mut coefs = vec![0.0; c0n * c1n * 16];
+                let coefs = &mut self.coefs;
+                coefs.clear();
+                coefs.resize(c0n * c1n * 16, 0.0);
                 let mut line = std::mem::take(&mut scratch.line);
                 line.clear();
                 line.resize(p0, 0.0);
@@ -368,11 +390,7 @@ impl<A: SplineAxis> TensorSpline<A> {
                 }
                 scratch.tmp = tmp;
                 scratch.line = line;
-                Ok(TensorSpline {
-                    axes: axes.to_vec(),
-                    coefs,
-                    min_value,
-                })
+                Ok(())
             }
             k => Err(Error::invalid("opt grid", format!("{k} axes (1 or 2)"))),
         }
