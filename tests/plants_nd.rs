@@ -256,14 +256,14 @@ fn mistakes_in_plant_files_and_flags_are_named_before_any_work() {
             vec![
                 "control",
                 "--plant",
-                "good.toml",
+                "three.toml",
                 "--x",
-                "0,0",
+                "0,0,0",
                 "--controller",
                 "spline",
             ],
             vec![
-                "spline does not run on plant 'duffing'",
+                "spline does not run on plant 'three'",
                 "init, tree, saa, moments",
             ],
         ),

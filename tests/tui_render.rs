@@ -329,8 +329,13 @@ fn header_cuts_a_long_f0_and_keeps_the_run_state() {
 /// 1, with the dashboard's default selection as the command line makes it
 /// there: the controllers that run on the plant.
 fn app_after_nd(plant: Plant, steps: usize) -> App {
+    app_after_nd_with(plant, steps, "init,spline,dp11,static,tree,saa,moments,opt")
+}
+
+/// [`app_after_nd`] with the controllers `names` on (those that run there).
+fn app_after_nd_with(plant: Plant, steps: usize, names: &str) -> App {
     let problem = Problem::of_plant(plant.clone()).unwrap();
-    let controllers = "init,spline,dp11,static,tree,saa,moments,opt"
+    let controllers = names
         .split(',')
         .map(|n| ControllerKind::from_name(n).unwrap())
         .filter(|k| k.supports(&problem).is_ok())
@@ -359,7 +364,8 @@ fn trajectory_names(screen: &str) -> Vec<String> {
 
 #[test]
 fn live_view_sine_chain_80x24() {
-    let app = app_after_nd(Plant::from_name("sine-chain").unwrap(), 23);
+    let plant = Plant::from_name("sine-chain").unwrap();
+    let app = app_after_nd_with(plant, 23, "init,tree,saa,moments,opt");
     let screen = render(&app, 80, 24);
     let header = screen.lines().next().unwrap();
     // The vector noise level and x0; no a and c (the plant's cost is its own).
@@ -372,21 +378,28 @@ fn live_view_sine_chain_80x24() {
         "{header}"
     );
     assert!(header.contains("episode 3 k 3/10"), "{header}");
-    // One row per controller that runs on the plant, showing x1 and u.
+    // One row per controller that runs on the plant, showing x1 and u: the
+    // grid controllers (off here) run on two states too, and the rows that
+    // do not fit are counted.
     assert_eq!(
         trajectory_names(&screen),
-        ["init", "tree", "saa", "moments", "opt"],
+        [
+            "init",
+            "spline",
+            "spline-ut",
+            "spline-ut-scaled",
+            "tree",
+            "saa",
+            "moments",
+            "opt"
+        ],
         "{screen}"
     );
     assert!(screen.contains("x1_k"), "{screen}");
     assert!(screen.contains("i: next state"), "{screen}");
-    // What the tables leave holds the phase plane, without axes.
-    assert!(screen.contains("Phase plane: x1 "), "{screen}");
-    assert!(screen.contains("Tab: larger"), "{screen}");
-    assert!(
-        screen.contains("6 controllers do not run on plant sine-chain"),
-        "{screen}"
-    );
+    // No room for the phase plane beside the tables: its view is a key away.
+    assert!(screen.contains("3 off hidden  Tab: phase"), "{screen}");
+    assert!(!screen.contains("do not run on plant"), "{screen}");
     assert!(
         !screen.contains("NaN") && !screen.contains("inf"),
         "{screen}"
@@ -414,9 +427,9 @@ fn phase_view_sine_chain_80x24() {
 }
 
 #[test]
-fn live_view_reactor_160x48_stacks_every_state() {
+fn live_view_reactor_160x64_stacks_every_state() {
     let app = app_after_nd(Plant::from_name("reactor").unwrap(), 52);
-    let screen = render(&app, 160, 48);
+    let screen = render(&app, 160, 64);
     let header = screen.lines().next().unwrap();
     assert!(
         header.contains("σ=(0.002, 0.002) N=20 u∈[10, 100] x0=(0.3, 0.01) seed=1"),
@@ -429,7 +442,7 @@ fn live_view_reactor_160x48_stacks_every_state() {
         .position(|l| l.contains("│1 init"))
         .expect(&screen);
     let lines: Vec<&str> = screen.lines().collect();
-    assert!(lines[init].contains(" cA "), "{}", lines[init]);
+    assert!(lines[init].contains(" cA "), "{}\n{screen}", lines[init]);
     assert!(lines[init + 1].contains(" cB "), "{}", lines[init + 1]);
     assert!(lines[init].contains(" u "), "{}", lines[init]);
     // The phase plane, the state shown and the control.

@@ -82,7 +82,8 @@ fn window_note(app: &App, shown: usize, above: usize, below: usize) -> Option<St
             above + shown + below
         ))
     } else if shown < offered.len() && off > 0 {
-        Some(format!(" {off} off hidden "))
+        // Every row left out is an off one (the on rows always fit here).
+        Some(format!(" {} off hidden ", offered.len() - shown))
     } else {
         None
     }
