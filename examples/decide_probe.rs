@@ -9,7 +9,8 @@
 //! ```
 //!
 //! PLANT is a built-in name or a plant file (`tests/plants/sine-as-a-file.toml`);
-//! an optional fifth argument `fixed` runs init's fixed continuation scheme.
+//! on a plant of several states SIGMA is every axis' noise standard deviation in the
+//! plant's own problem. An optional fifth argument `fixed` runs init's fixed continuation scheme.
 //! The instructions of one call are the difference between two pass counts
 //! divided by the calls between them, so the build and the first calls drop
 //! out.
@@ -18,6 +19,7 @@ use std::path::Path;
 use std::process::exit;
 
 use mpclab::controller::{Continuation, ControllerOptions};
+use mpclab::problem::Noise;
 use mpclab::{ControllerKind, Plant, Problem};
 
 fn fail(message: impl std::fmt::Display) -> ! {
@@ -49,13 +51,27 @@ fn main() {
         },
         ..ControllerOptions::default()
     };
-    let problem = Problem::thesis(plant.clone(), sigma).unwrap_or_else(|e| fail(e));
+    // One state: the thesis' problem at SIGMA; more: the plant's own
+    // problem with SIGMA on every axis.
+    let problem = if plant.states() == 1 {
+        Problem::thesis(plant.clone(), sigma)
+    } else {
+        let own = Problem::of_plant(plant.clone()).unwrap_or_else(|e| fail(e));
+        let std = vec![sigma; plant.states()];
+        Noise::from_std(&std)
+            .and_then(|noise| Problem::with_noise(plant.clone(), noise, own.horizon, own.cost))
+    }
+    .unwrap_or_else(|e| fail(e));
     let mut controller = kind.build_with(&problem, &options);
     let grid = plant.x0_grid();
     let mut sum = 0.0;
     for _ in 0..passes {
         for x in &grid {
-            sum += controller.decide(std::hint::black_box(x)).u[0];
+            sum += controller
+                .decide(std::hint::black_box(x))
+                .u
+                .iter()
+                .sum::<f64>();
         }
     }
     println!("{sum}");

@@ -729,6 +729,28 @@ impl Plant {
         }
     }
 
+    /// `f(x, u)` and its derivatives in the controls only: `fu[i * m + j]`,
+    /// `fuu[(i * m + j) * m + l]` (the same numbers as [`Plant::derivs`]'
+    /// control entries).
+    pub fn control_derivs(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        f: &mut [f64],
+        fu: &mut [f64],
+        fuu: &mut [f64],
+    ) {
+        match &self.0.map {
+            Map::Affine(_) => {
+                let (f0, _, _) = self.f0_derivs(x[0]);
+                f[0] = f0 + u[0];
+                fu[0] = 1.0;
+                fuu[0] = 0.0;
+            }
+            Map::General(m) => m.control_derivs(x, u, f, fu, fuu),
+        }
+    }
+
     /// The plant's initial states (the thesis' `X_1`, `X_2` for its plants).
     pub fn x0_grid(&self) -> Vec<State> {
         self.0.x0.clone()

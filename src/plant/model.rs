@@ -94,9 +94,26 @@ impl Model {
 
     /// `x+ = f(x, u)` into `out` (n entries) on any number type.
     pub fn eval<T: Num>(&self, x: &[T], u: &[T], out: &mut [T]) {
+        // Work arrays of n + m entries, not of the most a model may have:
+        // filling those with numbers that carry second derivatives costs
+        // more than the expressions of a small plant.
+        macro_rules! sized {
+            ($($v:literal)*) => {
+                match self.n + self.m {
+                    $($v => self.eval_sized::<T, $v>(x, u, out),)*
+                    d => unreachable!("{d} variables: a model has 2 to {MAX_VARS}"),
+                }
+            };
+        }
+        sized!(2 3 4 5 6 7 8 9 10 11 12)
+    }
+
+    /// [`Model::eval`] with work arrays of `V >= n + m` entries.
+    #[inline(always)]
+    fn eval_sized<T: Num, const V: usize>(&self, x: &[T], u: &[T], out: &mut [T]) {
         let (n, m) = (self.n, self.m);
         let zero = T::constant(0.0);
-        let mut vars = [zero; MAX_VARS];
+        let mut vars = [zero; V];
         vars[n..n + m].copy_from_slice(&u[..m]);
         match self.dynamics {
             Dynamics::Map => {
@@ -107,17 +124,12 @@ impl Model {
             }
             Dynamics::Ode { dt, substeps } => {
                 let h = dt / substeps as f64;
-                let mut y = [zero; MAX_STATES];
+                let mut y = [zero; V];
                 y[..n].copy_from_slice(&x[..n]);
-                let (mut k1, mut k2, mut k3, mut k4) = (
-                    [zero; MAX_STATES],
-                    [zero; MAX_STATES],
-                    [zero; MAX_STATES],
-                    [zero; MAX_STATES],
-                );
+                let (mut k1, mut k2, mut k3, mut k4) = ([zero; V], [zero; V], [zero; V], [zero; V]);
                 for _ in 0..substeps {
                     self.rhs(&mut vars, &y[..n], &mut k1);
-                    let mid: [T; MAX_STATES] = std::array::from_fn(|i| {
+                    let mid: [T; V] = std::array::from_fn(|i| {
                         if i < n {
                             y[i] + k1[i].scale(0.5 * h)
                         } else {
@@ -125,7 +137,7 @@ impl Model {
                         }
                     });
                     self.rhs(&mut vars, &mid[..n], &mut k2);
-                    let mid: [T; MAX_STATES] = std::array::from_fn(|i| {
+                    let mid: [T; V] = std::array::from_fn(|i| {
                         if i < n {
                             y[i] + k2[i].scale(0.5 * h)
                         } else {
@@ -133,7 +145,7 @@ impl Model {
                         }
                     });
                     self.rhs(&mut vars, &mid[..n], &mut k3);
-                    let end: [T; MAX_STATES] =
+                    let end: [T; V] =
                         std::array::from_fn(|i| if i < n { y[i] + k3[i].scale(h) } else { zero });
                     self.rhs(&mut vars, &end[..n], &mut k4);
                     for i in 0..n {
@@ -148,7 +160,7 @@ impl Model {
 
     /// `dx/dt` at state `y` with the controls already in `vars[n..]`.
     #[inline]
-    fn rhs<T: Num>(&self, vars: &mut [T; MAX_VARS], y: &[T], out: &mut [T; MAX_STATES]) {
+    fn rhs<T: Num, const V: usize>(&self, vars: &mut [T; V], y: &[T], out: &mut [T; V]) {
         vars[..self.n].copy_from_slice(y);
         for (o, t) in out.iter_mut().zip(&self.tapes) {
             *o = t.eval(&vars[..]);
@@ -170,6 +182,54 @@ impl Model {
     /// derivatives: `hess[(i * d + j) * d + l] = d2 f_i / d v_j d v_l`.
     pub fn derivs(&self, x: &[f64], u: &[f64], f: &mut [f64], jac: &mut [f64], hess: &mut [f64]) {
         with_vars!(self.n + self.m, derivs_d::<D>(self, x, u, f, jac, hess));
+    }
+
+    /// `f(x, u)` and its first and second derivatives in the controls only:
+    /// `fu[i * m + j] = d f_i / d u_j`, `fuu[(i * m + j) * m + l] = d2 f_i /
+    /// d u_j d u_l`. Forward-mode derivatives are computed entry by entry,
+    /// so these are the numbers [`Model::derivs`] gives for them, at a
+    /// fraction of its cost where m is smaller than n + m.
+    pub fn control_derivs(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        f: &mut [f64],
+        fu: &mut [f64],
+        fuu: &mut [f64],
+    ) {
+        match self.m {
+            1 => control_derivs_m::<1>(self, x, u, f, fu, fuu),
+            2 => control_derivs_m::<2>(self, x, u, f, fu, fuu),
+            3 => control_derivs_m::<3>(self, x, u, f, fu, fuu),
+            4 => control_derivs_m::<4>(self, x, u, f, fu, fuu),
+            m => unreachable!("{m} controls: a model has 1 to {MAX_CONTROLS}"),
+        }
+    }
+}
+
+/// `f(x, u)` and its derivatives in the controls only (as [`Model::control_derivs`]).
+fn control_derivs_m<const M: usize>(
+    model: &Model,
+    x: &[f64],
+    u: &[f64],
+    f: &mut [f64],
+    fu: &mut [f64],
+    fuu: &mut [f64],
+) {
+    let n = model.n;
+    let mut xs = [Jet::<M>::constant(0.0); MAX_STATES];
+    for i in 0..n {
+        xs[i] = Jet::constant(x[i]);
+    }
+    let us: [Jet<M>; M] = std::array::from_fn(|j| Jet::var(u[j], j));
+    let mut out = [Jet::<M>::constant(0.0); MAX_STATES];
+    model.eval(&xs[..n], &us, &mut out[..n]);
+    for i in 0..n {
+        f[i] = out[i].v;
+        fu[i * M..(i + 1) * M].copy_from_slice(&out[i].g);
+        for j in 0..M {
+            fuu[(i * M + j) * M..(i * M + j + 1) * M].copy_from_slice(&out[i].h[j]);
+        }
     }
 }
 
@@ -239,6 +299,41 @@ mod tests {
                 substeps: 1,
             },
         )
+    }
+
+    #[test]
+    fn control_derivatives_are_the_full_derivatives_control_entries() {
+        let names = ["p", "v", "a", "b"];
+        let t = |s: &str| Tape::parse(s, &names, 4, &[]).unwrap();
+        let map = Model::new(
+            vec![
+                t("p + 0.1*sin(v*a) - b^2"),
+                t("v*exp(-a*b) + p*a/(1 + b^2)"),
+            ],
+            2,
+            Dynamics::Map,
+        );
+        let cases: [(&Model, &[f64], &[f64]); 2] = [
+            (&reactor(), &[0.5, 0.05], &[20.0]),
+            (&map, &[0.3, -1.2], &[0.7, -0.4]),
+        ];
+        for (model, x, u) in cases {
+            let (n, m) = (x.len(), u.len());
+            let d = n + m;
+            let (mut f, mut jac, mut hess) = ([0.0; 2], [0.0; 8], [0.0; 32]);
+            model.derivs(x, u, &mut f[..n], &mut jac[..n * d], &mut hess[..n * d * d]);
+            let (mut fc, mut fu, mut fuu) = ([0.0; 2], [0.0; 4], [0.0; 8]);
+            model.control_derivs(x, u, &mut fc[..n], &mut fu[..n * m], &mut fuu[..n * m * m]);
+            assert_eq!(f, fc);
+            for i in 0..n {
+                for j in 0..m {
+                    assert_eq!(fu[i * m + j], jac[i * d + n + j]);
+                    for l in 0..m {
+                        assert_eq!(fuu[(i * m + j) * m + l], hess[(i * d + n + j) * d + n + l]);
+                    }
+                }
+            }
+        }
     }
 
     #[test]

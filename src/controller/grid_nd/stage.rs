@@ -573,7 +573,7 @@ impl Work {
             let k = &mut knots[c];
             k.clear();
             k.extend(self.cands.iter().map(|u| u[c]));
-            k.sort_by(f64::total_cmp);
+            k.sort_unstable_by(f64::total_cmp);
             k.dedup();
             thin(k, LINE_KNOTS);
         }

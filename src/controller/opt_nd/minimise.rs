@@ -89,14 +89,13 @@ impl<A: SplineAxis> Objective<'_, A> {
     /// H_Q in state coordinates).
     pub(crate) fn local(&self, x: &[f64], u: &[f64]) -> Local {
         let (n, m) = (self.n, self.m);
-        let d = n + m;
-        let (mut f, mut jac, mut hf) = ([0.0; 2], [0.0; 8], [0.0; 32]);
-        self.plant.derivs(
+        let (mut f, mut fu, mut fuu) = ([0.0; 2], [0.0; 4], [0.0; 8]);
+        self.plant.control_derivs(
             x,
             &u[..m],
             &mut f[..n],
-            &mut jac[..n * d],
-            &mut hf[..n * d * d],
+            &mut fu[..n * m],
+            &mut fuu[..n * m * m],
         );
         let mut y = [0.0; 2];
         self.frame.to_grid(&f, &mut y);
@@ -124,7 +123,7 @@ impl<A: SplineAxis> Objective<'_, A> {
         };
         let r = self.cost.r();
         let ur = self.cost.u_ref();
-        let fu = |i: usize, j: usize| jac[i * d + n + j];
+        let fu = |i: usize, j: usize| fu[i * m + j];
         let mut g = [0.0; 2];
         let mut h = [0.0; 4];
         for j in 0..m {
@@ -142,7 +141,7 @@ impl<A: SplineAxis> Objective<'_, A> {
                     for k in 0..n {
                         t += fu(i, j) * hx[i * 2 + k] * fu(k, l);
                     }
-                    t += gx[i] * hf[(i * d + n + j) * d + n + l];
+                    t += gx[i] * fuu[(i * m + j) * m + l];
                 }
                 h[j * m + l] = t;
             }

@@ -63,6 +63,8 @@ pub struct Tape {
     canonical: String,
     /// Which variables the expression uses.
     uses: Vec<bool>,
+    /// The evaluation-stack slots it needs (at most [`STACK`]).
+    need: usize,
 }
 
 /// Folded intermediate form with its stack need (Sethi-Ullman number).
@@ -132,6 +134,7 @@ impl Tape {
             source: src.trim().to_string(),
             canonical: ast.canonical(),
             uses,
+            need: ir.need(),
         })
     }
 
@@ -154,7 +157,18 @@ impl Tape {
     /// Allocation-free.
     #[inline]
     pub fn eval<T: Num>(&self, vars: &[T]) -> T {
-        let mut stack = [T::constant(0.0); STACK];
+        // A stack of the size the tape needs: filling all STACK slots of a
+        // number with second derivatives costs more than most expressions.
+        match self.need {
+            0..=4 => self.run::<T, 4>(vars),
+            5..=8 => self.run::<T, 8>(vars),
+            _ => self.run::<T, STACK>(vars),
+        }
+    }
+
+    #[inline(always)]
+    fn run<T: Num, const S: usize>(&self, vars: &[T]) -> T {
+        let mut stack = [T::constant(0.0); S];
         let mut sp = 0;
         let mut t = T::constant(0.0);
         for op in self.ops.iter() {
@@ -345,6 +359,7 @@ fn constant_of(ir: Ir) -> f64 {
         source: String::new(),
         canonical: String::new(),
         uses: Vec::new(),
+        need: ir.need(),
     };
     tape.eval::<f64>(&[])
 }
