@@ -4,6 +4,7 @@
 
 use std::fmt::Write as _;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::controller::opt::OptAccuracy;
 use crate::controller::ControllerKind;
@@ -48,7 +49,21 @@ pub fn run_case(
     sink: &mut dyn Sink,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(Report, McResult)> {
-    let result = montecarlo::run(config, sink, progress)?;
+    run_case_cancellable(config, sink, progress, &AtomicBool::new(false))
+}
+
+/// [`run_case`], stopped when `cancel` becomes true (between Monte-Carlo
+/// runs, or before the timing pass) with [`montecarlo::cancelled`]'s error.
+pub fn run_case_cancellable(
+    config: &McConfig,
+    sink: &mut dyn Sink,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<(Report, McResult)> {
+    let result = montecarlo::run_cancellable(config, sink, progress, cancel)?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(montecarlo::cancelled());
+    }
     let mut kinds = config.controllers.clone();
     if !kinds.contains(&ControllerKind::Init) {
         kinds.insert(0, ControllerKind::Init);

@@ -4,10 +4,12 @@
 use clap::{Args, Parser, Subcommand};
 
 use mpclab::controller::{ControllerKind, ControllerOptions};
-use mpclab::problem::{Cost, Noise, Plant, Problem, MAX_HORIZON, MAX_HORIZON_ND};
+use mpclab::embed::parse_controllers;
+use mpclab::embed::{BenchFlags, MethodFlags, ProblemFlags};
+use mpclab::problem::{Plant, Problem};
 use mpclab::report;
 use mpclab::reproduce::{Progress, ReproduceOptions};
-use mpclab::sim::montecarlo::{McConfig, McOptions};
+use mpclab::sim::montecarlo::McConfig;
 use mpclab::sink::{NullSink, Sink};
 use mpclab::vector::{parse_states, parse_vector, State};
 use mpclab::Error;
@@ -78,7 +80,7 @@ impl TuiArgs {
                 mpclab::controller::check_supported(&problem, &controllers)?;
                 controllers
             };
-        let steps = steps_of(self.steps, &problem.plant);
+        let steps = mpclab::embed::steps_of(self.steps, &problem.plant);
         if steps == 0 || steps > 10_000 {
             return Err(Error::invalid(
                 "steps",
@@ -96,47 +98,6 @@ impl TuiArgs {
             steps,
         })
     }
-}
-
-/// `list` for `problem`: `all` is every controller that runs on it
-/// ([`ControllerKind::supports`]), a list is taken as given (and checked
-/// later, with a message for any that does not run there).
-pub fn controllers_for(list: &str, problem: &Problem) -> Result<Vec<ControllerKind>, Error> {
-    let kinds = parse_controllers(list)?;
-    Ok(if list.trim() == "all" {
-        kinds
-            .into_iter()
-            .filter(|k| k.supports(problem).is_ok())
-            .collect()
-    } else {
-        kinds
-    })
-}
-
-/// Parses `all` or a comma-separated list of controller names (no duplicates,
-/// not empty), in the order given.
-pub fn parse_controllers(list: &str) -> Result<Vec<ControllerKind>, Error> {
-    if list.trim() == "all" {
-        return Ok(ControllerKind::ALL.to_vec());
-    }
-    let mut out: Vec<ControllerKind> = Vec::new();
-    for name in list.split(',').map(str::trim) {
-        if name.is_empty() {
-            return Err(Error::invalid(
-                "controllers",
-                format!("'{list}' has an empty name"),
-            ));
-        }
-        let kind = ControllerKind::from_name(name)?;
-        if out.contains(&kind) {
-            return Err(Error::invalid(
-                "controllers",
-                format!("'{name}' is listed twice"),
-            ));
-        }
-        out.push(kind);
-    }
-    Ok(out)
 }
 
 #[derive(Debug, Subcommand)]
@@ -472,177 +433,28 @@ pub struct ProblemArgs {
     pub penalty: Option<f64>,
 }
 
-/// `problem` with `--epsilon`/`--penalty` applied to its constraints.
-fn with_constraint_flags(
-    mut problem: Problem,
-    epsilon: Option<f64>,
-    penalty: Option<f64>,
-) -> Result<Problem, Error> {
-    if epsilon.is_none() && penalty.is_none() {
-        return Ok(problem);
-    }
-    if problem.constraints.is_empty() {
-        let flag = if epsilon.is_some() {
-            "epsilon"
-        } else {
-            "penalty"
-        };
-        return Err(Error::invalid(
-            flag,
-            format!(
-                "plant '{}' has no state constraints ([constraints] in its file) for --{flag} to apply to",
-                problem.plant.name()
-            ),
-        ));
-    }
-    problem.constraints = problem.constraints.with(epsilon, penalty)?;
-    Ok(problem)
-}
-
-/// Bounds from `--u-min`/`--u-max` over `plant`'s own: one number per
-/// control (`inf`, `-inf` for an open side).
-pub fn bounds_of(
-    plant: &Plant,
-    u_min: Option<&str>,
-    u_max: Option<&str>,
-) -> Result<mpclab::problem::Bounds, Error> {
-    let own = plant.bounds();
-    let m = plant.controls();
-    let side = |flag: &'static str, text: Option<&str>, own: &[f64]| -> Result<Vec<f64>, Error> {
-        let Some(text) = text else {
-            return Ok(own.to_vec());
-        };
-        let t = text.trim();
-        let inner = t
-            .strip_prefix('[')
-            .and_then(|r| r.strip_suffix(']'))
-            .unwrap_or(t);
-        let values = inner
-            .split(',')
-            .map(|w| match w.trim().parse::<f64>() {
-                Ok(v) if !v.is_nan() => Ok(v),
-                _ => Err(Error::invalid(
-                    flag,
-                    format!("'{}' is not a number (inf or -inf for no bound)", w.trim()),
-                )),
-            })
-            .collect::<Result<Vec<f64>, Error>>()?;
-        if values.len() != m {
-            return Err(Error::invalid(
-                flag,
-                format!(
-                    "'{text}' has {} number{}, but plant '{}' has {m} control{} ({})",
-                    values.len(),
-                    if values.len() == 1 { "" } else { "s" },
-                    plant.name(),
-                    if m == 1 { "" } else { "s" },
-                    plant.control_names().join(", ")
-                ),
-            ));
-        }
-        Ok(values)
-    };
-    let lo = side("u-min", u_min, own.lo())?;
-    let hi = side("u-max", u_max, own.hi())?;
-    mpclab::problem::Bounds::new(&lo, &hi, &plant.control_names())
-}
-
 impl ProblemArgs {
-    /// The plant of `--plant` or `--f0` (`x0`: the inline plant's initial
-    /// states, from `--x0` where the command has a list).
-    pub fn plant(&self, x0: Option<Vec<f64>>) -> Result<Plant, Error> {
-        match (&self.f0, &self.plant) {
-            (Some(f0), _) => {
-                let sigma = match &self.sigma {
-                    Some(t) => Some(parse_vector::<1>("sigma", t, 1, false)?.first()),
-                    None => None,
-                };
-                if self.noise_cov.is_some() {
-                    return Err(Error::invalid(
-                        "noise-cov",
-                        "--f0 is a plant of one state: give its noise with --sigma",
-                    ));
-                }
-                Plant::inline(f0, sigma, x0)
-            }
-            (None, Some(name)) => Plant::resolve(name),
-            (None, None) => Ok(Plant::sine()),
+    /// The flags as the library takes them.
+    pub fn flags(&self) -> ProblemFlags {
+        ProblemFlags {
+            plant: self.plant.clone(),
+            f0: self.f0.clone(),
+            given: None,
+            sigma: self.sigma.clone(),
+            noise_cov: self.noise_cov.clone(),
+            a: self.a,
+            c: self.c,
+            horizon: self.horizon,
+            u_min: self.u_min.clone(),
+            u_max: self.u_max.clone(),
+            epsilon: self.epsilon,
+            penalty: self.penalty,
         }
     }
 
-    /// The validated problem. The plant itself is checked where the
-    /// controllers that will run are known (`check_controllers` in `control`
-    /// and `McConfig::new`, `check_plant` for the dashboard).
+    /// The validated problem ([`ProblemFlags::problem`]).
     pub fn problem(&self, x0: Option<Vec<f64>>) -> Result<Problem, Error> {
-        let plant = self.plant(x0)?;
-        let d = plant.defaults();
-        let n = plant.states();
-        let noise = match (&self.sigma, &self.noise_cov) {
-            (Some(t), _) => Noise::from_std(&parse_vector::<8>("sigma", t, n, true)?)?,
-            (None, Some(t)) => {
-                let values = mpclab::vector::parse_states("noise-cov", t, n * n)?;
-                if values.len() != 1 {
-                    return Err(Error::invalid(
-                        "noise-cov",
-                        format!(
-                            "{} numbers, expected {} ({n} x {n})",
-                            values.len() * n * n,
-                            n * n
-                        ),
-                    ));
-                }
-                let flat: Vec<f64> = values[0].iter().copied().collect();
-                Noise::from_cov(&flat, n)?
-            }
-            (None, None) => plant.default_noise(),
-        };
-        if !plant.is_scalar_affine() {
-            if let Some((flag, _)) = [("a", self.a), ("c", self.c)]
-                .iter()
-                .find(|(_, v)| v.is_some())
-            {
-                return Err(Error::invalid(
-                    flag,
-                    format!(
-                        "--a and --c are the thesis' cost 1/2((x - c)^2 + a u^2); plant '{}' has \
-                         {n} states and its own cost (Q, R, P, x_ref, u_ref in its file)",
-                        plant.name()
-                    ),
-                ));
-            }
-            let max = MAX_HORIZON_ND;
-            let horizon = self.horizon.or(d.horizon).unwrap_or(5);
-            if horizon == 0 || horizon > max {
-                return Err(Error::invalid(
-                    "horizon",
-                    format!("{horizon} (must be between 1 and {max})"),
-                ));
-            }
-            let cost = plant.default_cost();
-            let bounds = bounds_of(&plant, self.u_min.as_deref(), self.u_max.as_deref())?;
-            let problem = Problem::with_noise(plant, noise, horizon, cost)?.with_bounds(bounds)?;
-            return with_constraint_flags(problem, self.epsilon, self.penalty);
-        }
-        let defaults = plant.default_cost();
-        let horizon = self.horizon.or(d.horizon).unwrap_or(5);
-        if horizon > MAX_HORIZON {
-            return Err(Error::invalid(
-                "horizon",
-                format!("{horizon} (must be between 1 and {MAX_HORIZON})"),
-            ));
-        }
-        let bounds = bounds_of(&plant, self.u_min.as_deref(), self.u_max.as_deref())?;
-        Problem::new(
-            plant,
-            noise.sigma(),
-            horizon,
-            Cost::scalar(
-                self.a.unwrap_or(defaults.a()),
-                self.c.unwrap_or(defaults.c()),
-            ),
-        )?
-        .with_bounds(bounds)
-        .and_then(|p| with_constraint_flags(p, self.epsilon, self.penalty))
+        self.flags().problem(x0)
     }
 }
 
@@ -705,24 +517,27 @@ pub struct MethodArgs {
 }
 
 impl MethodArgs {
-    /// The validated options.
-    pub fn options(&self) -> Result<ControllerOptions, Error> {
-        let options = ControllerOptions {
+    /// The flags as the library takes them.
+    pub fn flags(&self) -> MethodFlags {
+        MethodFlags {
+            init_continuation: self.init_continuation.clone(),
             tree_robust_horizon: self.tree_robust_horizon,
-            tree_weights: self.tree_weights.parse()?,
-            tree_beyond: self.tree_beyond.parse()?,
-            tree_rule: self.tree_rule.parse()?,
-            moments_rule: self.moments_rule.parse()?,
-            moments_tightening: self.moments_tightening.parse()?,
+            tree_weights: self.tree_weights.clone(),
+            tree_beyond: self.tree_beyond.clone(),
+            tree_rule: self.tree_rule.clone(),
+            moments_rule: self.moments_rule.clone(),
+            moments_tightening: self.moments_tightening.clone(),
             saa_samples: self.saa_samples,
-            saa_chance: self.saa_chance.parse()?,
-            starts: self.starts.parse()?,
-            init_continuation: self.init_continuation.parse()?,
+            saa_chance: self.saa_chance.clone(),
+            starts: self.starts.clone(),
             dp202_points: self.dp202_points,
             static_points: self.static_points,
-        };
-        options.validate()?;
-        Ok(options)
+        }
+    }
+
+    /// The validated options.
+    pub fn options(&self) -> Result<ControllerOptions, Error> {
+        self.flags().options()
     }
 }
 
@@ -795,32 +610,17 @@ pub struct BenchArgs {
 impl BenchArgs {
     /// The validated Monte-Carlo configuration.
     pub fn config(&self) -> Result<McConfig, Error> {
-        // The inline plant (--f0) takes its initial states from --x0.
-        let inline_x0 = match (&self.x0, &self.problem.f0) {
-            (Some(list), Some(_)) => Some(parse_floats("x0", list)?),
-            _ => None,
+        let bench = BenchFlags {
+            x0: self.x0.clone(),
+            runs: self.runs,
+            steps: self.steps,
+            seed: self.seed,
+            controllers: self.controllers.clone(),
+            threads: self.threads,
+            dp202_runs: self.dp202_runs,
+            modern_runs: self.modern_runs,
         };
-        let problem = self.problem.problem(inline_x0)?;
-        let x0: Vec<State> = match &self.x0 {
-            Some(list) => parse_states("x0", list, problem.states())?,
-            None => problem.plant.x0_grid(),
-        };
-        let steps = steps_of(self.steps, &problem.plant);
-        let controllers = controllers_for(&self.controllers, &problem)?;
-        McConfig::new(
-            problem,
-            x0,
-            McOptions {
-                runs: self.runs,
-                steps,
-                seed: self.seed,
-                controllers,
-                threads: self.threads,
-                dp202_runs: self.dp202_runs,
-                modern_runs: self.modern_runs,
-                controller_options: self.methods.options()?,
-            },
-        )
+        bench.config(&self.problem.flags(), &self.methods.flags())
     }
 }
 
@@ -847,29 +647,6 @@ impl ReproduceArgs {
             },
         }
     }
-}
-
-/// `--steps`, else the plant's episode length, else the thesis' 10.
-fn steps_of(flag: Option<usize>, plant: &Plant) -> usize {
-    flag.or(plant.defaults().steps)
-        .unwrap_or(mpclab::sim::DEFAULT_STEPS)
-}
-
-/// Parses a comma-separated list of finite numbers (not empty).
-pub fn parse_floats(what: &'static str, list: &str) -> Result<Vec<f64>, Error> {
-    if list.trim().is_empty() {
-        return Err(Error::invalid(what, "the list is empty"));
-    }
-    list.split(',')
-        .map(|t| {
-            let t = t.trim();
-            match t.parse::<f64>() {
-                Ok(v) if v.is_finite() => Ok(v),
-                Ok(v) => Err(Error::invalid(what, format!("{v} (must be finite)"))),
-                Err(_) => Err(Error::invalid(what, format!("'{t}' is not a number"))),
-            }
-        })
-        .collect()
 }
 
 /// The progress bar of one Monte-Carlo case on stderr, hidden when stderr is

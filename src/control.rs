@@ -5,7 +5,9 @@
 
 use serde::{Serialize, Serializer};
 
-use crate::controller::{check_controllers_with, ControllerKind, ControllerOptions};
+use crate::controller::{
+    check_controllers_with, Controller, ControllerKind, ControllerOptions, Decision, Fallbacks,
+};
 use crate::error::{Error, Result};
 use crate::problem::{Cost, Noise, Plant, Problem};
 use crate::vector::{Point, State, MAX_CONTROLS, MAX_STATES};
@@ -107,75 +109,133 @@ pub fn control(
     options: &ControllerOptions,
     x: &[f64],
 ) -> Result<ControlReport> {
-    options.validate_for(problem)?;
-    check_controllers_with(problem, &[kind], options)?;
-    let n = problem.states();
-    if x.len() != n {
-        return Err(Error::invalid(
-            "x",
-            format!(
-                "{} numbers, but plant '{}' has {n} states ({})",
-                x.len(),
-                problem.plant.name(),
-                problem.plant.state_names().join(", ")
-            ),
-        ));
+    ControlSession::new(problem, kind, options)?.report(x)
+}
+
+/// What `control` does, kept for many measured states: the problem checked
+/// once, the controller built once, and every call checked as `control`
+/// checks its one (a front end that asks at many states gets, at each, the
+/// answer `control` gives there).
+pub struct ControlSession {
+    problem: Problem,
+    kind: ControllerKind,
+    ctrl: Box<dyn Controller>,
+    /// The counters at the end of the last call: a report counts the events
+    /// of its own call (of construction and the call for the first one, as a
+    /// fresh controller does).
+    counted: Fallbacks,
+}
+
+impl ControlSession {
+    /// Checks `options` and the problem for `kind` and builds the controller.
+    pub fn new(
+        problem: &Problem,
+        kind: ControllerKind,
+        options: &ControllerOptions,
+    ) -> Result<ControlSession> {
+        options.validate_for(problem)?;
+        check_controllers_with(problem, &[kind], options)?;
+        Ok(ControlSession {
+            problem: problem.clone(),
+            kind,
+            ctrl: kind.build_with(problem, options),
+            counted: Fallbacks::default(),
+        })
     }
-    if let Some(v) = x.iter().find(|v| !v.is_finite()) {
-        return Err(Error::invalid("x", format!("{v} (must be finite)")));
+
+    pub fn problem(&self) -> &Problem {
+        &self.problem
     }
-    let mut ctrl = kind.build_with(problem, options);
-    let d = ctrl.decide(x);
-    let fb = ctrl.fallbacks();
-    let mut next = vec![0.0; n];
-    if d.u.is_finite() {
-        problem.plant.step(x, &d.u, &mut next);
+
+    pub fn kind(&self) -> ControllerKind {
+        self.kind
     }
-    if !(d.u.is_finite() && next.iter().all(|v| v.is_finite())) {
-        let what = if problem.plant.is_scalar_affine() {
-            format!("f0(x) = {}, control u = {}", problem.plant.f0(x[0]), d.u)
-        } else {
-            format!(
-                "control u = {}, f(x, u) = {}",
-                d.u,
-                State::from_slice(&next)
-            )
-        };
-        return Err(Error::non_finite(problem, kind.name(), what, x));
+
+    /// The controller itself (for a closed loop).
+    pub fn controller_mut(&mut self) -> &mut dyn Controller {
+        self.ctrl.as_mut()
     }
-    let scalar = problem.plant.is_scalar_affine();
-    let thesis_cost = problem.cost.is_scalar_thesis();
-    let m = problem.controls();
-    let flat = scalar;
-    let rows = |v: &[f64]| Rows {
-        data: v.to_vec(),
-        width: m,
-        flat,
-    };
-    let names = |v: Vec<&str>| (!scalar).then(|| v.iter().map(|s| s.to_string()).collect());
-    Ok(ControlReport {
-        plant_f0: problem.plant.f0_source().to_string(),
-        plant: problem.plant.clone(),
-        states: names(problem.plant.state_names()),
-        controls: names(problem.plant.control_names()),
-        sigma: problem.noise,
-        a: thesis_cost.then(|| problem.cost.a()),
-        c: thesis_cost.then(|| problem.cost.c()),
-        cost: (!thesis_cost).then_some(problem.cost),
-        horizon: problem.horizon,
-        bounds: problem.is_bounded().then_some(problem.bounds),
-        controller: kind.name(),
-        x: Point {
-            value: State::from_slice(x),
+
+    /// The decision at `x`: `x` of n finite numbers, the control and its
+    /// successor `f(x, u)` finite, else the error `control` gives.
+    pub fn decide(&mut self, x: &[f64]) -> Result<Decision> {
+        let problem = &self.problem;
+        let n = problem.states();
+        if x.len() != n {
+            return Err(Error::invalid(
+                "x",
+                format!(
+                    "{} numbers, but plant '{}' has {n} states ({})",
+                    x.len(),
+                    problem.plant.name(),
+                    problem.plant.state_names().join(", ")
+                ),
+            ));
+        }
+        if let Some(v) = x.iter().find(|v| !v.is_finite()) {
+            return Err(Error::invalid("x", format!("{v} (must be finite)")));
+        }
+        let d = self.ctrl.decide(x);
+        let mut next = [0.0; MAX_STATES];
+        let next = &mut next[..n];
+        if d.u.is_finite() {
+            problem.plant.step(x, &d.u, next);
+        }
+        if !(d.u.is_finite() && next.iter().all(|v| v.is_finite())) {
+            let what = if problem.plant.is_scalar_affine() {
+                format!("f0(x) = {}, control u = {}", problem.plant.f0(x[0]), d.u)
+            } else {
+                format!("control u = {}, f(x, u) = {}", d.u, State::from_slice(next))
+            };
+            return Err(Error::non_finite(problem, self.kind.name(), what, x));
+        }
+        Ok(d)
+    }
+
+    /// [`ControlSession::decide`] with everything `control` reports.
+    pub fn report(&mut self, x: &[f64]) -> Result<ControlReport> {
+        let d = self.decide(x);
+        let now = self.ctrl.fallbacks();
+        let fb = now.since(&self.counted);
+        self.counted = now;
+        let d = d?;
+        let problem = &self.problem;
+        let ctrl = &self.ctrl;
+        let kind = self.kind;
+        let scalar = problem.plant.is_scalar_affine();
+        let thesis_cost = problem.cost.is_scalar_thesis();
+        let m = problem.controls();
+        let flat = scalar;
+        let rows = |v: &[f64]| Rows {
+            data: v.to_vec(),
+            width: m,
             flat,
-        },
-        u: Point { value: d.u, flat },
-        u_sequence: ctrl.plan().map(rows),
-        solution: ctrl.solution().map(rows),
-        value: d.value.filter(|v| v.is_finite()),
-        fallbacks: fb.total(),
-        halved_steps: fb.halved_steps,
-    })
+        };
+        let names = |v: Vec<&str>| (!scalar).then(|| v.iter().map(|s| s.to_string()).collect());
+        Ok(ControlReport {
+            plant_f0: problem.plant.f0_source().to_string(),
+            plant: problem.plant.clone(),
+            states: names(problem.plant.state_names()),
+            controls: names(problem.plant.control_names()),
+            sigma: problem.noise,
+            a: thesis_cost.then(|| problem.cost.a()),
+            c: thesis_cost.then(|| problem.cost.c()),
+            cost: (!thesis_cost).then_some(problem.cost),
+            horizon: problem.horizon,
+            bounds: problem.is_bounded().then_some(problem.bounds),
+            controller: kind.name(),
+            x: Point {
+                value: State::from_slice(x),
+                flat,
+            },
+            u: Point { value: d.u, flat },
+            u_sequence: ctrl.plan().map(rows),
+            solution: ctrl.solution().map(rows),
+            value: d.value.filter(|v| v.is_finite()),
+            fallbacks: fb.total(),
+            halved_steps: fb.halved_steps,
+        })
+    }
 }
 
 impl ControlReport {

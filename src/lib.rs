@@ -33,10 +33,12 @@
 //!
 //! Numbers flow one way: [`plant`] and [`problem`] → [`controller`] →
 //! [`sim`] (closed loop, Monte-Carlo) → [`report`]; [`bench`],
-//! [`reproduce`], [`sweep`] and [`control`] are the commands, and the front
-//! ends (the dashboard `tui`, the figures `plots`, the Rerun sink
-//! `rerun_sink`, each behind a cargo feature of that name, `tui`, `plots`,
-//! `rerun`) only read. The library builds without any of them.
+//! [`reproduce`], [`sweep`] and [`control`] are the commands ([`embed`]:
+//! their settings as plain values, shared by the command line and the
+//! Python package), and the front ends (the dashboard `tui`, the figures
+//! `plots`, the Rerun sink `rerun_sink`, each behind a cargo feature of that
+//! name, `tui`, `plots`, `rerun`) only read. The library builds without any
+//! of them.
 //!
 //! ```
 //! use mpclab::{Controller, ControllerKind, Plant, Problem};
@@ -67,6 +69,7 @@
 pub mod bench;
 pub mod control;
 pub mod controller;
+pub mod embed;
 pub mod error;
 pub mod math;
 pub mod palette;

@@ -343,6 +343,13 @@ impl Plant {
         Ok(Plant::from_user_def(def, Origin::File(path.to_path_buf())))
     }
 
+    /// A plant from the text of a plant file (format: README, "Your own
+    /// plant"); `label` names it in errors (e.g. "plant text").
+    pub fn from_toml(text: &str, label: &str) -> Result<Plant> {
+        let def = file::parse(text, label)?;
+        Ok(Plant::from_user_def(def, Origin::Inline))
+    }
+
     /// The inline plant `custom` of `--f0 'EXPR'`: noise levels and initial
     /// states as given, or [`INLINE_SIGMA`] and [`inline_x0`].
     pub fn inline(f0: &str, sigma: Option<f64>, x0: Option<Vec<f64>>) -> Result<Plant> {

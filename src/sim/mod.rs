@@ -133,14 +133,7 @@ fn apply(
             State::from_slice(x)
         )));
     }
-    // The soft constraints' penalty is part of the cost every controller is
-    // measured by (and opt minimises).
-    let stage_cost = problem.with_penalty(problem.cost.stage(x, &d.u), x);
-    let mut x_next = State::zeros(x.len());
-    problem.plant.step(x, &d.u, &mut x_next);
-    for (xi, wi) in x_next.iter_mut().zip(w) {
-        *xi += wi;
-    }
+    let (stage_cost, x_next) = transition(problem, x, &d.u, w);
     if !(x_next.is_finite() && stage_cost.is_finite()) {
         return Err(successor_non_finite(controller, problem, k, x, &d.u));
     }
@@ -153,6 +146,27 @@ fn apply(
         value: d.value,
         x_next,
     })
+}
+
+/// What the plant does under control `u` at `x` with the noise `w`: the
+/// stage cost `g(x, u)` and the successor `f(x, u) + w` (not checked for
+/// finiteness: [`step`] does that).
+pub fn transition(problem: &Problem, x: &[f64], u: &[f64], w: &[f64]) -> (f64, State) {
+    // The soft constraints' penalty is part of the cost every controller is
+    // measured by (and opt minimises).
+    let stage_cost = problem.with_penalty(problem.cost.stage(x, u), x);
+    let mut x_next = State::zeros(x.len());
+    problem.plant.step(x, u, &mut x_next);
+    for (xi, wi) in x_next.iter_mut().zip(w) {
+        *xi += wi;
+    }
+    (stage_cost, x_next)
+}
+
+/// The cost at the end of a run from its last state `x_T` (the soft
+/// constraints' penalty included), as [`run`] adds it.
+pub fn terminal_cost(problem: &Problem, x: &[f64]) -> f64 {
+    problem.with_penalty(problem.cost.terminal(x), x)
 }
 
 /// Runs the closed loop, handing every step to `on_step`, and returns the run
@@ -216,7 +230,7 @@ pub fn run_from(
         }
         x = s.x_next;
     }
-    Ok(total + problem.with_penalty(problem.cost.terminal(&x), &x))
+    Ok(total + terminal_cost(&problem, &x))
 }
 
 /// The error of a run that left the finite numbers: names plant, controller

@@ -283,6 +283,23 @@ pub fn run(
     sink: &mut dyn Sink,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<McResult> {
+    run_cancellable(config, sink, progress, &AtomicBool::new(false))
+}
+
+/// The error of a run stopped by its cancel flag.
+pub fn cancelled() -> Error {
+    Error::invalid("run", "cancelled before it finished")
+}
+
+/// [`run`], stopped when `cancel` becomes true: the workers take no new
+/// (x0, run) item after that, and the call returns [`cancelled`]'s error
+/// once the items under way have finished.
+pub fn run_cancellable(
+    config: &McConfig,
+    sink: &mut dyn Sink,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<McResult> {
     config.validate()?;
     sink.on_problem(&config.problem);
     let t0 = Instant::now();
@@ -302,7 +319,9 @@ pub fn run(
         for _ in 0..config.threads {
             let tx = tx.clone();
             let (next, failed, runs_of) = (&next, &failed, &runs_of);
-            handles.push(scope.spawn(move |_| worker(config, runs_of, next, failed, total, tx)));
+            handles.push(
+                scope.spawn(move |_| worker(config, runs_of, next, [failed, cancel], total, tx)),
+            );
         }
         drop(tx);
         let mut first_error = None;
@@ -324,6 +343,9 @@ pub fn run(
         }
         if let Some(e) = first_error {
             return Err(e);
+        }
+        if cancel.load(Ordering::Relaxed) {
+            return Err(cancelled());
         }
         Ok(out)
     })
@@ -486,7 +508,7 @@ fn worker(
     config: &McConfig,
     runs_of: &[usize],
     next: &AtomicUsize,
-    failed: &AtomicBool,
+    stop: [&AtomicBool; 2],
     total: usize,
     tx: channel::Sender<Result<ItemResult>>,
 ) -> WorkerStats {
@@ -504,7 +526,7 @@ fn worker(
     let mut reused = vec![Fallbacks::default(); ctrls.len()];
     let problem = &config.problem;
     loop {
-        if failed.load(Ordering::Relaxed) {
+        if stop.iter().any(|s| s.load(Ordering::Relaxed)) {
             break;
         }
         let item = next.fetch_add(1, Ordering::Relaxed);
