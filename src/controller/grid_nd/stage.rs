@@ -518,8 +518,9 @@ impl Work {
     }
 
     /// The spline family: the minimum of `g(x, u) + Q(f(x, u))` over the
-    /// span of the candidate controls (within the bounds), polished from
-    /// the best local minima among the candidates.
+    /// span of the candidate controls (within the bounds): global line
+    /// searches along each control from the centre successor's candidate,
+    /// then Newton on both controls (one control: Newton on the line).
     fn continuous_minimum(
         &mut self,
         problem: &Problem,
