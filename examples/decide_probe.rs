@@ -56,10 +56,8 @@ fn main() {
     let problem = if plant.states() == 1 {
         Problem::thesis(plant.clone(), sigma)
     } else {
-        let own = Problem::of_plant(plant.clone()).unwrap_or_else(|e| fail(e));
         let std = vec![sigma; plant.states()];
-        Noise::from_std(&std)
-            .and_then(|noise| Problem::with_noise(plant.clone(), noise, own.horizon, own.cost))
+        Noise::from_std(&std).and_then(|noise| Problem::of_plant_at(plant.clone(), noise))
     }
     .unwrap_or_else(|e| fail(e));
     let mut controller = kind.build_with(&problem, &options);

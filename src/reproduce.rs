@@ -192,13 +192,9 @@ pub fn two_d_configs(options: &ReproduceOptions) -> Result<Vec<McConfig>> {
                 ),
             ));
         }
-        for noise in plant.noise_levels().to_vec() {
-            let base = Problem::of_plant(plant.clone())?;
-            let mut problem = Problem::with_noise(plant.clone(), noise, base.horizon, base.cost)?
-                .with_bounds(base.bounds)?;
-            problem.constraints = base.constraints.clone();
+        for &noise in plant.noise_levels() {
             configs.push(McConfig::new(
-                problem,
+                Problem::of_plant_at(plant.clone(), noise)?,
                 plant.x0_grid(),
                 McOptions {
                     runs: options.two_d_runs,

@@ -63,9 +63,8 @@ fn the_kernel_in_n_dimensions_is_the_scalar_kernel_on_the_thesis_plants() {
 }
 
 fn sine_pair(sigma: f64) -> Problem {
-    let plant = Plant::from_name("sine-pair").unwrap();
-    let cost = plant.default_cost();
-    Problem::with_noise(plant, Noise::from_std(&[sigma, sigma]).unwrap(), 5, cost).unwrap()
+    let noise = Noise::from_std(&[sigma, sigma]).unwrap();
+    Problem::of_plant_at(Plant::from_name("sine-pair").unwrap(), noise).unwrap()
 }
 
 /// Over sine-pair's 25 initial states: the largest difference between a

@@ -131,9 +131,8 @@ fn every_controller_returns_the_lq_feedback_on_a_linear_plant() {
 }
 
 fn sine_pair(sigma: f64) -> Problem {
-    let plant = Plant::from_name("sine-pair").unwrap();
-    let cost = plant.default_cost();
-    Problem::with_noise(plant, Noise::from_std(&[sigma, sigma]).unwrap(), 5, cost).unwrap()
+    let noise = Noise::from_std(&[sigma, sigma]).unwrap();
+    Problem::of_plant_at(Plant::from_name("sine-pair").unwrap(), noise).unwrap()
 }
 
 /// The largest difference between each coordinate of the pair's control and

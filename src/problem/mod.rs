@@ -155,6 +155,12 @@ impl Problem {
     /// The plant's own problem: its default noise level, cost and horizon.
     pub fn of_plant(plant: Plant) -> Result<Problem> {
         let noise = plant.noise_levels()[0];
+        Problem::of_plant_at(plant, noise)
+    }
+
+    /// The plant's own problem (its cost, horizon, bounds and constraints)
+    /// at the noise `noise`.
+    pub fn of_plant_at(plant: Plant, noise: Noise) -> Result<Problem> {
         let cost = plant.default_cost();
         let horizon = plant.defaults().horizon.unwrap_or(5);
         Problem::with_noise(plant, noise, horizon, cost)
