@@ -506,7 +506,7 @@ pub struct MethodArgs {
     #[arg(long, value_name = "LIST", default_value = "init")]
     pub starts: String,
     /// dp202 on a plant of two states: lattice points per axis (5..=202;
-    /// default 31; one state always takes the thesis' 202).
+    /// default 15; one state always takes the thesis' 202).
     #[arg(long, value_name = "P")]
     pub dp202_points: Option<usize>,
     /// static on a plant of two states: its offline table's states per axis

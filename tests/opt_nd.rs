@@ -345,6 +345,32 @@ fn refinement_check_reports_its_figures() {
     );
 }
 
+/// sine-chain at noise (0.05, 0.1): the successors of the grid's outer
+/// states leave it where Q's spline bends down. Continued by that bend, Q
+/// outran the control cost and the minimisers ran to the u range's edge
+/// (with u up to 32 and J_0 = -1682 at x0 = (-1, 0.5) on 41 points per
+/// axis); continued by its tangent there, every minimiser stays where the
+/// control cost puts it, and the two grids agree at the initial states.
+#[test]
+fn sine_chain_at_low_noise_keeps_its_minimisers_off_the_u_edge() {
+    let plant = Plant::from_name("sine-chain").unwrap();
+    let noise = mpclab::problem::Noise::from_std(&[0.05, 0.1]).unwrap();
+    let problem = Problem::of_plant_at(plant, noise).unwrap();
+    let acc = OptNdAccuracy::check(&problem, &problem.plant.x0_grid()).unwrap();
+    eprintln!("sine-chain (0.05, 0.1): {acc:?}");
+    assert_eq!(acc.u_border_in_build, 0, "{acc:?}");
+    assert_eq!(acc.out_of_range_at_states, 0, "{acc:?}");
+    assert!(
+        acc.refinement_du < 1e-2 && acc.refinement_dj < 1e-2,
+        "{acc:?}"
+    );
+    let coarse = OptNdTable::build(&problem, &OptNdConfig::with_points(41)).unwrap();
+    assert_eq!(coarse.u_border_in_build(), 0);
+    for s in coarse.stats() {
+        assert!(s.u_max[0] < 1.0 && s.u_min[0] > -1.0, "{s:?}");
+    }
+}
+
 /// decide allocates nothing after construction.
 #[test]
 fn decide_allocates_nothing() {

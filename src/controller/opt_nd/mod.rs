@@ -57,7 +57,12 @@
 //! by axis by the quadratic Taylor polynomial of its spline at the end (C2
 //! across the border, exact for quadratics; [`Axis::basis`]). That is a
 //! reading, not the DP: it is used by the Gaussian windows of border points
-//! and by successors that leave the grid. Every such successor or minimiser
+//! and by successors that leave the grid. Where a successor reads it and
+//! that polynomial bends down, the tangent at the end is taken instead (C1;
+//! [`TensorSpline`]): a quadratic that bends down can outrun the control
+//! cost `1/2 u'Ru`, and then `V(u)` has no minimum (sine-chain at noise
+//! (0.05, 0.1) ended 3116 grid states of its build on the u range's edge
+//! so). Every such successor or minimiser
 //! is counted, never silent: per stage of the build
 //! ([`StageStats::successor_outside`], [`StageStats::u_border`]) and at run
 //! time ([`Fallbacks::out_of_range`]: the measured state outside the grid,

@@ -1,8 +1,9 @@
 //! Grid axes (uniform, [`Axis`], or on given knots, [`Knots`]) and the
 //! not-a-knot tensor-product cubic spline on them (thesis Appendix E.1: the
 //! spline along axis 0 of the splines along axis 1), extended beyond the
-//! grid axis by axis by its quadratic Taylor polynomial at the end (module
-//! docs of [`super`], "Grid").
+//! grid axis by axis by its quadratic Taylor polynomial at the end where
+//! that bends up, by its tangent where it would bend down (module docs of
+//! [`super`], "Beyond the grid").
 
 use crate::error::{Error, Result};
 use crate::math::spline::CubicSpline;
@@ -57,7 +58,8 @@ impl Axis {
     /// The piece used at `s` and the monomial vectors of the extended
     /// spline there: a piece's value is `c . v`, its derivatives `c . d1`,
     /// `c . d2` (beyond the ends the quadratic Taylor polynomial at the end,
-    /// which is linear in the piece's coefficients too).
+    /// which is linear in the piece's coefficients too; where its curvature
+    /// is negative, [`TensorSpline`] takes the tangent instead).
     #[inline]
     pub fn basis(&self, s: f64) -> Basis {
         let last = self.len - 2;
@@ -198,6 +200,12 @@ pub struct Basis {
     pub d1: [f64; 4],
     pub d2: [f64; 4],
     pub outside: bool,
+    /// Beyond an end by `d` with the quadratic continuation: half the
+    /// piece's second derivative at the end is `c . curv` (else zeros).
+    curv: [f64; 4],
+    d: f64,
+    /// The monomial vector at the nearest point of the axis (`v` inside).
+    end: [f64; 4],
 }
 
 impl Basis {
@@ -210,7 +218,28 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * t, 3.0 * t * t],
             d2: [0.0, 0.0, 2.0, 6.0 * t],
             outside: false,
+            curv: [0.0; 4],
+            d: 0.0,
+            end: [1.0, t, t * t, t * t * t],
         }
+    }
+
+    /// Whether the continuation bends: quadratic, beyond an end.
+    #[inline]
+    fn bends(&self) -> bool {
+        self.curv != [0.0; 4]
+    }
+
+    /// The tangent at the end instead of the quadratic (C1 still).
+    #[inline]
+    fn flatten(&mut self) {
+        let d = self.d;
+        for i in 0..4 {
+            self.v[i] -= d * d * self.curv[i];
+            self.d1[i] -= 2.0 * d * self.curv[i];
+        }
+        self.d2 = [0.0; 4];
+        self.curv = [0.0; 4];
     }
 
     /// `d < 0` before the first point: the first piece's quadratic Taylor
@@ -223,6 +252,9 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * d, 0.0],
             d2: [0.0, 0.0, 2.0, 0.0],
             outside: true,
+            curv: [0.0, 0.0, 1.0, 0.0],
+            d,
+            end: [1.0, 0.0, 0.0, 0.0],
         }
     }
 
@@ -235,6 +267,9 @@ impl Basis {
             d1: [0.0, 1.0, 0.0, 0.0],
             d2: [0.0; 4],
             outside: true,
+            curv: [0.0; 4],
+            d,
+            end: [1.0, 0.0, 0.0, 0.0],
         }
     }
 
@@ -247,6 +282,9 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * h, 3.0 * h * h],
             d2: [0.0; 4],
             outside: true,
+            curv: [0.0; 4],
+            d,
+            end: [1.0, h, h * h, h * h * h],
         }
     }
 
@@ -265,6 +303,9 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * (h + d), 3.0 * h * h + 6.0 * h * d],
             d2: [0.0, 0.0, 2.0, 6.0 * h],
             outside: true,
+            curv: [0.0, 0.0, 1.0, 3.0 * h],
+            d,
+            end: [1.0, h, h * h, h * h * h],
         }
     }
 }
@@ -306,7 +347,8 @@ impl FitScratch {
 
 /// The not-a-knot tensor-product cubic spline through values on a grid of
 /// one or two axes (uniform by default), extended beyond the grid per axis
-/// by the quadratic Taylor polynomial at its end.
+/// by the quadratic Taylor polynomial at its end, or its tangent where that
+/// would bend down.
 #[derive(Clone, Debug)]
 pub struct TensorSpline<A = Axis> {
     axes: Vec<A>,
@@ -411,20 +453,62 @@ impl<A: SplineAxis> TensorSpline<A> {
         self.axes.iter().zip(y).all(|(a, &s)| a.contains(s))
     }
 
+    /// The bases at `y` of a spline on one axis, and its piece.
+    #[inline]
+    fn basis1(&self, y: f64) -> (Basis, &[f64]) {
+        let mut b = self.axes[0].basis(y);
+        let c = &self.coefs[b.cell * 4..b.cell * 4 + 4];
+        if b.bends() && dot4(c, &b.curv) < 0.0 {
+            b.flatten();
+        }
+        (b, c)
+    }
+
+    /// The bases at `y` of a spline on two axes, and its cell's
+    /// coefficients. Beyond the grid the spline is `T_0 T_1 F`: `T_a`
+    /// continues a function along axis `a` by its quadratic Taylor
+    /// polynomial at the end if that polynomial's curvature is not
+    /// negative, else by its tangent; a spline's end may bend down, and a
+    /// quadratic that bends down can outrun the control cost, leaving
+    /// `V(u)` without a minimum. The value is continuous where the choice
+    /// changes (the curvature is 0 there) and bit for bit the quadratic
+    /// continuation wherever that bends up.
+    #[inline]
+    fn bases2(&self, y: &[f64]) -> (Basis, Basis, &[f64]) {
+        let mut b0 = self.axes[0].basis(y[0]);
+        let mut b1 = self.axes[1].basis(y[1]);
+        let c1n = self.axes[1].len() - 1;
+        let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
+        let contract = |p: &[f64; 4], q: &[f64; 4]| {
+            let mut v = 0.0;
+            for a in 0..4 {
+                v += p[a] * dot4(&c[a * 4..a * 4 + 4], q);
+            }
+            v
+        };
+        // T_1 at the nearest grid point of axis 0, then T_0 of the result,
+        // with its curvature at `y` itself: where both axes are outside, a
+        // curvature read at the border and carried along the other axis'
+        // continuation would grow without bound in either sign.
+        if b1.bends() && contract(&b0.end, &b1.curv) < 0.0 {
+            b1.flatten();
+        }
+        if b0.bends() && contract(&b0.curv, &b1.v) < 0.0 {
+            b0.flatten();
+        }
+        (b0, b1, c)
+    }
+
     /// The value at `y` (grid coordinates), and whether `y` is outside.
     #[inline]
     pub fn value(&self, y: &[f64]) -> (f64, bool) {
         match self.axes.len() {
             1 => {
-                let b = self.axes[0].basis(y[0]);
-                let c = &self.coefs[b.cell * 4..b.cell * 4 + 4];
+                let (b, c) = self.basis1(y[0]);
                 (dot4(c, &b.v), b.outside)
             }
             _ => {
-                let b0 = self.axes[0].basis(y[0]);
-                let b1 = self.axes[1].basis(y[1]);
-                let c1n = self.axes[1].len() - 1;
-                let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
+                let (b0, b1, c) = self.bases2(y);
                 let mut v = 0.0;
                 for a in 0..4 {
                     v += b0.v[a] * dot4(&c[a * 4..a * 4 + 4], &b1.v);
@@ -439,8 +523,7 @@ impl<A: SplineAxis> TensorSpline<A> {
     pub fn eval(&self, y: &[f64]) -> Eval {
         match self.axes.len() {
             1 => {
-                let b = self.axes[0].basis(y[0]);
-                let c = &self.coefs[b.cell * 4..b.cell * 4 + 4];
+                let (b, c) = self.basis1(y[0]);
                 Eval {
                     value: dot4(c, &b.v),
                     grad: [dot4(c, &b.d1), 0.0],
@@ -449,10 +532,7 @@ impl<A: SplineAxis> TensorSpline<A> {
                 }
             }
             _ => {
-                let b0 = self.axes[0].basis(y[0]);
-                let b1 = self.axes[1].basis(y[1]);
-                let c1n = self.axes[1].len() - 1;
-                let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
+                let (b0, b1, c) = self.bases2(y);
                 // w_b = sum_a c[a][b] v0_a, and with d1, d2 of axis 0.
                 let (mut w, mut w1, mut w2) = ([0.0; 4], [0.0; 4], [0.0; 4]);
                 for a in 0..4 {
@@ -507,8 +587,13 @@ mod tests {
             assert!((e.hess[1] - (2.0 * y + 3.0 * x * x * y)).abs() < 1e-10);
             assert!(!e.outside);
         }
-        // Outside: quadratic in the outward coordinate: exact for a quadratic.
+        // Outside: quadratic in an outward coordinate along which the
+        // spline bends up (x here: exact for a quadratic), the tangent along
+        // one it bends down (y), so with py the nearest grid coordinate and
+        // dy = y - py: q(x, py) + q_y(x, py) dy.
         let q = |x: f64, y: f64| 1.0 + x - 2.0 * y + 0.3 * x * x + x * y - y * y;
+        let qx = |x: f64, y: f64| 1.0 + 0.6 * x + y;
+        let qy = |x: f64, y: f64| -2.0 + x - 2.0 * y;
         let mut vals = Vec::new();
         for x in axes[0].points() {
             for y in axes[1].points() {
@@ -519,16 +604,38 @@ mod tests {
         for &(x, y) in &[(-3.0, 0.7), (4.0, 3.0), (0.0, -2.0), (5.0, -1.0)] {
             let e = s.eval(&[x, y]);
             assert!(e.outside);
+            let py = y.clamp(0.5, 1.5);
+            let dy = y - py;
+            let want = q(x, py) + qy(x, py) * dy;
             // (Rounding of the cubic coefficients, ~1e-12, grows with the distance.)
             assert!(
-                (e.value - q(x, y)).abs() < 1e-9,
-                "{x} {y}: {} vs {}",
-                e.value,
-                q(x, y)
+                (e.value - want).abs() < 1e-9,
+                "{x} {y}: {} vs {want}",
+                e.value
             );
-            assert!((e.grad[0] - (1.0 + 0.6 * x + y)).abs() < 1e-9);
-            assert!((e.grad[1] - (-2.0 + x - 2.0 * y)).abs() < 1e-9);
-            assert!((e.hess[0] - 0.6).abs() < 1e-9 && (e.hess[3] + 2.0).abs() < 1e-9);
+            assert!((s.value(&[x, y]).0 - e.value).abs() < 1e-12);
+            assert!((e.grad[0] - (qx(x, py) + dy)).abs() < 1e-9);
+            assert!((e.grad[1] - qy(x, py)).abs() < 1e-9);
+            let hyy = if dy == 0.0 { -2.0 } else { 0.0 };
+            assert!((e.hess[0] - 0.6).abs() < 1e-9 && (e.hess[3] - hyy).abs() < 1e-9);
+            assert!((e.hess[1] - 1.0).abs() < 1e-9);
+        }
+        // On one axis: a bowl continues by its quadratic, a cap by its tangent.
+        let axis = [Axis::new(-1.0, 1.0, 9).unwrap()];
+        for sign in [1.0, -1.0] {
+            let vals: Vec<f64> = axis[0].points().iter().map(|x| sign * x * x).collect();
+            let s = TensorSpline::fit(&axis, &vals, &mut FitScratch::default()).unwrap();
+            for x in [-3.0f64, 2.5] {
+                let e = s.eval(&[x]);
+                let p = x.clamp(-1.0, 1.0);
+                let want = if sign > 0.0 {
+                    x * x
+                } else {
+                    -p * p - 2.0 * p * (x - p)
+                };
+                assert!((e.value - want).abs() < 1e-12, "{sign} {x}: {}", e.value);
+                assert!((e.grad[0] - if sign > 0.0 { 2.0 * x } else { -2.0 * p }).abs() < 1e-12);
+            }
         }
     }
 }
