@@ -164,7 +164,7 @@ pub use grid::{
 };
 pub use kernel::{near_moments, AxisKernel, KernelRule};
 pub use minimise::{Objective, Outcome, Scan, POLISHED, SCAN_1D, SCAN_2D, WIDENINGS};
-pub use spline::{Axis, Eval, FitScratch, Knots, SplineAxis, TensorSpline};
+pub use spline::{Axis, Bend, Eval, FitScratch, Knots, SplineAxis, TensorSpline};
 pub use table::{expectation, expectation_values, NdDecision, OptNdTable, StageStats};
 
 use std::sync::Arc;

@@ -73,6 +73,30 @@ impl Axis {
             Basis::inside(cell, s - self.x(cell))
         }
     }
+
+    /// Where `s` lies beyond an end, the quadratic continuation's
+    /// curvature there ([`TensorSpline`] takes the tangent where it is
+    /// negative).
+    #[inline]
+    pub fn bend(&self, s: f64) -> Option<Bend> {
+        let pos = (s - self.lo) / self.h;
+        if pos < 0.0 {
+            Some(Bend {
+                curv: [0.0, 0.0, 1.0, 0.0],
+                d: s - self.lo,
+                end: [1.0, 0.0, 0.0, 0.0],
+            })
+        } else if pos > (self.len - 1) as f64 {
+            let h = self.h;
+            Some(Bend {
+                curv: [0.0, 0.0, 1.0, 3.0 * h],
+                d: s - self.hi(),
+                end: [1.0, h, h * h, h * h * h],
+            })
+        } else {
+            None
+        }
+    }
 }
 
 /// An axis on given knots (strictly increasing, at most [`Knots::MAX`]):
@@ -138,6 +162,11 @@ pub trait SplineAxis: Copy + std::fmt::Debug + Send + Sync {
     fn same_points(&self, xs: &[f64]) -> bool;
     /// See [`Axis::basis`].
     fn basis(&self, s: f64) -> Basis;
+    /// See [`Axis::bend`]; `None` where the continuation is a tangent.
+    #[inline]
+    fn bend(&self, _s: f64) -> Option<Bend> {
+        None
+    }
     /// Whether `s` lies in the axis' range.
     fn contains(&self, s: f64) -> bool;
 }
@@ -155,6 +184,10 @@ impl SplineAxis for Axis {
     #[inline]
     fn basis(&self, s: f64) -> Basis {
         Axis::basis(self, s)
+    }
+    #[inline]
+    fn bend(&self, s: f64) -> Option<Bend> {
+        Axis::bend(self, s)
     }
     #[inline]
     fn contains(&self, s: f64) -> bool {
@@ -200,12 +233,30 @@ pub struct Basis {
     pub d1: [f64; 4],
     pub d2: [f64; 4],
     pub outside: bool,
-    /// Beyond an end by `d` with the quadratic continuation: half the
-    /// piece's second derivative at the end is `c . curv` (else zeros).
+}
+
+/// Where a point lies beyond an end of an [`Axis`] by `d`: half the end
+/// piece's second derivative there is `c . curv`, and `end` is the monomial
+/// vector at the end.
+#[derive(Clone, Copy, Debug)]
+pub struct Bend {
     curv: [f64; 4],
     d: f64,
-    /// The monomial vector at the nearest point of the axis (`v` inside).
     end: [f64; 4],
+}
+
+impl Bend {
+    /// `b` (the quadratic continuation) by the tangent at the end instead
+    /// (C1 still).
+    #[inline]
+    fn flatten(&self, b: &mut Basis) {
+        let d = self.d;
+        for i in 0..4 {
+            b.v[i] -= d * d * self.curv[i];
+            b.d1[i] -= 2.0 * d * self.curv[i];
+        }
+        b.d2 = [0.0; 4];
+    }
 }
 
 impl Basis {
@@ -218,28 +269,7 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * t, 3.0 * t * t],
             d2: [0.0, 0.0, 2.0, 6.0 * t],
             outside: false,
-            curv: [0.0; 4],
-            d: 0.0,
-            end: [1.0, t, t * t, t * t * t],
         }
-    }
-
-    /// Whether the continuation bends: quadratic, beyond an end.
-    #[inline]
-    fn bends(&self) -> bool {
-        self.curv != [0.0; 4]
-    }
-
-    /// The tangent at the end instead of the quadratic (C1 still).
-    #[inline]
-    fn flatten(&mut self) {
-        let d = self.d;
-        for i in 0..4 {
-            self.v[i] -= d * d * self.curv[i];
-            self.d1[i] -= 2.0 * d * self.curv[i];
-        }
-        self.d2 = [0.0; 4];
-        self.curv = [0.0; 4];
     }
 
     /// `d < 0` before the first point: the first piece's quadratic Taylor
@@ -252,9 +282,6 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * d, 0.0],
             d2: [0.0, 0.0, 2.0, 0.0],
             outside: true,
-            curv: [0.0, 0.0, 1.0, 0.0],
-            d,
-            end: [1.0, 0.0, 0.0, 0.0],
         }
     }
 
@@ -267,9 +294,6 @@ impl Basis {
             d1: [0.0, 1.0, 0.0, 0.0],
             d2: [0.0; 4],
             outside: true,
-            curv: [0.0; 4],
-            d,
-            end: [1.0, 0.0, 0.0, 0.0],
         }
     }
 
@@ -282,9 +306,6 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * h, 3.0 * h * h],
             d2: [0.0; 4],
             outside: true,
-            curv: [0.0; 4],
-            d,
-            end: [1.0, h, h * h, h * h * h],
         }
     }
 
@@ -303,9 +324,6 @@ impl Basis {
             d1: [0.0, 1.0, 2.0 * (h + d), 3.0 * h * h + 6.0 * h * d],
             d2: [0.0, 0.0, 2.0, 6.0 * h],
             outside: true,
-            curv: [0.0, 0.0, 1.0, 3.0 * h],
-            d,
-            end: [1.0, h, h * h, h * h * h],
         }
     }
 }
@@ -454,12 +472,16 @@ impl<A: SplineAxis> TensorSpline<A> {
     }
 
     /// The bases at `y` of a spline on one axis, and its piece.
-    #[inline]
+    #[inline(always)]
     fn basis1(&self, y: f64) -> (Basis, &[f64]) {
         let mut b = self.axes[0].basis(y);
         let c = &self.coefs[b.cell * 4..b.cell * 4 + 4];
-        if b.bends() && dot4(c, &b.curv) < 0.0 {
-            b.flatten();
+        if b.outside {
+            if let Some(e) = self.axes[0].bend(y) {
+                if dot4(c, &e.curv) < 0.0 {
+                    e.flatten(&mut b);
+                }
+            }
         }
         (b, c)
     }
@@ -473,7 +495,7 @@ impl<A: SplineAxis> TensorSpline<A> {
     /// `V(u)` without a minimum. The value is continuous where the choice
     /// changes (the curvature is 0 there) and bit for bit the quadratic
     /// continuation wherever that bends up.
-    #[inline]
+    #[inline(always)]
     fn bases2(&self, y: &[f64]) -> (Basis, Basis, &[f64]) {
         let mut b0 = self.axes[0].basis(y[0]);
         let mut b1 = self.axes[1].basis(y[1]);
@@ -490,11 +512,19 @@ impl<A: SplineAxis> TensorSpline<A> {
         // with its curvature at `y` itself: where both axes are outside, a
         // curvature read at the border and carried along the other axis'
         // continuation would grow without bound in either sign.
-        if b1.bends() && contract(&b0.end, &b1.curv) < 0.0 {
-            b1.flatten();
-        }
-        if b0.bends() && contract(&b0.curv, &b1.v) < 0.0 {
-            b0.flatten();
+        if b0.outside || b1.outside {
+            let (e0, e1) = (self.axes[0].bend(y[0]), self.axes[1].bend(y[1]));
+            if let Some(e1) = e1 {
+                let end0 = e0.map_or(b0.v, |e| e.end);
+                if contract(&end0, &e1.curv) < 0.0 {
+                    e1.flatten(&mut b1);
+                }
+            }
+            if let Some(e0) = e0 {
+                if contract(&e0.curv, &b1.v) < 0.0 {
+                    e0.flatten(&mut b0);
+                }
+            }
         }
         (b0, b1, c)
     }
