@@ -1,5 +1,6 @@
 """Bad input raises ValueError with the command line's message."""
 
+import shutil
 import signal
 import subprocess
 import sys
@@ -62,11 +63,33 @@ def test_ctrl_c_stops_bench_cleanly(tmp_path):
         "    print('interrupted', flush=True)\n"
         "    sys.exit(3)\n"
     )
-    p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     assert p.stdout.readline().strip() == "start"
     time.sleep(1.5)
     t0 = time.monotonic()
     p.send_signal(signal.SIGINT)
-    out, _ = p.communicate(timeout=30)
-    assert p.returncode == 3 and "interrupted" in out
+    try:
+        out, err = p.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        pytest.fail("no exit 30 s after SIGINT; its threads:\n" + _stacks_and_kill(p))
+    assert p.returncode == 3 and "interrupted" in out, (p.returncode, out, err)
     assert time.monotonic() - t0 < 10
+
+
+def _stacks_and_kill(p):
+    """Every thread's stack of the running process `p` (where gdb is
+    installed), then `p` killed: what a hung Ctrl-C was waiting on."""
+    stacks = "(gdb not installed)"
+    if shutil.which("gdb"):
+        r = subprocess.run(
+            ["gdb", "-p", str(p.pid), "-batch", "-ex", "thread apply all bt"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        stacks = r.stdout[-20000:]
+    p.kill()
+    _, err = p.communicate()
+    return stacks + "\nstderr:\n" + err[-5000:]
