@@ -54,8 +54,13 @@ def test_bad_states_and_options():
 
 def test_ctrl_c_stops_bench_cleanly(tmp_path):
     script = tmp_path / "long_bench.py"
+    # A process started in the background by a shell without job control
+    # (a CI runner's `cmd &`) inherits SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler: the script sets the one an
+    # interactive session has, so the test sees mpclab's handling of Ctrl-C.
     script.write_text(
-        "import sys, mpclab\n"
+        "import signal, sys, mpclab\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "print('start', flush=True)\n"
         "try:\n"
         "    mpclab.bench('sine', 'spline,dp202', 0.2, runs=1_000_000, seed=1, threads=2)\n"
