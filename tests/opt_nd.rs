@@ -18,7 +18,7 @@ use mpclab::controller::opt::Opt;
 use mpclab::controller::opt_nd::{table_for, OptNd, OptNdAccuracy, OptNdConfig, OptNdTable};
 use mpclab::controller::Controller;
 use mpclab::math::riccati::matrix_gains;
-use mpclab::problem::{Plant, Problem};
+use mpclab::problem::{Noise, Plant, Problem};
 use mpclab::vector::State;
 
 /// A plant from the text of a plant file.
@@ -354,7 +354,7 @@ fn refinement_check_reports_its_figures() {
 #[test]
 fn sine_chain_at_low_noise_keeps_its_minimisers_off_the_u_edge() {
     let plant = Plant::from_name("sine-chain").unwrap();
-    let noise = mpclab::problem::Noise::from_std(&[0.05, 0.1]).unwrap();
+    let noise = Noise::from_std(&[0.05, 0.1]).unwrap();
     let problem = Problem::of_plant_at(plant, noise).unwrap();
     let acc = OptNdAccuracy::check(&problem, &problem.plant.x0_grid()).unwrap();
     eprintln!("sine-chain (0.05, 0.1): {acc:?}");

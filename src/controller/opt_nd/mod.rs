@@ -61,9 +61,8 @@
 //! that polynomial bends down, the tangent at the end is taken instead (C1;
 //! [`TensorSpline`]): a quadratic that bends down can outrun the control
 //! cost `1/2 u'Ru`, and then `V(u)` has no minimum (sine-chain at noise
-//! (0.05, 0.1) ended 3116 grid states of its build on the u range's edge
-//! so). Every such successor or minimiser
-//! is counted, never silent: per stage of the build
+//! (0.05, 0.1) is such a case: docs/MEASUREMENTS.md). Every such successor
+//! or minimiser is counted, never silent: per stage of the build
 //! ([`StageStats::successor_outside`], [`StageStats::u_border`]) and at run
 //! time ([`Fallbacks::out_of_range`]: the measured state outside the grid,
 //! its optimal successor outside, or its control on the u range's edge).

@@ -501,13 +501,6 @@ impl<A: SplineAxis> TensorSpline<A> {
         let mut b1 = self.axes[1].basis(y[1]);
         let c1n = self.axes[1].len() - 1;
         let c = &self.coefs[(b0.cell * c1n + b1.cell) * 16..][..16];
-        let contract = |p: &[f64; 4], q: &[f64; 4]| {
-            let mut v = 0.0;
-            for a in 0..4 {
-                v += p[a] * dot4(&c[a * 4..a * 4 + 4], q);
-            }
-            v
-        };
         // T_1 at the nearest grid point of axis 0, then T_0 of the result,
         // with its curvature at `y` itself: where both axes are outside, a
         // curvature read at the border and carried along the other axis'
@@ -516,12 +509,12 @@ impl<A: SplineAxis> TensorSpline<A> {
             let (e0, e1) = (self.axes[0].bend(y[0]), self.axes[1].bend(y[1]));
             if let Some(e1) = e1 {
                 let end0 = e0.map_or(b0.v, |e| e.end);
-                if contract(&end0, &e1.curv) < 0.0 {
+                if contract(c, &end0, &e1.curv) < 0.0 {
                     e1.flatten(&mut b1);
                 }
             }
             if let Some(e0) = e0 {
-                if contract(&e0.curv, &b1.v) < 0.0 {
+                if contract(c, &e0.curv, &b1.v) < 0.0 {
                     e0.flatten(&mut b0);
                 }
             }
@@ -539,11 +532,7 @@ impl<A: SplineAxis> TensorSpline<A> {
             }
             _ => {
                 let (b0, b1, c) = self.bases2(y);
-                let mut v = 0.0;
-                for a in 0..4 {
-                    v += b0.v[a] * dot4(&c[a * 4..a * 4 + 4], &b1.v);
-                }
-                (v, b0.outside || b1.outside)
+                (contract(c, &b0.v, &b1.v), b0.outside || b1.outside)
             }
         }
     }
@@ -588,6 +577,17 @@ impl<A: SplineAxis> TensorSpline<A> {
 #[inline(always)]
 fn dot4(a: &[f64], b: &[f64; 4]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+}
+
+/// `sum_ab c[a * 4 + b] p_a q_b`: a cell's 16 coefficients against the
+/// monomial vectors of its two axes.
+#[inline(always)]
+fn contract(c: &[f64], p: &[f64; 4], q: &[f64; 4]) -> f64 {
+    let mut v = 0.0;
+    for a in 0..4 {
+        v += p[a] * dot4(&c[a * 4..a * 4 + 4], q);
+    }
+    v
 }
 
 #[cfg(test)]
